@@ -1,0 +1,162 @@
+//! # actor
+//!
+//! Owns what every worker shares: the [`Env`] and [`Policy`] traits, the rollout loop and
+//! episode bookkeeping (later: weight hot-swap and the outbox of unacknowledged transitions).
+//!
+//! Must not know: physics, robot protocols, the learner's internals.
+
+use schemas::{Action, Observation};
+
+/// The result of one environment step.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Step {
+    pub obs: Observation,
+    /// Sparse task reward: 1 on the success step, else 0 (−0.1 on a robot protective stop).
+    pub reward: f32,
+    /// The episode is over (success, time-out or an invalid state).
+    pub done: bool,
+    /// The episode ended because it reached the step limit.
+    pub timeout: bool,
+    /// The task's success test held after this step.
+    pub success: bool,
+}
+
+/// One environment: the simulator's scenes or the real robot.
+pub trait Env {
+    type Error: std::error::Error + Send + Sync + 'static;
+
+    /// Start a new episode; every random choice of the reset flows from `seed`.
+    fn reset(&mut self, seed: u64) -> Result<Observation, Self::Error>;
+
+    /// Apply one normalised action `[p, dx, dy, dz, dθ]`.
+    fn step(&mut self, action: Action) -> Result<Step, Self::Error>;
+
+    /// The scripted expert's next action for the current state, if the task has an expert.
+    fn expert_action(&mut self) -> Option<Action>;
+}
+
+/// Maps observations to actions.
+pub trait Policy {
+    /// `greedy`: tanh(mean) for evaluation; otherwise a sample for exploration.
+    fn act(&mut self, obs: &Observation, greedy: bool) -> Action;
+}
+
+/// What one finished episode looked like.
+#[derive(Clone, Debug, PartialEq)]
+pub struct EpisodeSummary {
+    pub steps: u32,
+    pub success: bool,
+    /// Σ γᵗ rₜ with γ = `gamma`, the paper's discounted return.
+    pub discounted_return: f64,
+}
+
+/// Runs one episode of at most `max_steps` steps, calling `on_step` after every transition.
+pub fn run_episode<E: Env, P: Policy>(
+    env: &mut E,
+    policy: &mut P,
+    seed: u64,
+    max_steps: u32,
+    gamma: f64,
+    greedy: bool,
+    mut on_step: impl FnMut(&Observation, Action, &Step),
+) -> Result<EpisodeSummary, E::Error> {
+    let mut obs = env.reset(seed)?;
+    let mut discounted_return = 0.0;
+    let mut discount = 1.0;
+    for t in 1..=max_steps {
+        let action = policy.act(&obs, greedy);
+        let step = env.step(action)?;
+        discounted_return += discount * f64::from(step.reward);
+        discount *= gamma;
+        on_step(&obs, action, &step);
+        if step.done || t == max_steps {
+            return Ok(EpisodeSummary {
+                steps: t,
+                success: step.success,
+                discounted_return,
+            });
+        }
+        obs = step.obs;
+    }
+    Ok(EpisodeSummary {
+        steps: 0,
+        success: false,
+        discounted_return,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A point on a line that succeeds once it has moved 3 units to +x.
+    struct Line {
+        x: i32,
+    }
+
+    impl Env for Line {
+        type Error = std::convert::Infallible;
+        fn reset(&mut self, _seed: u64) -> Result<Observation, Self::Error> {
+            self.x = 0;
+            Ok(Observation::new(1, vec![0.0], false).expect("1x1"))
+        }
+        fn step(&mut self, a: Action) -> Result<Step, Self::Error> {
+            self.x += a.dx.signum() as i32;
+            let success = self.x >= 3;
+            Ok(Step {
+                obs: Observation::new(1, vec![self.x as f32], false).expect("1x1"),
+                reward: if success { 1.0 } else { 0.0 },
+                done: success,
+                timeout: false,
+                success,
+            })
+        }
+        fn expert_action(&mut self) -> Option<Action> {
+            Some(Action::from_array([0.0, 1.0, 0.0, 0.0, 0.0]))
+        }
+    }
+
+    struct Constant(Action);
+    impl Policy for Constant {
+        fn act(&mut self, _: &Observation, _: bool) -> Action {
+            self.0
+        }
+    }
+
+    #[test]
+    fn episode_ends_on_success_with_the_discounted_return() {
+        let mut env = Line { x: 0 };
+        let mut seen = 0;
+        let right = Action::from_array([0.0, 1.0, 0.0, 0.0, 0.0]);
+        let s = run_episode(
+            &mut env,
+            &mut Constant(right),
+            0,
+            50,
+            0.99,
+            true,
+            |_, _, _| seen += 1,
+        )
+        .unwrap();
+        assert_eq!((s.steps, s.success, seen), (3, true, 3));
+        assert!((s.discounted_return - 0.99f64.powi(2)).abs() < 1e-12);
+    }
+
+    #[test]
+    fn episode_times_out_at_max_steps() {
+        let mut env = Line { x: 0 };
+        let left = Action::from_array([0.0, -1.0, 0.0, 0.0, 0.0]);
+        let s = run_episode(
+            &mut env,
+            &mut Constant(left),
+            0,
+            7,
+            0.99,
+            false,
+            |_, _, _| {},
+        )
+        .unwrap();
+        assert_eq!((s.steps, s.success), (7, false));
+        assert_eq!(s.discounted_return, 0.0);
+    }
+}

@@ -1,0 +1,104 @@
+//! SO(2) rotation of observations and actions (spec §3.1, `augmentTransitionSO2`).
+//!
+//! A pixel at centred offset (a, b) = (row − c, col − c), c = (S − 1)/2, moves to R(θ)(a, b);
+//! the action's (dx, dy) is rotated by the same R(θ), then clipped elementwise to [−1, 1]
+//! as in the reference. Images are resampled bilinearly with edge replication.
+//!
+//! One deliberate difference: the reference pivots at S/2 (64 for 128 px); we pivot at the
+//! image centre (S − 1)/2, the point the equivariant networks' 90° rotations fix, so that a
+//! 90° augmentation is exactly the group action the network is equivariant to.
+
+/// Rotates a row-major `side`×`side` image by `theta` radians into `out` (bilinear, edge
+/// replicate). `out[q] = src[R(−θ) q]`, so content at offset p appears at R(θ) p.
+pub fn rotate_image(src: &[f32], side: usize, theta: f32, out: &mut [f32]) {
+    debug_assert_eq!(src.len(), side * side);
+    debug_assert_eq!(out.len(), side * side);
+    let c = (side as f32 - 1.0) / 2.0;
+    let (s, co) = theta.sin_cos();
+    let max = side as f32 - 1.0;
+    for row in 0..side {
+        for col in 0..side {
+            let a = row as f32 - c;
+            let b = col as f32 - c;
+            // Inverse rotation R(−θ) = [[cos, sin], [−sin, cos]].
+            let sa = (co * a + s * b + c).clamp(0.0, max);
+            let sb = (-s * a + co * b + c).clamp(0.0, max);
+            let r0 = sa.floor() as usize;
+            let c0 = sb.floor() as usize;
+            let r1 = (r0 + 1).min(side - 1);
+            let c1 = (c0 + 1).min(side - 1);
+            let fr = sa - r0 as f32;
+            let fc = sb - c0 as f32;
+            let v = |r: usize, cc: usize| src[r * side + cc];
+            out[row * side + col] = (1.0 - fr) * ((1.0 - fc) * v(r0, c0) + fc * v(r0, c1))
+                + fr * ((1.0 - fc) * v(r1, c0) + fc * v(r1, c1));
+        }
+    }
+}
+
+/// Rotates the (dx, dy) part of a normalised `[p, dx, dy, dz, dθ]` action by `theta`, then
+/// clips each component to [−1, 1] (the reference's behaviour; it distorts vectors near the
+/// corners of the square, which the reference accepts).
+pub fn rotate_action(action: [f32; 5], theta: f32) -> [f32; 5] {
+    let (s, c) = theta.sin_cos();
+    let [p, dx, dy, dz, dtheta] = action;
+    let rx = (c * dx - s * dy).clamp(-1.0, 1.0);
+    let ry = (s * dx + c * dy).clamp(-1.0, 1.0);
+    [p, rx, ry, dz, dtheta]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::f32::consts::FRAC_PI_2;
+
+    #[test]
+    fn a_quarter_turn_is_an_exact_pixel_permutation_in_the_world_sense() {
+        // +90° about world z takes world +x (rows) to world +y (columns):
+        // (a, b) -> (−b, a), i.e. out[r][c] = in[c][S−1−r].
+        let side = 6;
+        let src: Vec<f32> = (0..side * side).map(|i| i as f32).collect();
+        let mut out = vec![0.0; side * side];
+        rotate_image(&src, side, FRAC_PI_2, &mut out);
+        for r in 0..side {
+            for c in 0..side {
+                let expect = src[c * side + (side - 1 - r)];
+                assert!((out[r * side + c] - expect).abs() < 1e-4, "({r},{c})");
+            }
+        }
+    }
+
+    #[test]
+    fn image_and_action_rotate_in_the_same_sense() {
+        // A bright pixel one step along +x from the centre of a 5x5 image, and an action
+        // pointing along +x: after +90° both point along +y.
+        let side = 5;
+        let mut src = vec![0.0; side * side];
+        src[3 * side + 2] = 1.0; // offset (a, b) = (1, 0)
+        let mut out = vec![0.0; side * side];
+        rotate_image(&src, side, FRAC_PI_2, &mut out);
+        assert!(
+            (out[2 * side + 3] - 1.0).abs() < 1e-5,
+            "content moved to (0, +1)"
+        );
+        let a = rotate_action([0.0, 1.0, 0.0, 0.3, -0.2], FRAC_PI_2);
+        assert!(a[1].abs() < 1e-6 && (a[2] - 1.0).abs() < 1e-6);
+        assert_eq!((a[0], a[3], a[4]), (0.0, 0.3, -0.2));
+    }
+
+    #[test]
+    fn rotated_actions_are_clipped_to_the_unit_square() {
+        let a = rotate_action([0.0, 1.0, 1.0, 0.0, 0.0], 0.3);
+        assert!(a[1..3].iter().all(|v| (-1.0..=1.0).contains(v)));
+        assert_eq!(a[2], 1.0);
+    }
+
+    #[test]
+    fn edges_are_replicated_not_zeroed() {
+        let side = 8;
+        let src = vec![0.25; side * side];
+        let mut out = vec![0.0; side * side];
+        rotate_image(&src, side, 0.7, &mut out);
+        assert!(out.iter().all(|v| (v - 0.25).abs() < 1e-6));
+    }
+}

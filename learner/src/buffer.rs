@@ -1,0 +1,419 @@
+//! The replay buffer: compact FIFO storage with SO(2) buffer augmentation (spec §2.1, §3.1).
+//!
+//! The reference stores every transition plus `n` rotated copies (5 entries per env step) as
+//! uint8 images. We store each real transition once — depth as 16-bit fixed point, the holding
+//! flag as one byte — together with the `n` angles drawn for its copies. Sampling picks a stored
+//! transition uniformly, then one of its `n + 1` versions uniformly (angle 0 being the original),
+//! and materialises the rotation then. Since every stored transition owns exactly `n + 1`
+//! entries, this is exactly uniform sampling over the reference's entries, with the same fixed
+//! angle each time a copy is drawn — the distribution of storing rotated images, at
+//! 2 bytes × 1 instead of 1 byte × 5 per pixel.
+//!
+//! Capacity counts entries as the reference does (100,000 = 20,000 real transitions with
+//! 4 copies each).
+
+use rand::Rng;
+
+use crate::augment::{rotate_action, rotate_image};
+
+/// Largest depth the compact storage represents, metres; deeper values are clipped (the
+/// reference clips at 0.32 m and quantises to 255/0.4 per metre).
+pub const MAX_DEPTH_M: f32 = 0.4;
+const DEPTH_SCALE: f32 = u16::MAX as f32 / MAX_DEPTH_M;
+
+/// One transition as it enters the buffer.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TransitionIn<'a> {
+    /// Row-major depth, metres (see `schemas::Observation`).
+    pub obs: &'a [f32],
+    pub holding: bool,
+    /// Normalised `[p, dx, dy, dz, dθ]`.
+    pub action: [f32; 5],
+    pub reward: f32,
+    /// Terminal for bootstrapping (success, invalid state or time-out, as in the reference).
+    pub done: bool,
+    pub next_obs: &'a [f32],
+    pub next_holding: bool,
+    /// Recorded from the expert planner.
+    pub is_expert: bool,
+}
+
+/// Why a transition was not stored.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum BufferError {
+    /// The image does not match the buffer's side length: the worker and learner disagree on
+    /// the observation size (check both configs).
+    #[error("observation has {len} pixels, this buffer stores {side}x{side}")]
+    WrongSize { side: usize, len: usize },
+    /// NaN or infinity in the observation, action or reward: the transition is rejected.
+    #[error("transition contains a non-finite value in {0}")]
+    NonFinite(&'static str),
+    /// An action entry outside [−1, 1].
+    #[error("action {0:?} is outside [-1, 1]")]
+    ActionOutOfRange([f32; 5]),
+}
+
+/// A sampled mini-batch, as flat row-major arrays ready for a tensor.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Batch {
+    pub side: usize,
+    pub len: usize,
+    /// `len × side × side`, metres, rotated.
+    pub obs: Vec<f32>,
+    pub holding: Vec<f32>,
+    /// `len × 5`, rotated and clipped.
+    pub action: Vec<f32>,
+    pub reward: Vec<f32>,
+    /// 1.0 where the transition is terminal.
+    pub done: Vec<f32>,
+    pub next_obs: Vec<f32>,
+    pub next_holding: Vec<f32>,
+    pub is_expert: Vec<bool>,
+    /// The angle each sample was rotated by, radians (0 for originals).
+    pub angle: Vec<f32>,
+}
+
+/// FIFO ring of compact transitions with their augmentation angles.
+pub struct ReplayBuffer {
+    side: usize,
+    copies: usize,
+    slots: usize,
+    len: usize,
+    next: usize,
+    depth: Vec<u16>,
+    next_depth: Vec<u16>,
+    flags: Vec<u8>,
+    action: Vec<[f32; 5]>,
+    reward: Vec<f32>,
+    angles: Vec<f32>,
+    scratch: Vec<f32>,
+}
+
+const HOLDING: u8 = 1;
+const NEXT_HOLDING: u8 = 2;
+const DONE: u8 = 4;
+const EXPERT: u8 = 8;
+
+impl ReplayBuffer {
+    /// `capacity` entries (originals and copies together), `copies` rotated copies per
+    /// transition (the reference's `buffer_aug_n`, 4), images of `side` × `side`.
+    pub fn new(capacity: usize, copies: usize, side: usize) -> Self {
+        let slots = (capacity / (copies + 1)).max(1);
+        ReplayBuffer {
+            side,
+            copies,
+            slots,
+            len: 0,
+            next: 0,
+            depth: Vec::new(),
+            next_depth: Vec::new(),
+            flags: Vec::new(),
+            action: Vec::new(),
+            reward: Vec::new(),
+            angles: Vec::new(),
+            scratch: vec![0.0; side * side],
+        }
+    }
+
+    /// Stored real transitions.
+    pub fn len(&self) -> usize {
+        self.len
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+
+    /// Entries as the reference counts them: each transition and its copies.
+    pub fn entries(&self) -> usize {
+        self.len * (self.copies + 1)
+    }
+
+    pub fn side(&self) -> usize {
+        self.side
+    }
+
+    /// Stores a transition (evicting the oldest when full) and draws its copies' angles from
+    /// U[0, 2π) with `rng`.
+    pub fn push(&mut self, t: &TransitionIn<'_>, rng: &mut impl Rng) -> Result<(), BufferError> {
+        let n = self.side * self.side;
+        for img in [t.obs, t.next_obs] {
+            if img.len() != n {
+                return Err(BufferError::WrongSize {
+                    side: self.side,
+                    len: img.len(),
+                });
+            }
+        }
+        if !t.obs.iter().chain(t.next_obs).all(|v| v.is_finite()) {
+            return Err(BufferError::NonFinite("observation"));
+        }
+        if !t.reward.is_finite() {
+            return Err(BufferError::NonFinite("reward"));
+        }
+        if !t.action.iter().all(|v| v.is_finite()) {
+            return Err(BufferError::NonFinite("action"));
+        }
+        if !t.action.iter().all(|v| (-1.0..=1.0).contains(v)) {
+            return Err(BufferError::ActionOutOfRange(t.action));
+        }
+        let bit = |on: bool, mask: u8| if on { mask } else { 0 };
+        let flags = bit(t.holding, HOLDING)
+            | bit(t.next_holding, NEXT_HOLDING)
+            | bit(t.done, DONE)
+            | bit(t.is_expert, EXPERT);
+        let slot = self.next;
+        if slot == self.depth.len() / n {
+            self.depth.extend(t.obs.iter().map(|&d| encode_depth(d)));
+            self.next_depth
+                .extend(t.next_obs.iter().map(|&d| encode_depth(d)));
+            self.flags.push(flags);
+            self.action.push(t.action);
+            self.reward.push(t.reward);
+            self.angles
+                .extend((0..self.copies).map(|_| rng.random_range(0.0..std::f32::consts::TAU)));
+        } else {
+            let range = slot * n..(slot + 1) * n;
+            for (dst, &src) in self.depth[range.clone()].iter_mut().zip(t.obs) {
+                *dst = encode_depth(src);
+            }
+            for (dst, &src) in self.next_depth[range].iter_mut().zip(t.next_obs) {
+                *dst = encode_depth(src);
+            }
+            self.flags[slot] = flags;
+            self.action[slot] = t.action;
+            self.reward[slot] = t.reward;
+            for a in &mut self.angles[slot * self.copies..(slot + 1) * self.copies] {
+                *a = rng.random_range(0.0..std::f32::consts::TAU);
+            }
+        }
+        self.next = (self.next + 1) % self.slots;
+        self.len = (self.len + 1).min(self.slots);
+        Ok(())
+    }
+
+    /// The `version`-th version of stored transition `slot`: 0 is the original, 1..=copies
+    /// its rotated copies. Returns the angle used.
+    fn version_angle(&self, slot: usize, version: usize) -> f32 {
+        if version == 0 {
+            0.0
+        } else {
+            self.angles[slot * self.copies + version - 1]
+        }
+    }
+
+    /// Samples `batch` entries uniformly with replacement into `out` (reusing its memory).
+    ///
+    /// Panics if the buffer is empty.
+    pub fn sample_into(&mut self, batch: usize, rng: &mut impl Rng, out: &mut Batch) {
+        assert!(!self.is_empty(), "sampling from an empty replay buffer");
+        let n = self.side * self.side;
+        out.side = self.side;
+        out.len = batch;
+        for v in [
+            &mut out.obs,
+            &mut out.next_obs,
+            &mut out.holding,
+            &mut out.next_holding,
+            &mut out.action,
+            &mut out.reward,
+            &mut out.done,
+            &mut out.angle,
+        ] {
+            v.clear();
+        }
+        out.is_expert.clear();
+        for _ in 0..batch {
+            let slot = rng.random_range(0..self.len);
+            let version = rng.random_range(0..=self.copies);
+            self.materialise(slot, version, out);
+        }
+        debug_assert_eq!(out.obs.len(), batch * n);
+    }
+
+    /// Appends stored transition `slot` in version `version` to `out`.
+    pub fn materialise(&mut self, slot: usize, version: usize, out: &mut Batch) {
+        let n = self.side * self.side;
+        let theta = self.version_angle(slot, version);
+        for next in [false, true] {
+            let store = if next { &self.next_depth } else { &self.depth };
+            let dst = if next {
+                &mut out.next_obs
+            } else {
+                &mut out.obs
+            };
+            let src = &store[slot * n..(slot + 1) * n];
+            if theta == 0.0 {
+                dst.extend(src.iter().map(|&d| decode_depth(d)));
+            } else {
+                for (s, &d) in self.scratch.iter_mut().zip(src) {
+                    *s = decode_depth(d);
+                }
+                let start = dst.len();
+                dst.resize(start + n, 0.0);
+                rotate_image(&self.scratch, self.side, theta, &mut dst[start..]);
+            }
+        }
+        let flags = self.flags[slot];
+        out.holding.push(f32::from(flags & HOLDING != 0));
+        out.next_holding.push(f32::from(flags & NEXT_HOLDING != 0));
+        out.done.push(f32::from(flags & DONE != 0));
+        out.is_expert.push(flags & EXPERT != 0);
+        out.reward.push(self.reward[slot]);
+        out.action.extend(rotate_action(self.action[slot], theta));
+        out.angle.push(theta);
+    }
+}
+
+fn encode_depth(d: f32) -> u16 {
+    (d.clamp(0.0, MAX_DEPTH_M) * DEPTH_SCALE).round() as u16
+}
+
+fn decode_depth(v: u16) -> f32 {
+    f32::from(v) / DEPTH_SCALE
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+
+    fn image(side: usize, seed: f32) -> Vec<f32> {
+        (0..side * side)
+            .map(|i| ((i as f32 * 0.37 + seed).sin() * 0.5 + 0.5) * 0.3)
+            .collect()
+    }
+
+    fn push(buf: &mut ReplayBuffer, k: usize, rng: &mut ChaCha8Rng) {
+        let side = buf.side();
+        let obs = image(side, k as f32);
+        let next = image(side, k as f32 + 0.5);
+        buf.push(
+            &TransitionIn {
+                obs: &obs,
+                holding: k.is_multiple_of(2),
+                action: [0.0, 0.8, -0.3, 0.1, 0.0],
+                reward: k as f32,
+                done: false,
+                next_obs: &next,
+                next_holding: false,
+                is_expert: k < 2,
+            },
+            rng,
+        )
+        .unwrap();
+    }
+
+    #[test]
+    fn depth_survives_compact_storage_within_its_quantum() {
+        for d in [0.0, 0.013, 0.2, 0.3999] {
+            assert!((decode_depth(encode_depth(d)) - d).abs() <= 0.5 / DEPTH_SCALE + 1e-7);
+        }
+        assert_eq!(decode_depth(encode_depth(1.0)), MAX_DEPTH_M);
+    }
+
+    #[test]
+    fn fifo_evicts_the_oldest_and_counts_entries_like_the_reference() {
+        let mut rng = ChaCha8Rng::seed_from_u64(0);
+        let mut buf = ReplayBuffer::new(15, 4, 4); // 3 real transitions
+        for k in 0..5 {
+            push(&mut buf, k, &mut rng);
+        }
+        assert_eq!((buf.len(), buf.entries()), (3, 15));
+        let mut seen: Vec<f32> = (0..3).map(|s| buf.reward[s]).collect();
+        seen.sort_by(f32::total_cmp);
+        assert_eq!(seen, vec![2.0, 3.0, 4.0]);
+    }
+
+    #[test]
+    fn sampling_is_uniform_over_entries_with_fixed_angles_per_copy() {
+        // The reference stores 5 entries per transition and samples uniformly: each
+        // (transition, version) pair must come up equally often, and a copy must always carry
+        // the same angle (it is a stored rotated image, not a fresh augmentation).
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let mut buf = ReplayBuffer::new(20, 4, 4); // 4 real transitions, 20 entries
+        for k in 0..4 {
+            push(&mut buf, k, &mut rng);
+        }
+        let mut counts = std::collections::HashMap::new();
+        let mut out = Batch::default();
+        let draws = 40_000;
+        buf.sample_into(draws, &mut rng, &mut out);
+        for i in 0..draws {
+            let key = (out.reward[i] as i32, out.angle[i].to_bits());
+            *counts.entry(key).or_insert(0usize) += 1;
+        }
+        assert_eq!(
+            counts.len(),
+            20,
+            "every entry is reachable, with one angle each"
+        );
+        let expected = draws as f64 / 20.0;
+        let chi2: f64 = counts
+            .values()
+            .map(|&c| (c as f64 - expected).powi(2) / expected)
+            .sum();
+        // 19 degrees of freedom: the 99.9th percentile of chi-square is 43.8.
+        assert!(chi2 < 43.8, "chi2 = {chi2}");
+    }
+
+    #[test]
+    fn a_sampled_copy_is_the_stored_transition_rotated_by_its_angle() {
+        let mut rng = ChaCha8Rng::seed_from_u64(2);
+        let side = 16;
+        let mut buf = ReplayBuffer::new(5, 4, side);
+        push(&mut buf, 0, &mut rng);
+        let mut out = Batch::default();
+        buf.materialise(0, 3, &mut out);
+        let theta = out.angle[0];
+        assert!(theta > 0.0);
+        let original: Vec<f32> = image(side, 0.0)
+            .iter()
+            .map(|&d| decode_depth(encode_depth(d)))
+            .collect();
+        let mut expect = vec![0.0; side * side];
+        rotate_image(&original, side, theta, &mut expect);
+        assert_eq!(out.obs, expect);
+        assert_eq!(
+            &out.action[..],
+            &rotate_action([0.0, 0.8, -0.3, 0.1, 0.0], theta)[..]
+        );
+        assert_eq!((out.holding[0], out.is_expert[0]), (1.0, true));
+    }
+
+    #[test]
+    fn bad_transitions_are_rejected_not_stored() {
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let mut buf = ReplayBuffer::new(10, 4, 2);
+        let ok = [0.1f32; 4];
+        let nan = [0.1, f32::NAN, 0.1, 0.1];
+        let t = |obs: &'static [f32], action: [f32; 5]| TransitionIn {
+            obs,
+            holding: false,
+            action,
+            reward: 0.0,
+            done: true,
+            next_obs: obs,
+            next_holding: false,
+            is_expert: false,
+        };
+        let ok: &'static [f32] = Box::leak(Box::new(ok));
+        let nan: &'static [f32] = Box::leak(Box::new(nan));
+        assert_eq!(
+            buf.push(&t(nan, [0.0; 5]), &mut rng),
+            Err(BufferError::NonFinite("observation"))
+        );
+        assert!(matches!(
+            buf.push(&t(ok, [0.0, 1.5, 0.0, 0.0, 0.0]), &mut rng),
+            Err(BufferError::ActionOutOfRange(_))
+        ));
+        assert!(matches!(
+            buf.push(&t(&ok[..3], [0.0; 5]), &mut rng),
+            Err(BufferError::WrongSize { side: 2, len: 3 })
+        ));
+        assert!(buf.is_empty());
+        buf.push(&t(ok, [0.0; 5]), &mut rng).unwrap();
+        assert_eq!(buf.len(), 1);
+    }
+}

@@ -1,0 +1,54 @@
+//! # learner
+//!
+//! Owns Equivariant SAC and its variants, the replay buffer and its SO(2) augmentation, the
+//! update-to-data rate limiter, checkpoints and the `learner` binary.
+//!
+//! Must not know: environments (it sees only transitions from the bus).
+//!
+//! State of this crate: the replay buffer with its SO(2) augmentation ([`buffer`]), the rate
+//! limiter ([`rate`]) and the compute set-up exist; the SAC update and the bus loop land with
+//! the learner issue.
+
+pub mod augment;
+pub mod buffer;
+pub mod checkpoint;
+pub mod rate;
+pub mod sac;
+
+use equi::device::{Device, DeviceError, DeviceRequest};
+
+/// How the learner process uses the machine.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Compute {
+    pub device: Device,
+    /// Intra-op threads for libtorch on the CPU.
+    pub threads: usize,
+}
+
+impl Compute {
+    /// Resolves `request`; `threads = 0` means every core but one, which stays for the workers.
+    pub fn new(request: DeviceRequest, threads: usize) -> Result<Self, DeviceError> {
+        let device = Device::resolve(request)?;
+        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+        let threads = if threads == 0 {
+            cores.saturating_sub(1).max(1)
+        } else {
+            threads
+        };
+        tch::set_num_threads(i32::try_from(threads).unwrap_or(i32::MAX));
+        Ok(Compute { device, threads })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn explicit_threads_reach_libtorch() {
+        let c = Compute::new(DeviceRequest::Cpu, 1).unwrap();
+        assert_eq!(c.threads, 1);
+        assert_eq!(tch::get_num_threads(), 1);
+        assert_eq!(c.device.tch(), tch::Device::Cpu);
+    }
+}

@@ -1,0 +1,356 @@
+//! Soft Actor-Critic as the reference implements it (Haarnoja et al. 2018; Wang et al.,
+//! CoRL 2022; `../shared/spec/REFERENCE-IMPLEMENTATION.md` §2), over any actor and twin-Q
+//! critic — the equivariant networks of `equi` or the CNN baseline.
+//!
+//! One update, top to bottom:
+//! 1. critic: L = MSE(Q1, y) + MSE(Q2, y) with
+//!    y = r + (1 − done)·γ·(min Q_target(s′, a′) − α log π(a′|s′)), a′ ~ π(·|s′);
+//! 2. actor: L = mean(α log π(a|s) − min(Q1, Q2)(s, a)), a ~ π(·|s) reparameterised, with the
+//!    critic just updated;
+//! 3. temperature: L = −mean(log α · (log π + H_target)), detached log π;
+//! 4. target: θ′ ← (1 − τ) θ′ + τ θ after every update.
+
+use tch::nn::{self, OptimizerConfig};
+use tch::{Device, Kind, Tensor};
+
+use crate::buffer::Batch;
+
+/// A stochastic policy over normalised actions `[p, dx, dy, dz, dθ]`.
+pub trait Actor {
+    /// Reparameterised sample a = tanh(u) and its log-probability (with the tanh
+    /// correction), shapes `[B, 5]` and `[B, 1]`. `obs` is `[B, 2, S, S]`.
+    fn sample(&self, obs: &Tensor) -> (Tensor, Tensor);
+}
+
+/// A twin-Q critic.
+pub trait Critic {
+    /// Q1 and Q2, each `[B, 1]`.
+    fn q(&self, obs: &Tensor, action: &Tensor) -> (Tensor, Tensor);
+}
+
+/// SAC's hyperparameters; the defaults are the paper's (spec §2.1).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SacHyper {
+    pub lr_actor: f64,
+    pub lr_critic: f64,
+    /// The reference hard-codes 1e-3 for the temperature's Adam.
+    pub lr_alpha: f64,
+    pub alpha0: f64,
+    /// −(action dimension) = −5.
+    pub target_entropy: f64,
+    pub gamma: f64,
+    pub tau: f64,
+}
+
+impl Default for SacHyper {
+    fn default() -> Self {
+        SacHyper {
+            lr_actor: 1e-3,
+            lr_critic: 1e-3,
+            lr_alpha: 1e-3,
+            alpha0: 1e-2,
+            target_entropy: -5.0,
+            gamma: 0.99,
+            tau: 0.01,
+        }
+    }
+}
+
+/// What one update measured.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct UpdateStats {
+    pub critic_loss: f64,
+    pub actor_loss: f64,
+    pub alpha_loss: f64,
+    /// α after the update.
+    pub alpha: f64,
+    /// −mean log π of the actor's samples: the policy's entropy estimate, nats.
+    pub entropy: f64,
+}
+
+/// A mini-batch on the learner's device.
+pub struct BatchTensors {
+    /// `[B, 2, S, S]`: depth (metres) and the holding flag tiled as a plane (spec §1.1).
+    pub obs: Tensor,
+    pub action: Tensor,
+    pub reward: Tensor,
+    pub done: Tensor,
+    pub next_obs: Tensor,
+}
+
+impl BatchTensors {
+    pub fn from_batch(b: &Batch, device: Device) -> Self {
+        let (n, s) = (b.len as i64, b.side as i64);
+        let stack = |depth: &[f32], holding: &[f32]| {
+            let depth = Tensor::from_slice(depth).view([n, 1, s, s]);
+            let plane = Tensor::from_slice(holding)
+                .view([n, 1, 1, 1])
+                .expand([n, 1, s, s], false);
+            Tensor::cat(&[depth, plane], 1).to_device(device)
+        };
+        BatchTensors {
+            obs: stack(&b.obs, &b.holding),
+            next_obs: stack(&b.next_obs, &b.next_holding),
+            action: Tensor::from_slice(&b.action).view([n, 5]).to_device(device),
+            reward: Tensor::from_slice(&b.reward).view([n, 1]).to_device(device),
+            done: Tensor::from_slice(&b.done).view([n, 1]).to_device(device),
+        }
+    }
+}
+
+/// The learner's networks, target, temperature and optimisers.
+pub struct Sac<A, C> {
+    pub hyper: SacHyper,
+    pub actor: A,
+    pub actor_vs: nn::VarStore,
+    pub critic: C,
+    pub critic_vs: nn::VarStore,
+    pub target: C,
+    pub target_vs: nn::VarStore,
+    pub log_alpha: Tensor,
+    pub alpha_vs: nn::VarStore,
+    actor_opt: nn::Optimizer,
+    critic_opt: nn::Optimizer,
+    alpha_opt: nn::Optimizer,
+}
+
+impl<A: Actor, C: Critic> Sac<A, C> {
+    /// Builds the networks with `make_actor` / `make_critic` (the critic twice: once for the
+    /// target, which starts as an exact copy).
+    pub fn new(
+        device: Device,
+        hyper: SacHyper,
+        make_actor: impl FnOnce(&nn::Path) -> A,
+        make_critic: impl Fn(&nn::Path) -> C,
+    ) -> Result<Self, tch::TchError> {
+        let actor_vs = nn::VarStore::new(device);
+        let actor = make_actor(&actor_vs.root());
+        let critic_vs = nn::VarStore::new(device);
+        let critic = make_critic(&critic_vs.root());
+        let mut target_vs = nn::VarStore::new(device);
+        let target = make_critic(&target_vs.root());
+        target_vs.copy(&critic_vs)?;
+        target_vs.freeze();
+        let alpha_vs = nn::VarStore::new(device);
+        let log_alpha = alpha_vs
+            .root()
+            .var("log_alpha", &[1], nn::Init::Const(hyper.alpha0.ln()));
+        Ok(Sac {
+            actor_opt: nn::Adam::default().build(&actor_vs, hyper.lr_actor)?,
+            critic_opt: nn::Adam::default().build(&critic_vs, hyper.lr_critic)?,
+            alpha_opt: nn::Adam::default().build(&alpha_vs, hyper.lr_alpha)?,
+            hyper,
+            actor,
+            actor_vs,
+            critic,
+            critic_vs,
+            target,
+            target_vs,
+            log_alpha,
+            alpha_vs,
+        })
+    }
+
+    pub fn alpha(&self) -> f64 {
+        self.log_alpha.exp().double_value(&[0])
+    }
+
+    /// One SAC update on `b`.
+    pub fn update(&mut self, b: &BatchTensors) -> UpdateStats {
+        let h = self.hyper;
+        let alpha = self.log_alpha.exp().detach();
+
+        // 1. critic
+        let y = tch::no_grad(|| {
+            let (a2, logp2) = self.actor.sample(&b.next_obs);
+            let (q1t, q2t) = self.target.q(&b.next_obs, &a2);
+            let v = q1t.minimum(&q2t) - &alpha * logp2;
+            &b.reward + (1.0 - &b.done) * h.gamma * v
+        });
+        let (q1, q2) = self.critic.q(&b.obs, &b.action);
+        let critic_loss =
+            q1.mse_loss(&y, tch::Reduction::Mean) + q2.mse_loss(&y, tch::Reduction::Mean);
+        self.critic_opt.zero_grad();
+        critic_loss.backward();
+        self.critic_opt.step();
+
+        // 2. actor (gradients that reach the critic here are cleared by its next zero_grad)
+        let (a, logp) = self.actor.sample(&b.obs);
+        let (q1, q2) = self.critic.q(&b.obs, &a);
+        let actor_loss = (&alpha * &logp - q1.minimum(&q2)).mean(Kind::Float);
+        self.actor_opt.zero_grad();
+        actor_loss.backward();
+        self.actor_opt.step();
+
+        // 3. temperature
+        let logp = logp.detach();
+        let alpha_loss = -(&self.log_alpha * (&logp + h.target_entropy)).mean(Kind::Float);
+        self.alpha_opt.zero_grad();
+        alpha_loss.backward();
+        self.alpha_opt.step();
+
+        // 4. target
+        self.soft_update_target();
+
+        UpdateStats {
+            critic_loss: critic_loss.double_value(&[]),
+            actor_loss: actor_loss.double_value(&[]),
+            alpha_loss: alpha_loss.double_value(&[]),
+            alpha: self.alpha(),
+            entropy: -logp.mean(Kind::Float).double_value(&[]),
+        }
+    }
+
+    /// θ′ ← (1 − τ) θ′ + τ θ, variable by variable (matched by name).
+    pub fn soft_update_target(&mut self) {
+        let tau = self.hyper.tau;
+        let source = self.critic_vs.variables();
+        tch::no_grad(|| {
+            for (name, mut t) in self.target_vs.variables() {
+                if let Some(s) = source.get(&name) {
+                    let mixed = &t * (1.0 - tau) + s * tau;
+                    t.copy_(&mixed);
+                }
+            }
+        });
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Tanh-Gaussian MLP policy on the flattened observation.
+    struct MlpActor {
+        body: nn::Sequential,
+    }
+
+    impl Actor for MlpActor {
+        fn sample(&self, obs: &Tensor) -> (Tensor, Tensor) {
+            use tch::nn::Module;
+            let out = self.body.forward(&obs.flatten(1, -1));
+            let mean = out.narrow(1, 0, 5);
+            let log_std = out.narrow(1, 5, 5).clamp(-20.0, 2.0);
+            let std = log_std.exp();
+            let u = &mean + &std * mean.randn_like();
+            let a = u.tanh();
+            let log_normal = -((&u - &mean) / &std).square() / 2.0
+                - &log_std
+                - 0.5 * (2.0 * std::f64::consts::PI).ln();
+            let squash = (a.square().neg() + 1.0 + 1e-6).log();
+            let logp = (log_normal - squash).sum_dim_intlist([1i64].as_slice(), true, Kind::Float);
+            (a, logp)
+        }
+    }
+
+    struct MlpCritic {
+        q1: nn::Sequential,
+        q2: nn::Sequential,
+    }
+
+    impl Critic for MlpCritic {
+        fn q(&self, obs: &Tensor, action: &Tensor) -> (Tensor, Tensor) {
+            use tch::nn::Module;
+            let x = Tensor::cat(&[obs.flatten(1, -1), action.shallow_clone()], 1);
+            (self.q1.forward(&x), self.q2.forward(&x))
+        }
+    }
+
+    const IN: i64 = 2 * 2 * 2;
+
+    fn mlp(p: &nn::Path, i: i64, o: i64) -> nn::Sequential {
+        nn::seq()
+            .add(nn::linear(p / "l1", i, 32, Default::default()))
+            .add_fn(|x| x.relu())
+            .add(nn::linear(p / "l2", 32, o, Default::default()))
+    }
+
+    fn sac() -> Sac<MlpActor, MlpCritic> {
+        tch::manual_seed(0);
+        Sac::new(
+            Device::Cpu,
+            SacHyper::default(),
+            |p| MlpActor {
+                body: mlp(&(p / "actor"), IN, 10),
+            },
+            |p| MlpCritic {
+                q1: mlp(&(p / "q1"), IN + 5, 1),
+                q2: mlp(&(p / "q2"), IN + 5, 1),
+            },
+        )
+        .unwrap()
+    }
+
+    /// A one-step bandit: reward = dx of the stored action, every transition terminal.
+    fn bandit_batch() -> BatchTensors {
+        let n = 64;
+        let action = Tensor::rand([n, 5], (Kind::Float, Device::Cpu)) * 2.0 - 1.0;
+        BatchTensors {
+            obs: Tensor::randn([n, 2, 2, 2], (Kind::Float, Device::Cpu)),
+            next_obs: Tensor::randn([n, 2, 2, 2], (Kind::Float, Device::Cpu)),
+            reward: action.narrow(1, 1, 1).shallow_clone(),
+            done: Tensor::ones([n, 1], (Kind::Float, Device::Cpu)),
+            action,
+        }
+    }
+
+    #[test]
+    fn updates_lower_the_critic_loss_and_move_alpha_toward_the_target_entropy() {
+        let mut sac = sac();
+        let batch = bandit_batch();
+        let first = sac.update(&batch);
+        let mut last = first;
+        for _ in 0..300 {
+            last = sac.update(&batch);
+        }
+        assert!(
+            last.critic_loss < 0.2 * first.critic_loss,
+            "critic loss {} -> {}",
+            first.critic_loss,
+            last.critic_loss
+        );
+        // α's gradient is (entropy − H_target): below the target entropy α grows, above it α
+        // shrinks. Adam's first step moves log α by about lr in that direction.
+        let expected = (-5.0 - first.entropy).signum();
+        let moved = (first.alpha.ln() - 0.01f64.ln()) / 1e-3;
+        assert!(
+            (moved - expected).abs() < 0.05,
+            "entropy {}, log-alpha moved {moved} lr",
+            first.entropy
+        );
+    }
+
+    #[test]
+    fn the_actor_learns_to_prefer_the_rewarded_direction() {
+        let mut sac = sac();
+        let batch = bandit_batch();
+        for _ in 0..400 {
+            sac.update(&batch);
+        }
+        let (a, _) = sac.actor.sample(&batch.obs);
+        let mean_dx = a.narrow(1, 1, 1).mean(Kind::Float).double_value(&[]);
+        assert!(mean_dx > 0.5, "mean dx {mean_dx}");
+    }
+
+    #[test]
+    fn the_target_moves_by_tau_toward_the_critic() {
+        let mut sac = sac();
+        let before = sac.target_vs.variables();
+        let critic = sac.critic_vs.variables();
+        // Make the critic differ from the target, then soft-update once.
+        tch::no_grad(|| {
+            for v in critic.values() {
+                let _ = v.shallow_clone().g_add_scalar_(1.0);
+            }
+        });
+        let before: Vec<(String, Tensor)> =
+            before.into_iter().map(|(k, v)| (k, v.copy())).collect();
+        sac.soft_update_target();
+        let after = sac.target_vs.variables();
+        for (name, old) in before {
+            let expect = &old * 0.99 + &critic[&name] * 0.01;
+            let diff = (&after[&name] - expect).abs().max().double_value(&[]);
+            assert!(diff < 1e-6, "{name}: {diff}");
+        }
+    }
+}
