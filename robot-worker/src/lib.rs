@@ -5,42 +5,36 @@
 //! fake UR5 for tests.
 //!
 //! Must not know: the learner's internals.
+//!
+//! What is here so far (the protocol half): [`rtde`] (our RTDE client), [`script`] (our
+//! URScript control program and its upload), [`arm`] (state, heartbeat, acknowledged moves),
+//! [`dashboard`] and [`recovery`] (protective stops), [`gripper`] (Robotiq 2F-85),
+//! [`safety`] (workspace clipping, wrist-3 limit), [`config`] (`deploy/robot.toml`),
+//! [`check`] (the start-up checklist), [`robot`] (one RL step of motion) and [`fake`] (a fake
+//! UR5 on loopback).
+//!
+//! ```
+//! use robot_worker::arm::{Arm, ArmConfig};
+//! use robot_worker::fake::{FakeConfig, FakePorts, FakeUr5};
+//!
+//! let fake = FakeUr5::start(FakeConfig::for_tests()).unwrap();
+//! let p = fake.ports();
+//! let mut arm = Arm::connect(ArmConfig::new(FakePorts::addr(p.rtde), FakePorts::addr(p.script))).unwrap();
+//! let mut target = arm.state().unwrap().tcp_pose;
+//! target[2] -= 0.01;
+//! let reached = arm.move_to(target).unwrap();
+//! assert!((reached.tcp_pose[2] - target[2]).abs() < 1e-6);
+//! ```
 
-/// The lab's limit on tool speed for learning moves (spec/ROBOT.md), metres per second.
-pub const MAX_TOOL_SPEED_M_S: f64 = 0.25;
-
-/// A configured speed is refused unless it is positive and within the lab's limit.
-pub fn check_tool_speed(speed_m_s: f64) -> Result<f64, UnsafeSetting> {
-    if speed_m_s.is_finite() && speed_m_s > 0.0 && speed_m_s <= MAX_TOOL_SPEED_M_S {
-        Ok(speed_m_s)
-    } else {
-        Err(UnsafeSetting {
-            name: "tool_speed_m_s",
-            value: speed_m_s,
-            limit: MAX_TOOL_SPEED_M_S,
-        })
-    }
-}
-
-/// A configuration value outside the lab's safe range.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[error("{name} = {value} is outside the safe range (0, {limit}]: fix deploy/robot.toml")]
-pub struct UnsafeSetting {
-    pub name: &'static str,
-    pub value: f64,
-    pub limit: f64,
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn unsafe_speeds_are_refused_with_the_setting_named() {
-        assert_eq!(check_tool_speed(0.1), Ok(0.1));
-        for bad in [0.0, -0.1, 0.3, f64::NAN] {
-            let err = check_tool_speed(bad).unwrap_err().to_string();
-            assert!(err.contains("tool_speed_m_s"), "{err}");
-        }
-    }
-}
+pub mod arm;
+pub mod check;
+pub mod config;
+pub mod dashboard;
+pub mod fake;
+pub mod gripper;
+pub mod recovery;
+pub mod robot;
+pub mod rtde;
+pub mod safety;
+pub mod script;
+pub mod status;

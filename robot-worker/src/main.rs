@@ -1,28 +1,74 @@
-//! `robot-worker`: the UR5 as an equiloop actor worker.
+//! `robot-worker`: the UR5 as an equiloop actor worker, its start-up check, and a fake UR5.
 
-use clap::Parser;
+use std::path::PathBuf;
+
+use anyhow::{Context, bail};
+use clap::{Parser, Subcommand};
+use robot_worker::config::RobotConfig;
+use robot_worker::fake::cli::FakeArgs;
 
 /// The on-robot equiloop actor worker (UR5 + Robotiq 2F-85 + two depth cameras).
 #[derive(Parser, Debug)]
 #[command(version, about)]
 struct Args {
+    #[command(subcommand)]
+    command: Option<Command>,
     /// Run name: the bus namespace to join.
     #[arg(long, default_value = "robot")]
     run: String,
-    /// Tool speed for learning moves, m/s.
-    #[arg(long, default_value_t = 0.1)]
-    tool_speed: f64,
+    /// Robot configuration (addresses, limits, workspace box, bins, cameras).
+    #[arg(long, default_value = "deploy/robot.toml")]
+    config: PathBuf,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Connect to the robot without moving it and print the checklist of what was verified;
+    /// fails unless every item passed.
+    Check,
+    /// Run a fake UR5 (RTDE, script port, dashboard, Robotiq socket) on 127.0.0.1.
+    FakeUr5(FakeArgs),
 }
 
 fn main() -> anyhow::Result<()> {
     tracing_subscriber::fmt()
         .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
+        .with_writer(std::io::stderr)
         .init();
     let args = Args::parse();
-    let speed = robot_worker::check_tool_speed(args.tool_speed)?;
-    println!(
-        "robot-worker for run '{}': tool speed {speed} m/s",
-        args.run
-    );
-    anyhow::bail!("the robot clients are not part of this build yet (robot-worker issue)")
+    match args.command {
+        Some(Command::Check) => check(&args.config),
+        Some(Command::FakeUr5(f)) => fake(&f),
+        None => {
+            let cfg = RobotConfig::load(&args.config)
+                .with_context(|| format!("loading {}", args.config.display()))?;
+            println!(
+                "robot-worker for run '{}': robot {} (tool speed {} m/s)",
+                args.run, cfg.robot.host, cfg.motion.tool_speed_m_s
+            );
+            bail!(
+                "the robot Env is not part of this build yet (robot-worker issue); \
+                 `robot-worker check` verifies the robot"
+            )
+        }
+    }
+}
+
+fn check(path: &std::path::Path) -> anyhow::Result<()> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let cfg =
+        RobotConfig::from_toml_str(&text).with_context(|| format!("parsing {}", path.display()))?;
+    let list = robot_worker::check::preflight(&cfg);
+    print!("{list}");
+    if list.passed() {
+        println!("all checks passed");
+        Ok(())
+    } else {
+        bail!("refusing to start: a check failed (see the list above)")
+    }
+}
+
+fn fake(f: &FakeArgs) -> anyhow::Result<()> {
+    robot_worker::fake::cli::run(f).context("running the fake UR5 on 127.0.0.1")
 }

@@ -1,0 +1,514 @@
+//! `deploy/robot.toml`: the robot's addresses, motion limits, recovery timing, gripper
+//! settings, the workspace box, the two bins and the camera streams; and the check that
+//! refuses any value outside the lab's safe range with a message naming its key.
+//!
+//! ```
+//! let cfg = robot_worker::config::RobotConfig::from_toml_str(
+//!     include_str!("../../deploy/robot.toml"),
+//! ).unwrap();
+//! cfg.check().unwrap();
+//! ```
+
+use std::net::{SocketAddr, ToSocketAddrs};
+use std::path::Path;
+use std::time::Duration;
+
+use serde::{Deserialize, Serialize};
+
+use crate::arm::ArmConfig;
+use crate::gripper::GripperConfig;
+use crate::recovery::RecoveryConfig;
+use crate::rtde::RtdeConfig;
+use crate::safety::WorkspaceBox;
+use crate::script::RegisterMap;
+
+/// The lab's limit on tool speed for learning moves, m/s.
+pub const MAX_TOOL_SPEED_M_S: f64 = 0.25;
+/// The controller refuses to unlock a protective stop earlier than this, seconds.
+pub const MIN_UNLOCK_WAIT_S: f64 = 5.0;
+
+/// The whole file.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RobotConfig {
+    pub robot: RobotSection,
+    pub motion: MotionSection,
+    pub recovery: RecoverySection,
+    pub gripper: GripperSection,
+    /// The TCP target is clipped to this box (base frame, metres).
+    pub workspace: WorkspaceBox,
+    /// The two bins objects are moved between.
+    pub bins: Vec<BinConfig>,
+    /// The depth cameras, as bus streams from the camera bridge.
+    pub cameras: Vec<CameraConfig>,
+}
+
+/// How the robot is reached.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RobotSection {
+    /// Host name or IP address of the UR controller.
+    pub host: String,
+    /// RTDE port (30004).
+    pub rtde_port: u16,
+    /// Secondary interface for URScript (30002).
+    pub script_port: u16,
+    /// Dashboard server (29999).
+    pub dashboard_port: u16,
+    /// Robotiq URCap socket (63352).
+    pub gripper_port: u16,
+    /// RTDE output frequency, Hz (≤ 125 on CB3).
+    pub rtde_frequency_hz: f64,
+    /// First RTDE register of our protocol (24..=42).
+    pub register_base: u8,
+    /// Connect and reply timeout, seconds.
+    pub timeout_s: f64,
+}
+
+/// How the arm moves.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MotionSection {
+    /// movel speed, m/s (≤ 0.25, the lab's limit).
+    pub tool_speed_m_s: f64,
+    /// movel acceleration, m/s².
+    pub tool_acc_m_s2: f64,
+    /// The program stops the arm after this long without a heartbeat, seconds.
+    pub watchdog_s: f64,
+    /// Longest one move may take, seconds.
+    pub move_timeout_s: f64,
+    /// Wrist 3 does not turn further past ± this, degrees.
+    pub wrist3_limit_deg: f64,
+}
+
+/// Protective-stop recovery.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RecoverySection {
+    /// Wait after the stop before unlocking, seconds (≥ 5: the controller refuses earlier).
+    pub unlock_wait_s: f64,
+    /// Pause between unlock attempts, seconds.
+    pub unlock_retry_s: f64,
+    /// Unlock attempts before the recovery counts as failed.
+    pub unlock_attempts: u32,
+    /// Failed recoveries in a row before a human is asked.
+    pub max_failures: u32,
+    /// Lift after recovering, metres.
+    pub lift_m: f64,
+}
+
+/// Robotiq 2F-85 settings.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GripperSection {
+    /// Finger speed, 0..=255.
+    pub speed: u8,
+    /// Grip force, 0..=255.
+    pub force: u8,
+    /// Longest a move of the fingers may take, seconds.
+    pub move_timeout_s: f64,
+}
+
+/// One bin: an axis-aligned rectangle on the table.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BinConfig {
+    pub name: String,
+    /// Centre x, y in the base frame, metres.
+    pub center: [f64; 2],
+    /// Inner size along x, y, metres.
+    pub size: [f64; 2],
+}
+
+/// One depth camera stream.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CameraConfig {
+    pub name: String,
+    /// Bus service the camera bridge publishes depth frames on.
+    pub stream: String,
+}
+
+/// A value outside the lab's safe range.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{key} = {value} is outside the safe range {allowed}: fix deploy/robot.toml")]
+pub struct UnsafeSetting {
+    /// The TOML key, e.g. `motion.tool_speed_m_s`.
+    pub key: String,
+    pub value: String,
+    pub allowed: String,
+}
+
+/// The configuration cannot be used.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// The file cannot be read: check the path.
+    #[error("cannot read {path}: {source}")]
+    Read {
+        path: String,
+        #[source]
+        source: std::io::Error,
+    },
+    /// Not valid TOML for this schema (unknown keys are refused): fix the file.
+    #[error("{path}: {source}")]
+    Parse {
+        path: String,
+        #[source]
+        source: Box<toml::de::Error>,
+    },
+    /// A value outside its safe range.
+    #[error(transparent)]
+    Unsafe(#[from] UnsafeSetting),
+    /// The robot address does not resolve: fix `robot.host`.
+    #[error("robot.host = {host:?}: {detail}")]
+    Address { host: String, detail: String },
+}
+
+fn in_range(key: &str, v: f64, lo: f64, hi: f64, lo_open: bool) -> Result<(), UnsafeSetting> {
+    let ok = v.is_finite() && (if lo_open { v > lo } else { v >= lo }) && v <= hi;
+    if ok {
+        Ok(())
+    } else {
+        Err(UnsafeSetting {
+            key: key.to_owned(),
+            value: v.to_string(),
+            allowed: format!("{}{lo}, {hi}]", if lo_open { "(" } else { "[" }),
+        })
+    }
+}
+
+fn int_range(key: &str, v: u64, lo: u64, hi: u64) -> Result<(), UnsafeSetting> {
+    if (lo..=hi).contains(&v) {
+        Ok(())
+    } else {
+        Err(UnsafeSetting {
+            key: key.to_owned(),
+            value: v.to_string(),
+            allowed: format!("[{lo}, {hi}]"),
+        })
+    }
+}
+
+fn secs(s: f64) -> Duration {
+    Duration::from_secs_f64(s.max(0.0))
+}
+
+impl RobotConfig {
+    /// Parses a TOML text (no range check: call [`RobotConfig::check`]).
+    pub fn from_toml_str(text: &str) -> Result<Self, ConfigError> {
+        toml::from_str(text).map_err(|e| ConfigError::Parse {
+            path: "<text>".into(),
+            source: Box::new(e),
+        })
+    }
+
+    /// Reads, parses and checks a file.
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            path: path.display().to_string(),
+            source,
+        })?;
+        let cfg: RobotConfig = toml::from_str(&text).map_err(|e| ConfigError::Parse {
+            path: path.display().to_string(),
+            source: Box::new(e),
+        })?;
+        cfg.check()?;
+        Ok(cfg)
+    }
+
+    /// Refuses any value outside the lab's safe range, naming its key.
+    pub fn check(&self) -> Result<(), UnsafeSetting> {
+        let r = &self.robot;
+        if r.host.trim().is_empty() {
+            return Err(UnsafeSetting {
+                key: "robot.host".into(),
+                value: "\"\"".into(),
+                allowed: "a host name or IP address".into(),
+            });
+        }
+        for (key, port) in [
+            ("robot.rtde_port", r.rtde_port),
+            ("robot.script_port", r.script_port),
+            ("robot.dashboard_port", r.dashboard_port),
+            ("robot.gripper_port", r.gripper_port),
+        ] {
+            int_range(key, u64::from(port), 1, 65535)?;
+        }
+        in_range(
+            "robot.rtde_frequency_hz",
+            r.rtde_frequency_hz,
+            0.0,
+            500.0,
+            true,
+        )?;
+        int_range(
+            "robot.register_base",
+            u64::from(r.register_base),
+            u64::from(RegisterMap::MIN_BASE),
+            u64::from(RegisterMap::MAX_BASE),
+        )?;
+        in_range("robot.timeout_s", r.timeout_s, 0.1, 30.0, false)?;
+
+        let m = &self.motion;
+        in_range(
+            "motion.tool_speed_m_s",
+            m.tool_speed_m_s,
+            0.0,
+            MAX_TOOL_SPEED_M_S,
+            true,
+        )?;
+        in_range("motion.tool_acc_m_s2", m.tool_acc_m_s2, 0.0, 1.5, true)?;
+        in_range("motion.watchdog_s", m.watchdog_s, 0.05, 2.0, false)?;
+        in_range("motion.move_timeout_s", m.move_timeout_s, 0.0, 60.0, true)?;
+        in_range(
+            "motion.wrist3_limit_deg",
+            m.wrist3_limit_deg,
+            0.0,
+            350.0,
+            true,
+        )?;
+
+        let c = &self.recovery;
+        in_range(
+            "recovery.unlock_wait_s",
+            c.unlock_wait_s,
+            MIN_UNLOCK_WAIT_S,
+            60.0,
+            false,
+        )?;
+        in_range(
+            "recovery.unlock_retry_s",
+            c.unlock_retry_s,
+            0.1,
+            10.0,
+            false,
+        )?;
+        int_range("recovery.unlock_attempts", c.unlock_attempts.into(), 1, 30)?;
+        int_range("recovery.max_failures", c.max_failures.into(), 1, 10)?;
+        in_range("recovery.lift_m", c.lift_m, 0.0, 0.05, true)?;
+
+        in_range(
+            "gripper.move_timeout_s",
+            self.gripper.move_timeout_s,
+            0.1,
+            10.0,
+            false,
+        )?;
+
+        let ws = &self.workspace;
+        for i in 0..3 {
+            let axis = ["x", "y", "z"][i];
+            let key = format!("workspace.max[{i}] ({axis})");
+            let span = ws.max[i] - ws.min[i];
+            // At most 1 m across and 0.5 m high: a typo cannot open the whole reach.
+            let limit = if i == 2 { 0.5 } else { 1.0 };
+            if !(ws.min[i].is_finite() && ws.max[i].is_finite()) || span <= 0.0 || span > limit {
+                return Err(UnsafeSetting {
+                    key,
+                    value: format!("{} (min {})", ws.max[i], ws.min[i]),
+                    allowed: format!("min < max ≤ min + {limit} m"),
+                });
+            }
+            in_range(
+                &format!("workspace.min[{i}] ({axis})"),
+                ws.min[i],
+                -1.5,
+                1.5,
+                false,
+            )?;
+        }
+
+        int_range("bins (count)", self.bins.len() as u64, 2, 2)?;
+        for (i, b) in self.bins.iter().enumerate() {
+            in_range(&format!("bins[{i}].size[0]"), b.size[0], 0.0, 1.0, true)?;
+            in_range(&format!("bins[{i}].size[1]"), b.size[1], 0.0, 1.0, true)?;
+            for a in 0..2 {
+                let lo = b.center[a] - b.size[a] / 2.0;
+                let hi = b.center[a] + b.size[a] / 2.0;
+                if !(lo >= ws.min[a] && hi <= ws.max[a]) {
+                    return Err(UnsafeSetting {
+                        key: format!("bins[{i}].center[{a}]"),
+                        value: b.center[a].to_string(),
+                        allowed: format!(
+                            "a bin inside the workspace box [{}, {}]",
+                            ws.min[a], ws.max[a]
+                        ),
+                    });
+                }
+            }
+        }
+        for (i, c) in self.cameras.iter().enumerate() {
+            if c.stream.trim().is_empty() {
+                return Err(UnsafeSetting {
+                    key: format!("cameras[{i}].stream"),
+                    value: "\"\"".into(),
+                    allowed: "a bus service name".into(),
+                });
+            }
+        }
+        Ok(())
+    }
+
+    fn addr(&self, port: u16) -> Result<SocketAddr, ConfigError> {
+        let host = self.robot.host.trim();
+        (host, port)
+            .to_socket_addrs()
+            .map_err(|e| ConfigError::Address {
+                host: host.to_owned(),
+                detail: e.to_string(),
+            })?
+            .next()
+            .ok_or_else(|| ConfigError::Address {
+                host: host.to_owned(),
+                detail: "resolves to no address".into(),
+            })
+    }
+
+    /// The arm's settings.
+    pub fn arm_config(&self) -> Result<ArmConfig, ConfigError> {
+        let t = secs(self.robot.timeout_s);
+        let mut a = ArmConfig::new(
+            self.addr(self.robot.rtde_port)?,
+            self.addr(self.robot.script_port)?,
+        );
+        a.rtde = RtdeConfig {
+            frequency_hz: self.robot.rtde_frequency_hz,
+            connect_timeout: t,
+            reply_timeout: t,
+            ..RtdeConfig::default()
+        };
+        a.registers = RegisterMap {
+            base: self.robot.register_base,
+        };
+        a.tool_speed_m_s = self.motion.tool_speed_m_s;
+        a.tool_acc_m_s2 = self.motion.tool_acc_m_s2;
+        a.watchdog = secs(self.motion.watchdog_s);
+        a.move_timeout = secs(self.motion.move_timeout_s);
+        Ok(a)
+    }
+
+    /// The dashboard server's address.
+    pub fn dashboard_addr(&self) -> Result<SocketAddr, ConfigError> {
+        self.addr(self.robot.dashboard_port)
+    }
+
+    /// The Robotiq socket's address and settings.
+    pub fn gripper_config(&self) -> Result<GripperConfig, ConfigError> {
+        Ok(GripperConfig {
+            timeout: secs(self.robot.timeout_s),
+            speed: self.gripper.speed,
+            force: self.gripper.force,
+            move_timeout: secs(self.gripper.move_timeout_s),
+            ..GripperConfig::new(self.addr(self.robot.gripper_port)?)
+        })
+    }
+
+    /// The recovery's settings.
+    pub fn recovery_config(&self) -> RecoveryConfig {
+        let c = &self.recovery;
+        RecoveryConfig {
+            unlock_wait: secs(c.unlock_wait_s),
+            unlock_retry: secs(c.unlock_retry_s),
+            unlock_attempts: c.unlock_attempts,
+            max_failures: c.max_failures,
+            lift_m: c.lift_m,
+            ..RecoveryConfig::default()
+        }
+    }
+
+    /// The connect and reply timeout.
+    pub fn timeout(&self) -> Duration {
+        secs(self.robot.timeout_s)
+    }
+
+    /// The wrist-3 limit in radians.
+    pub fn wrist3_limit_rad(&self) -> f64 {
+        self.motion.wrist3_limit_deg.to_radians()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn deployed() -> RobotConfig {
+        RobotConfig::from_toml_str(include_str!("../../deploy/robot.toml")).unwrap()
+    }
+
+    #[test]
+    fn the_deployed_file_parses_and_is_safe() {
+        let cfg = deployed();
+        cfg.check().unwrap();
+        assert_eq!(cfg.recovery.unlock_wait_s, 5.0);
+        assert_eq!(cfg.bins.len(), 2);
+    }
+
+    #[test]
+    fn unknown_keys_are_refused() {
+        let text =
+            include_str!("../../deploy/robot.toml").replace("[motion]", "[motion]\nturbo = true");
+        let err = RobotConfig::from_toml_str(&text).unwrap_err().to_string();
+        assert!(err.contains("turbo"), "{err}");
+    }
+
+    #[test]
+    fn unsafe_values_are_refused_with_their_key_named() {
+        type Change = Box<dyn Fn(&mut RobotConfig)>;
+        let cases: Vec<(&str, Change)> = vec![
+            (
+                "motion.tool_speed_m_s",
+                Box::new(|c| c.motion.tool_speed_m_s = 0.3),
+            ),
+            (
+                "motion.tool_speed_m_s",
+                Box::new(|c| c.motion.tool_speed_m_s = f64::NAN),
+            ),
+            (
+                "recovery.unlock_wait_s",
+                Box::new(|c| c.recovery.unlock_wait_s = 4.9),
+            ),
+            ("recovery.lift_m", Box::new(|c| c.recovery.lift_m = 0.2)),
+            (
+                "robot.register_base",
+                Box::new(|c| c.robot.register_base = 0),
+            ),
+            (
+                "motion.watchdog_s",
+                Box::new(|c| c.motion.watchdog_s = 10.0),
+            ),
+            (
+                "workspace.max[2]",
+                Box::new(|c| c.workspace.max[2] = c.workspace.min[2] + 2.0),
+            ),
+            (
+                "workspace.max[0]",
+                Box::new(|c| c.workspace.max[0] = c.workspace.min[0] - 0.1),
+            ),
+            ("bins[1].center[0]", Box::new(|c| c.bins[1].center[0] = 3.0)),
+            (
+                "bins (count)",
+                Box::new(|c| {
+                    c.bins.pop();
+                }),
+            ),
+            ("robot.host", Box::new(|c| c.robot.host = " ".into())),
+        ];
+        for (key, change) in cases {
+            let mut cfg = deployed();
+            change(&mut cfg);
+            let err = cfg.check().unwrap_err();
+            assert!(err.key.starts_with(key), "expected {key}, got {err}");
+            assert!(err.to_string().contains(key), "{err}");
+        }
+    }
+
+    #[test]
+    fn the_settings_reach_the_clients() {
+        let mut cfg = deployed();
+        cfg.robot.host = "127.0.0.1".into();
+        let arm = cfg.arm_config().unwrap();
+        assert_eq!(arm.rtde_addr.port(), cfg.robot.rtde_port);
+        assert_eq!(arm.tool_speed_m_s, cfg.motion.tool_speed_m_s);
+        assert!(cfg.recovery_config().unlock_wait >= Duration::from_secs(5));
+    }
+}

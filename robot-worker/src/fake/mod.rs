@@ -1,0 +1,874 @@
+//! A fake UR5 with a Robotiq 2F-85 on loopback, for tests and for trying the worker without a
+//! robot: RTDE (30004), the secondary interface for our program (30002), the dashboard
+//! (29999) and the Robotiq URCap socket (63352), all bound to 127.0.0.1.
+//!
+//! The arm is **kinematic** for now: the TCP moves in a straight line at the program's
+//! `TOOL_SPEED` (orientation slerped), wrist 3 follows the yaw, and nothing is in the way
+//! except a floor (going below `floor_z` is a protective stop, as a collision with the table
+//! would be). Objects and contact will come from the sim-worker's physics later. The
+//! gripper closes onto one configurable object when the TCP is low enough.
+//!
+//! The fake does not interpret URScript: it checks that an uploaded program is ours
+//! ([`crate::script::ScriptParams::parse`]) and then emulates that program's protocol with the
+//! parameters it reads from it (registers, speed, watchdog ticks).
+//!
+//! Faults on demand ([`Fault`]): hang, drop every connection, answer out of range, protective
+//! stop, emergency stop, safety fault, object slip. Every loop is bounded: the fake stops by
+//! itself after [`FakeConfig::lifetime`], and when dropped.
+//!
+//! ```
+//! use robot_worker::fake::{FakeConfig, FakeUr5};
+//! let fake = FakeUr5::start(FakeConfig::for_tests()).unwrap();
+//! assert_ne!(fake.ports().rtde, 0);
+//! ```
+
+pub mod cli;
+mod dashboard_server;
+mod gripper_server;
+mod rtde_server;
+mod script_server;
+
+use std::io;
+use std::net::{SocketAddr, TcpListener, TcpStream};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Condvar, Mutex, MutexGuard};
+use std::thread::{self, JoinHandle};
+use std::time::{Duration, Instant};
+
+use nalgebra::{Rotation3, Vector3};
+
+use crate::rtde::ControllerVersion;
+use crate::script::{ScriptParams, ScriptState};
+use crate::status::{RobotMode, RuntimeState, SafetyBits, SafetyStatus};
+
+/// The controller's tick, seconds (CB3: 125 Hz).
+pub const TICK_S: f64 = 0.008;
+
+/// An object the gripper closes on when the TCP is at or below `max_tcp_z`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FakeObject {
+    /// Finger position (0 open … 255 closed) at which the fingers touch it.
+    pub contact_pos: u8,
+    /// Highest TCP z, metres, from which the fingers reach it.
+    pub max_tcp_z: f64,
+}
+
+/// The fake's settings.
+#[derive(Clone, Debug, PartialEq)]
+pub struct FakeConfig {
+    /// Ports to bind on 127.0.0.1; 0 picks a free one.
+    pub ports: FakePorts,
+    /// The version answered to `v` (default: a CB3 3.15). The fake's clock always ticks at
+    /// the CB3 rate (125 Hz).
+    pub version: ControllerVersion,
+    /// Accept RTDE protocol version 2 (false: a CB3 older than 3.2.19171).
+    pub protocol_v2: bool,
+    /// The controller refuses to unlock a protective stop earlier than this (UR: 5 s).
+    pub unlock_delay: Duration,
+    /// The fake shuts itself down after this long.
+    pub lifetime: Duration,
+    /// TCP pose at start, base frame (metres, axis-angle).
+    pub start_pose: [f64; 6],
+    /// Joint angles at start, radians.
+    pub start_q: [f64; 6],
+    /// Going below this TCP z is a protective stop, metres.
+    pub floor_z: f64,
+    /// Orientation speed of moves, rad/s.
+    pub angular_speed: f64,
+    /// `is in remote control` answer.
+    pub remote_control: bool,
+    /// Registers 0..=23 answer `IN_USE` (a fieldbus owns them).
+    pub fieldbus_registers: bool,
+    /// Gripper activation time.
+    pub gripper_activation: Duration,
+    /// What lies between the fingers.
+    pub object: Option<FakeObject>,
+}
+
+/// Listening ports (127.0.0.1).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct FakePorts {
+    pub rtde: u16,
+    pub script: u16,
+    pub dashboard: u16,
+    pub gripper: u16,
+}
+
+impl FakePorts {
+    /// The real robot's ports.
+    pub const STANDARD: FakePorts = FakePorts {
+        rtde: 30004,
+        script: 30002,
+        dashboard: 29999,
+        gripper: 63352,
+    };
+    /// Free ports chosen by the system, so parallel tests never collide.
+    pub const EPHEMERAL: FakePorts = FakePorts {
+        rtde: 0,
+        script: 0,
+        dashboard: 0,
+        gripper: 0,
+    };
+
+    /// The socket address of one port on loopback.
+    pub fn addr(port: u16) -> SocketAddr {
+        SocketAddr::from(([127, 0, 0, 1], port))
+    }
+}
+
+impl Default for FakeConfig {
+    fn default() -> Self {
+        FakeConfig {
+            ports: FakePorts::STANDARD,
+            version: ControllerVersion {
+                major: 3,
+                minor: 15,
+                bugfix: 7,
+                build: 106_331,
+            },
+            protocol_v2: true,
+            unlock_delay: Duration::from_secs(5),
+            lifetime: Duration::from_secs(600),
+            // Tool z pointing down (Rx(π)), above the bins.
+            start_pose: [-0.5, -0.05, 0.20, std::f64::consts::PI, 0.0, 0.0],
+            start_q: [0.0, -1.571, 1.571, -1.571, -1.571, 0.0],
+            floor_z: -0.10,
+            angular_speed: 1.0,
+            remote_control: true,
+            fieldbus_registers: true,
+            gripper_activation: Duration::from_millis(800),
+            object: None,
+        }
+    }
+}
+
+impl FakeConfig {
+    /// Ephemeral ports, a short unlock delay and a bounded life: what tests want.
+    pub fn for_tests() -> Self {
+        FakeConfig {
+            ports: FakePorts::EPHEMERAL,
+            unlock_delay: Duration::from_millis(300),
+            lifetime: Duration::from_secs(90),
+            gripper_activation: Duration::from_millis(100),
+            ..FakeConfig::default()
+        }
+    }
+}
+
+/// A fault to inject.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Fault {
+    /// Every server stops answering and streaming; connections stay open.
+    Hang,
+    /// Every open connection is closed (new ones are accepted).
+    DropConnections,
+    /// Answers carry values outside their range (robot_mode 42, POS 300, an unknown mode).
+    OutOfRange,
+    /// A protective stop, as after a collision.
+    ProtectiveStop,
+    /// A robot emergency stop (the pendant's red button).
+    EmergencyStop,
+    /// A safety fault.
+    SafetyFault,
+    /// A held object slips out of the fingers.
+    Slip,
+}
+
+/// What the tests can read back.
+#[derive(Clone, Debug, PartialEq)]
+pub struct FakeSnapshot {
+    pub pose: [f64; 6],
+    pub q: [f64; 6],
+    pub moving: bool,
+    pub robot_mode: RobotMode,
+    pub safety: SafetyStatus,
+    pub popup_open: bool,
+    pub program_running: bool,
+    pub script_uploads: u32,
+    /// Why the last upload was not run, if it was not.
+    pub last_script_error: Option<String>,
+    /// Every dashboard command received, in order.
+    pub dashboard_log: Vec<String>,
+    pub gripper_pos: u8,
+    pub gripper_obj: u8,
+}
+
+struct Motion {
+    from: [f64; 6],
+    to: [f64; 6],
+    elapsed: f64,
+    duration: f64,
+}
+
+fn rotation(p: &[f64; 6]) -> Rotation3<f64> {
+    Rotation3::from_scaled_axis(Vector3::new(p[3], p[4], p[5]))
+}
+
+impl Motion {
+    fn new(from: [f64; 6], to: [f64; 6], speed: f64, angular_speed: f64) -> Self {
+        let dist =
+            ((to[0] - from[0]).powi(2) + (to[1] - from[1]).powi(2) + (to[2] - from[2]).powi(2))
+                .sqrt();
+        let angle = rotation(&from).rotation_to(&rotation(&to)).angle();
+        let duration = (dist / speed.max(1e-6))
+            .max(angle / angular_speed.max(1e-6))
+            .max(TICK_S);
+        Motion {
+            from,
+            to,
+            elapsed: 0.0,
+            duration,
+        }
+    }
+
+    fn pose_at(&self, s: f64) -> [f64; 6] {
+        let s = s.clamp(0.0, 1.0);
+        let r = rotation(&self.from)
+            .try_slerp(&rotation(&self.to), s, 1e-9)
+            .unwrap_or_else(|| {
+                if s < 0.5 {
+                    rotation(&self.from)
+                } else {
+                    rotation(&self.to)
+                }
+            });
+        let v = r.scaled_axis();
+        let lerp = |i: usize| self.from[i] + s * (self.to[i] - self.from[i]);
+        [lerp(0), lerp(1), lerp(2), v.x, v.y, v.z]
+    }
+}
+
+struct Program {
+    params: ScriptParams,
+    last_seq: i32,
+    last_beat: i32,
+    quiet_ticks: u32,
+    pending_ack: i32,
+    moving: bool,
+}
+
+#[derive(Default)]
+struct GripperSim {
+    act: u8,
+    sta: u8,
+    gto: u8,
+    pre: u8,
+    pos: f64,
+    spe: u8,
+    force: u8,
+    obj: u8,
+    flt: u8,
+    active_at: Option<f64>,
+    holding: bool,
+}
+
+struct World {
+    time: f64,
+    ticks: u64,
+    pose: [f64; 6],
+    q: [f64; 6],
+    force: [f64; 6],
+    motion: Option<Motion>,
+    robot_mode: RobotMode,
+    safety: SafetyStatus,
+    stopped_at: Option<Instant>,
+    popup_open: bool,
+    program: Option<Program>,
+    runtime: RuntimeState,
+    loaded_urp: Option<String>,
+    in_int: [i32; 48],
+    in_double: [f64; 48],
+    out_int: [i32; 48],
+    out_double: [f64; 48],
+    gripper: GripperSim,
+    object: Option<FakeObject>,
+    hang: bool,
+    out_of_range: bool,
+    drop_generation: u64,
+    input_owners: Vec<(String, u64)>,
+    script_uploads: u32,
+    last_script_error: Option<String>,
+    dashboard_log: Vec<String>,
+}
+
+impl World {
+    fn safety_bits(&self) -> u32 {
+        let safety = SafetyBits::STOPPED_DUE_TO_SAFETY;
+        match self.safety {
+            SafetyStatus::Normal => SafetyBits::NORMAL,
+            SafetyStatus::Reduced => SafetyBits::REDUCED,
+            SafetyStatus::ProtectiveStop => SafetyBits::PROTECTIVE_STOPPED | safety,
+            SafetyStatus::Recovery => SafetyBits::RECOVERY | safety,
+            SafetyStatus::SafeguardStop
+            | SafetyStatus::AutomaticModeSafeguardStop
+            | SafetyStatus::SystemThreePositionEnablingStop => {
+                SafetyBits::SAFEGUARD_STOPPED | safety
+            }
+            SafetyStatus::SystemEmergencyStop => {
+                SafetyBits::SYSTEM_EMERGENCY_STOPPED | SafetyBits::EMERGENCY_STOPPED | safety
+            }
+            SafetyStatus::RobotEmergencyStop => {
+                SafetyBits::ROBOT_EMERGENCY_STOPPED | SafetyBits::EMERGENCY_STOPPED | safety
+            }
+            SafetyStatus::Violation => SafetyBits::VIOLATION | safety,
+            SafetyStatus::Fault | SafetyStatus::ValidateJointId | SafetyStatus::Undefined => {
+                SafetyBits::FAULT | safety
+            }
+        }
+    }
+
+    fn program_running(&self) -> bool {
+        self.runtime == RuntimeState::Playing
+    }
+
+    /// A protective stop, e-stop or fault halts motion and the program.
+    fn safety_stop(&mut self, status: SafetyStatus) {
+        self.safety = status;
+        self.motion = None;
+        self.program = None;
+        self.runtime = RuntimeState::Stopped;
+        self.popup_open = true;
+        self.stopped_at = Some(Instant::now());
+        if status != SafetyStatus::ProtectiveStop {
+            self.robot_mode = RobotMode::PowerOff;
+        }
+    }
+
+    fn load_program(&mut self, params: ScriptParams) {
+        let regs = params.registers;
+        let last_seq = self.in_int[usize::from(regs.seq())];
+        self.out_int[usize::from(regs.ack())] = last_seq;
+        self.out_int[usize::from(regs.state())] = ScriptState::Ready.register();
+        self.program = Some(Program {
+            params,
+            last_seq,
+            last_beat: self.in_int[usize::from(regs.heartbeat())],
+            quiet_ticks: 0,
+            pending_ack: last_seq,
+            moving: false,
+        });
+        self.motion = None;
+        self.runtime = RuntimeState::Playing;
+    }
+
+    fn tick(&mut self, cfg: &FakeConfig) {
+        self.ticks += 1;
+        self.time = self.ticks as f64 * TICK_S;
+        self.step_program(cfg);
+        self.step_motion(cfg);
+        self.step_gripper();
+    }
+
+    /// The control program's main loop, one `sync()` per tick (scripts/control.script).
+    fn step_program(&mut self, cfg: &FakeConfig) {
+        let Some(p) = self.program.as_mut() else {
+            return;
+        };
+        let regs = p.params.registers;
+        let beat = self.in_int[usize::from(regs.heartbeat())];
+        if beat != p.last_beat {
+            p.last_beat = beat;
+            p.quiet_ticks = 0;
+        } else {
+            p.quiet_ticks += 1;
+        }
+        if p.quiet_ticks > p.params.watchdog_ticks {
+            tracing::info!("fake-ur5: watchdog: no heartbeat, arm stopped, program halted");
+            self.motion = None;
+            self.out_int[usize::from(regs.state())] = ScriptState::WatchdogStopped.register();
+            self.program = None;
+            self.runtime = RuntimeState::Stopped;
+            return;
+        }
+        let seq = self.in_int[usize::from(regs.seq())];
+        if seq != p.last_seq {
+            p.last_seq = seq;
+            let base = usize::from(regs.pose());
+            let mut target = [0.0; 6];
+            target.copy_from_slice(&self.in_double[base..base + 6]);
+            p.pending_ack = seq;
+            p.moving = true;
+            let speed = p.params.tool_speed_m_s;
+            self.out_int[usize::from(regs.state())] = ScriptState::Moving.register();
+            self.motion = Some(Motion::new(self.pose, target, speed, cfg.angular_speed));
+        }
+    }
+
+    fn step_motion(&mut self, cfg: &FakeConfig) {
+        let Some(m) = self.motion.as_mut() else {
+            return;
+        };
+        m.elapsed += TICK_S;
+        let done = m.elapsed >= m.duration;
+        let next = m.pose_at(m.elapsed / m.duration);
+        let before = rotation(&self.pose);
+        let after = rotation(&next);
+        // Wrist 3 turns about the tool z axis; a world-z yaw turns it by yaw × (tool z · world z).
+        let yaw = |r: &Rotation3<f64>| r[(1, 0)].atan2(r[(0, 0)]);
+        let mut dyaw = yaw(&after) - yaw(&before);
+        dyaw = (dyaw + std::f64::consts::PI).rem_euclid(2.0 * std::f64::consts::PI)
+            - std::f64::consts::PI;
+        self.q[5] += dyaw * after[(2, 2)].signum();
+        self.pose = next;
+        if self.pose[2] < cfg.floor_z {
+            tracing::info!("fake-ur5: the TCP hit the floor: protective stop");
+            self.pose[2] = cfg.floor_z;
+            self.force = [0.0, 0.0, 150.0, 0.0, 0.0, 0.0];
+            self.safety_stop(SafetyStatus::ProtectiveStop);
+            return;
+        }
+        if done {
+            self.motion = None;
+            if let Some(p) = self.program.as_mut()
+                && p.moving
+            {
+                p.moving = false;
+                let regs = p.params.registers;
+                self.out_int[usize::from(regs.ack())] = p.pending_ack;
+                self.out_int[usize::from(regs.state())] = ScriptState::Ready.register();
+            }
+        }
+    }
+
+    fn step_gripper(&mut self) {
+        let tcp_z = self.pose[2];
+        let object = self.object;
+        let g = &mut self.gripper;
+        if let Some(t) = g.active_at
+            && self.time >= t
+        {
+            g.sta = 3;
+            g.active_at = None;
+        }
+        if g.sta != 3 || g.gto != 1 {
+            return;
+        }
+        let target = f64::from(g.pre);
+        let step = (0.2 + f64::from(g.spe) / 255.0 * 3.2).max(0.2);
+        if g.holding {
+            return;
+        }
+        if g.pos < target {
+            let next = (g.pos + step).min(target);
+            match object {
+                Some(o) if tcp_z <= o.max_tcp_z && next >= f64::from(o.contact_pos) => {
+                    g.pos = f64::from(o.contact_pos);
+                    g.obj = 2;
+                    g.holding = true;
+                }
+                _ => {
+                    g.pos = next;
+                    g.obj = if next >= target { 3 } else { 0 };
+                }
+            }
+        } else if g.pos > target {
+            g.pos = (g.pos - step).max(target);
+            g.obj = if g.pos <= target { 3 } else { 0 };
+        } else if g.obj == 0 {
+            g.obj = 3;
+        }
+    }
+}
+
+struct Shared {
+    cfg: FakeConfig,
+    world: Mutex<World>,
+    ticked: Condvar,
+    stop: AtomicBool,
+    next_conn: AtomicU64,
+    workers: Mutex<Vec<JoinHandle<()>>>,
+}
+
+impl Shared {
+    fn world(&self) -> MutexGuard<'_, World> {
+        self.world.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    fn stopping(&self) -> bool {
+        self.stop.load(Ordering::SeqCst)
+    }
+
+    /// Registers a connection thread so that shutdown can join it.
+    fn spawn(self: &Arc<Self>, name: &str, f: impl FnOnce() + Send + 'static) {
+        match thread::Builder::new().name(name.into()).spawn(f) {
+            Ok(h) => self
+                .workers
+                .lock()
+                .unwrap_or_else(|e| e.into_inner())
+                .push(h),
+            Err(e) => tracing::error!("fake-ur5: cannot spawn {name}: {e}"),
+        }
+    }
+}
+
+/// A connection thread's view of faults.
+enum Gate {
+    /// Serve normally.
+    Open,
+    /// Hang: read nothing, answer nothing.
+    Hang,
+    /// Close this connection.
+    Close,
+}
+
+fn gate(shared: &Shared, generation: u64) -> Gate {
+    if shared.stopping() {
+        return Gate::Close;
+    }
+    let w = shared.world();
+    if w.drop_generation != generation {
+        Gate::Close
+    } else if w.hang {
+        Gate::Hang
+    } else {
+        Gate::Open
+    }
+}
+
+/// The running fake; dropping it shuts every server down.
+pub struct FakeUr5 {
+    shared: Arc<Shared>,
+    ports: FakePorts,
+    threads: Vec<JoinHandle<()>>,
+}
+
+/// Which connection a handler serves.
+#[derive(Clone, Copy, Debug)]
+struct Conn {
+    /// The drop generation at accept time: a newer one closes this connection.
+    generation: u64,
+    /// Unique per connection (owner of RTDE input registers).
+    id: u64,
+}
+
+type Handler = fn(TcpStream, Arc<Shared>, Conn);
+
+impl FakeUr5 {
+    /// Binds the four ports on 127.0.0.1 and starts the controller clock.
+    pub fn start(cfg: FakeConfig) -> io::Result<Self> {
+        let bind = |port: u16| -> io::Result<TcpListener> {
+            let l = TcpListener::bind(FakePorts::addr(port))?;
+            l.set_nonblocking(true)?;
+            Ok(l)
+        };
+        let listeners = [
+            bind(cfg.ports.rtde)?,
+            bind(cfg.ports.script)?,
+            bind(cfg.ports.dashboard)?,
+            bind(cfg.ports.gripper)?,
+        ];
+        let port = |l: &TcpListener| l.local_addr().map(|a| a.port());
+        let ports = FakePorts {
+            rtde: port(&listeners[0])?,
+            script: port(&listeners[1])?,
+            dashboard: port(&listeners[2])?,
+            gripper: port(&listeners[3])?,
+        };
+        let world = World {
+            time: 0.0,
+            ticks: 0,
+            pose: cfg.start_pose,
+            q: cfg.start_q,
+            force: [0.0; 6],
+            motion: None,
+            robot_mode: RobotMode::Running,
+            safety: SafetyStatus::Normal,
+            stopped_at: None,
+            popup_open: false,
+            program: None,
+            runtime: RuntimeState::Stopped,
+            loaded_urp: None,
+            in_int: [0; 48],
+            in_double: [0.0; 48],
+            out_int: [0; 48],
+            out_double: [0.0; 48],
+            gripper: GripperSim::default(),
+            object: cfg.object,
+            hang: false,
+            out_of_range: false,
+            drop_generation: 0,
+            input_owners: Vec::new(),
+            script_uploads: 0,
+            last_script_error: None,
+            dashboard_log: Vec::new(),
+        };
+        let shared = Arc::new(Shared {
+            cfg,
+            world: Mutex::new(world),
+            ticked: Condvar::new(),
+            stop: AtomicBool::new(false),
+            next_conn: AtomicU64::new(1),
+            workers: Mutex::new(Vec::new()),
+        });
+        let mut threads = Vec::new();
+        let sh = Arc::clone(&shared);
+        threads.push(
+            thread::Builder::new()
+                .name("fake-ur5-clock".into())
+                .spawn(move || clock(sh))?,
+        );
+        let handlers: [(&str, Handler); 4] = [
+            ("fake-ur5-rtde", rtde_server::serve),
+            ("fake-ur5-script", script_server::serve),
+            ("fake-ur5-dashboard", dashboard_server::serve),
+            ("fake-ur5-gripper", gripper_server::serve),
+        ];
+        for (listener, (name, handler)) in listeners.into_iter().zip(handlers) {
+            let sh = Arc::clone(&shared);
+            threads.push(
+                thread::Builder::new()
+                    .name(name.into())
+                    .spawn(move || accept_loop(listener, sh, name, handler))?,
+            );
+        }
+        tracing::info!(?ports, "fake-ur5 listening on 127.0.0.1");
+        Ok(FakeUr5 {
+            shared,
+            ports,
+            threads,
+        })
+    }
+
+    /// The bound ports.
+    pub fn ports(&self) -> FakePorts {
+        self.ports
+    }
+
+    /// Injects a fault.
+    pub fn inject(&self, fault: Fault) {
+        let mut w = self.shared.world();
+        match fault {
+            Fault::Hang => w.hang = true,
+            Fault::DropConnections => w.drop_generation += 1,
+            Fault::OutOfRange => w.out_of_range = true,
+            Fault::ProtectiveStop => w.safety_stop(SafetyStatus::ProtectiveStop),
+            Fault::EmergencyStop => w.safety_stop(SafetyStatus::RobotEmergencyStop),
+            Fault::SafetyFault => w.safety_stop(SafetyStatus::Fault),
+            Fault::Slip => {
+                if w.gripper.holding {
+                    w.gripper.holding = false;
+                    w.gripper.obj = 0;
+                    w.object = None;
+                }
+            }
+        }
+        tracing::info!(?fault, "fake-ur5: fault injected");
+    }
+
+    /// Ends the hang and out-of-range faults.
+    pub fn clear_faults(&self) {
+        let mut w = self.shared.world();
+        w.hang = false;
+        w.out_of_range = false;
+    }
+
+    /// Places (or removes) the object between the fingers.
+    pub fn set_object(&self, object: Option<FakeObject>) {
+        self.shared.world().object = object;
+    }
+
+    /// What the fake's state is now.
+    pub fn snapshot(&self) -> FakeSnapshot {
+        let w = self.shared.world();
+        FakeSnapshot {
+            pose: w.pose,
+            q: w.q,
+            moving: w.motion.is_some(),
+            robot_mode: w.robot_mode,
+            safety: w.safety,
+            popup_open: w.popup_open,
+            program_running: w.program_running(),
+            script_uploads: w.script_uploads,
+            last_script_error: w.last_script_error.clone(),
+            dashboard_log: w.dashboard_log.clone(),
+            gripper_pos: w.gripper.pos.round().clamp(0.0, 255.0) as u8,
+            gripper_obj: w.gripper.obj,
+        }
+    }
+
+    /// Blocks until the fake's lifetime ends (the `fake-ur5` binary's main loop).
+    pub fn wait(&self) {
+        while !self.shared.stopping() {
+            thread::sleep(Duration::from_millis(50));
+        }
+    }
+
+    /// Stops every thread and closes every socket.
+    pub fn shutdown(mut self) {
+        self.stop_all();
+    }
+
+    fn stop_all(&mut self) {
+        self.shared.stop.store(true, Ordering::SeqCst);
+        self.shared.ticked.notify_all();
+        for h in self.threads.drain(..) {
+            if h.join().is_err() {
+                tracing::error!("fake-ur5: a server thread panicked");
+            }
+        }
+        let workers: Vec<_> = self
+            .shared
+            .workers
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .drain(..)
+            .collect();
+        for h in workers {
+            if h.join().is_err() {
+                tracing::error!("fake-ur5: a connection thread panicked");
+            }
+        }
+    }
+}
+
+impl Drop for FakeUr5 {
+    fn drop(&mut self) {
+        self.stop_all();
+    }
+}
+
+fn clock(shared: Arc<Shared>) {
+    let started = Instant::now();
+    let period = Duration::from_secs_f64(TICK_S);
+    let mut next = Instant::now() + period;
+    while !shared.stopping() {
+        if started.elapsed() > shared.cfg.lifetime {
+            tracing::info!("fake-ur5: lifetime over, shutting down");
+            shared.stop.store(true, Ordering::SeqCst);
+            break;
+        }
+        shared.world().tick(&shared.cfg);
+        shared.ticked.notify_all();
+        let now = Instant::now();
+        if next > now {
+            thread::sleep(next - now);
+            next += period;
+        } else {
+            // Behind (a loaded machine): controller time slows down instead of jumping.
+            next = now + period;
+        }
+    }
+    shared.ticked.notify_all();
+}
+
+fn accept_loop(listener: TcpListener, shared: Arc<Shared>, name: &'static str, handler: Handler) {
+    while !shared.stopping() {
+        match listener.accept() {
+            Ok((stream, peer)) => {
+                tracing::debug!(%peer, "{name}: connection");
+                if let Err(e) = stream.set_nonblocking(false) {
+                    tracing::warn!("{name}: {e}");
+                    continue;
+                }
+                let generation = shared.world().drop_generation;
+                let id = shared.next_conn.fetch_add(1, Ordering::SeqCst);
+                let sh = Arc::clone(&shared);
+                shared.spawn(name, move || handler(stream, sh, Conn { generation, id }));
+            }
+            Err(e) if e.kind() == io::ErrorKind::WouldBlock => {
+                thread::sleep(Duration::from_millis(5));
+            }
+            Err(e) => {
+                tracing::warn!("{name}: accept failed: {e}");
+                thread::sleep(Duration::from_millis(20));
+            }
+        }
+    }
+}
+
+/// Reads `\n`-terminated lines with a short timeout so that faults and shutdown are seen.
+struct LineReader {
+    buf: Vec<u8>,
+}
+
+/// One step of a line-protocol connection.
+enum LineEvent {
+    Line(String),
+    Idle,
+    Closed,
+}
+
+impl LineReader {
+    fn new() -> Self {
+        LineReader { buf: Vec::new() }
+    }
+
+    fn next(&mut self, stream: &mut TcpStream) -> LineEvent {
+        use std::io::Read;
+        loop {
+            if let Some(i) = self.buf.iter().position(|b| *b == b'\n') {
+                let line: Vec<u8> = self.buf.drain(..=i).collect();
+                return LineEvent::Line(String::from_utf8_lossy(&line).trim().to_owned());
+            }
+            if self.buf.len() > 64 * 1024 {
+                return LineEvent::Closed;
+            }
+            let mut chunk = [0u8; 1024];
+            match stream.read(&mut chunk) {
+                Ok(0) => return LineEvent::Closed,
+                Ok(n) => self.buf.extend_from_slice(&chunk[..n]),
+                Err(e)
+                    if matches!(
+                        e.kind(),
+                        io::ErrorKind::WouldBlock | io::ErrorKind::TimedOut
+                    ) =>
+                {
+                    return LineEvent::Idle;
+                }
+                Err(_) => return LineEvent::Closed,
+            }
+        }
+    }
+}
+
+/// A line-protocol server loop shared by the dashboard and the gripper: `answer` returns the
+/// reply (without `\n`) and whether to close afterwards.
+fn serve_lines(
+    mut stream: TcpStream,
+    shared: &Shared,
+    conn: Conn,
+    greeting: Option<&str>,
+    mut answer: impl FnMut(&Shared, &str) -> (String, bool),
+) {
+    use std::io::Write;
+    if stream
+        .set_read_timeout(Some(Duration::from_millis(20)))
+        .is_err()
+    {
+        return;
+    }
+    if let Some(g) = greeting
+        && stream.write_all(format!("{g}\n").as_bytes()).is_err()
+    {
+        return;
+    }
+    let mut lines = LineReader::new();
+    loop {
+        match gate(shared, conn.generation) {
+            Gate::Close => break,
+            Gate::Hang => {
+                thread::sleep(Duration::from_millis(20));
+                continue;
+            }
+            Gate::Open => {}
+        }
+        match lines.next(&mut stream) {
+            LineEvent::Line(line) if line.is_empty() => {}
+            LineEvent::Line(line) => {
+                // A hang that began while this line was in flight swallows it.
+                match gate(shared, conn.generation) {
+                    Gate::Close => break,
+                    Gate::Hang => continue,
+                    Gate::Open => {}
+                }
+                let (reply, close) = answer(shared, &line);
+                if stream.write_all(format!("{reply}\n").as_bytes()).is_err() || close {
+                    break;
+                }
+            }
+            LineEvent::Idle => {}
+            LineEvent::Closed => break,
+        }
+    }
+    let _ = stream.shutdown(std::net::Shutdown::Both);
+}

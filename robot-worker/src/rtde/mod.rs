@@ -1,0 +1,957 @@
+//! RTDE client (spec/ROBOT.md §1): protocol-v2 handshake and version check, one output recipe
+//! streamed by the controller, any number of input recipes, start/pause, and reconnection.
+//!
+//! Std TCP and one reader thread per connection. The reader keeps only the newest output
+//! package (as UR's Python client does: stale packages are of no use to a 1–2 Hz RL loop) and
+//! turns a silent stream into [`RtdeError::Timeout`] after [`RtdeConfig::stale_after`].
+//!
+//! ```no_run
+//! use robot_worker::rtde::{Recipes, RtdeClient, RtdeConfig};
+//! # fn main() -> Result<(), robot_worker::rtde::RtdeError> {
+//! let recipes = Recipes {
+//!     outputs: vec!["timestamp".into(), "actual_TCP_pose".into()],
+//!     inputs: vec![vec!["input_int_register_24".into()]],
+//! };
+//! let addr = "192.168.1.102:30004".parse().expect("literal address");
+//! let client = RtdeClient::connect(addr, RtdeConfig::default(), recipes)?;
+//! let sample = client.next_sample(0)?;
+//! println!("pose {:?}", sample.get("actual_TCP_pose"));
+//! # Ok(()) }
+//! ```
+
+pub mod wire;
+
+use std::io::{self, Read, Write};
+use std::net::{Shutdown, SocketAddr, TcpStream};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Condvar, Mutex, MutexGuard};
+use std::thread::{self, JoinHandle};
+use std::time::{Duration, Instant};
+
+use wire::{FieldType, FrameBuffer, Packet, PacketType, PayloadReader, TextMessage, Value};
+
+/// Everything that can go wrong talking RTDE.
+#[derive(Debug, Clone, thiserror::Error)]
+pub enum RtdeError {
+    /// No TCP connection: check the robot's address, that it is on, and the network.
+    #[error("rtde({addr}): cannot connect: {source}")]
+    Connect {
+        addr: SocketAddr,
+        #[source]
+        source: Arc<io::Error>,
+    },
+    /// A read or write failed on an open connection: reconnect.
+    #[error("rtde: {what}: {source}")]
+    Io {
+        what: String,
+        #[source]
+        source: Arc<io::Error>,
+    },
+    /// The controller did not answer or stopped streaming in time (hung or overloaded):
+    /// reconnect, and stop the episode if it persists.
+    #[error("rtde: no {what} within {after:?}")]
+    Timeout { what: String, after: Duration },
+    /// The controller refused protocol version 2 (CB3 older than 3.2.19171): update it.
+    #[error("rtde: the controller refused protocol version {version}: update the controller")]
+    ProtocolVersionRefused { version: u16 },
+    /// A recipe names a field this controller does not know (misspelt, or too old a
+    /// firmware): fix the recipe.
+    #[error("rtde: {recipe} field `{field}` is NOT_FOUND on this controller")]
+    FieldNotFound { recipe: &'static str, field: String },
+    /// An input register is owned by another RTDE client or a fieldbus: use registers
+    /// 24–47, or stop the other client.
+    #[error("rtde: input field `{field}` is IN_USE by another client or a fieldbus")]
+    FieldInUse { field: String },
+    /// The controller reports another type than the one this crate expects: firmware
+    /// mismatch, check the field.
+    #[error("rtde: field `{field}` has type {got}, expected {expected}")]
+    TypeMismatch {
+        field: String,
+        expected: &'static str,
+        got: String,
+    },
+    /// A setup reply that cannot be matched to the request.
+    #[error("rtde: the {recipe} recipe was rejected: {detail}")]
+    RecipeRejected {
+        recipe: &'static str,
+        detail: String,
+    },
+    /// Bytes that do not parse as the protocol says: report it, reconnect.
+    #[error("rtde: malformed '{packet}' package: {what}")]
+    Malformed { packet: char, what: String },
+    /// A reply of the wrong type during the handshake.
+    #[error("rtde: expected a '{expected}' reply, got '{got}'")]
+    UnexpectedPacket { expected: char, got: char },
+    /// A request too large for the u16 size field: shorten the recipe.
+    #[error("rtde: a {size}-byte package exceeds the 65535-byte frame")]
+    PacketTooLarge { size: usize },
+    /// The controller answered `accepted = 0` to start or pause.
+    #[error("rtde: the controller refused to {what}")]
+    Refused { what: &'static str },
+    /// The connection ended (controller stopped, cable, or fault injected): reconnect.
+    #[error("rtde: stream lost: {reason}")]
+    StreamLost { reason: String },
+    /// Values handed to [`RtdeClient::send_inputs`] that do not fit the recipe: a bug in the
+    /// caller.
+    #[error("rtde: input recipe {recipe}: {detail}")]
+    BadInputs { recipe: usize, detail: String },
+    /// The output recipe lacks a field the caller asked for: add it to the recipe.
+    #[error("rtde: field `{field}` is not in the output recipe")]
+    FieldMissing { field: String },
+    /// A field holds a value outside its documented range: firmware mismatch or a fault.
+    #[error("rtde: field `{field}` = {value} is outside its documented range")]
+    OutOfRange { field: &'static str, value: String },
+    /// Every reconnection attempt failed: the robot is gone; ask a human.
+    #[error("rtde({addr}): reconnection failed after {attempts} attempts: {last}")]
+    ReconnectFailed {
+        addr: SocketAddr,
+        attempts: u32,
+        last: Box<RtdeError>,
+    },
+}
+
+impl RtdeError {
+    fn io(what: impl Into<String>, e: io::Error) -> Self {
+        RtdeError::Io {
+            what: what.into(),
+            source: Arc::new(e),
+        }
+    }
+
+    /// Errors that a new connection cannot fix (the recipe or the firmware must change).
+    /// `IN_USE` is not one: right after a drop the controller may still hold our old
+    /// session's registers, so reconnection retries it.
+    pub fn is_configuration(&self) -> bool {
+        matches!(
+            self,
+            RtdeError::ProtocolVersionRefused { .. }
+                | RtdeError::FieldNotFound { .. }
+                | RtdeError::TypeMismatch { .. }
+                | RtdeError::RecipeRejected { .. }
+                | RtdeError::PacketTooLarge { .. }
+        )
+    }
+}
+
+/// Timing and retry settings.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RtdeConfig {
+    /// Output frequency asked for, Hz (CB3 at most 125, e-Series 500).
+    pub frequency_hz: f64,
+    /// TCP connect timeout.
+    pub connect_timeout: Duration,
+    /// How long a handshake reply may take.
+    pub reply_timeout: Duration,
+    /// A stream silent for this long counts as hung.
+    pub stale_after: Duration,
+    /// Connection attempts made by [`RtdeClient::reconnect`].
+    pub reconnect_attempts: u32,
+    /// Wait before reconnection attempt n is n × this.
+    pub reconnect_backoff: Duration,
+}
+
+impl Default for RtdeConfig {
+    fn default() -> Self {
+        RtdeConfig {
+            frequency_hz: 125.0,
+            connect_timeout: Duration::from_secs(2),
+            reply_timeout: Duration::from_secs(2),
+            stale_after: Duration::from_millis(500),
+            reconnect_attempts: 5,
+            reconnect_backoff: Duration::from_millis(200),
+        }
+    }
+}
+
+/// The field names of the output recipe and of each input recipe.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct Recipes {
+    /// Output (robot → us) fields, in package order.
+    pub outputs: Vec<String>,
+    /// Input (us → robot) recipes, each with its own id on the controller.
+    pub inputs: Vec<Vec<String>>,
+}
+
+/// The controller's software version (`v` reply).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ControllerVersion {
+    pub major: u32,
+    pub minor: u32,
+    pub bugfix: u32,
+    pub build: u32,
+}
+
+impl ControllerVersion {
+    /// e-Series (5.x) and later; CB3 is 3.x.
+    pub fn is_e_series(&self) -> bool {
+        self.major >= 5
+    }
+}
+
+impl std::fmt::Display for ControllerVersion {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{}.{}.{}.{}",
+            self.major, self.minor, self.bugfix, self.build
+        )
+    }
+}
+
+/// One output package with its recipe.
+#[derive(Clone, Debug)]
+pub struct Sample {
+    recipe: Arc<Vec<(String, FieldType)>>,
+    /// The values in recipe order.
+    pub values: Vec<Value>,
+    /// When the package arrived.
+    pub received: Instant,
+    /// Packages received on this connection so far (this one included).
+    pub count: u64,
+}
+
+impl Sample {
+    /// The value of a named field.
+    pub fn get(&self, field: &str) -> Option<Value> {
+        self.recipe
+            .iter()
+            .position(|(n, _)| n == field)
+            .and_then(|i| self.values.get(i).copied())
+    }
+
+    /// The value of a named field, or [`RtdeError::FieldMissing`].
+    pub fn require(&self, field: &str) -> Result<Value, RtdeError> {
+        self.get(field).ok_or_else(|| RtdeError::FieldMissing {
+            field: field.to_owned(),
+        })
+    }
+}
+
+#[derive(Default)]
+struct Inbox {
+    latest: Option<Sample>,
+    count: u64,
+    fault: Option<RtdeError>,
+    start_ack: Option<bool>,
+    pause_ack: Option<bool>,
+}
+
+struct Shared {
+    inbox: Mutex<Inbox>,
+    changed: Condvar,
+    streaming: AtomicBool,
+    stop: AtomicBool,
+}
+
+impl Shared {
+    fn lock(&self) -> MutexGuard<'_, Inbox> {
+        // A panicking reader thread must not take the client down with it.
+        self.inbox.lock().unwrap_or_else(|e| e.into_inner())
+    }
+}
+
+struct InputRecipe {
+    id: u8,
+    fields: Vec<(String, FieldType)>,
+    last: Option<Vec<Value>>,
+}
+
+struct InputChannel {
+    writer: TcpStream,
+    recipes: Vec<InputRecipe>,
+}
+
+/// Sends input packages; cheap to clone and usable from another thread (the watchdog
+/// heartbeat), also across reconnections.
+#[derive(Clone)]
+pub struct InputSender {
+    channel: Arc<Mutex<InputChannel>>,
+}
+
+impl InputSender {
+    fn lock(&self) -> MutexGuard<'_, InputChannel> {
+        self.channel.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// Sends the values of input recipe `recipe` (its index in [`Recipes::inputs`]). The
+    /// controller keeps them until they are overwritten.
+    pub fn send(&self, recipe: usize, values: &[Value]) -> Result<(), RtdeError> {
+        let mut ch = self.lock();
+        let r = ch.recipes.get(recipe).ok_or_else(|| RtdeError::BadInputs {
+            recipe,
+            detail: "no such input recipe".into(),
+        })?;
+        if r.fields.len() != values.len() {
+            return Err(RtdeError::BadInputs {
+                recipe,
+                detail: format!("{} values for {} fields", values.len(), r.fields.len()),
+            });
+        }
+        for ((name, ty), v) in r.fields.iter().zip(values) {
+            if v.field_type() != *ty {
+                return Err(RtdeError::BadInputs {
+                    recipe,
+                    detail: format!("`{name}` is {} but got {:?}", ty.name(), v),
+                });
+            }
+        }
+        let mut payload = vec![r.id];
+        values.iter().for_each(|v| v.encode(&mut payload));
+        let bytes = Packet::new(PacketType::DataPackage, payload).encode()?;
+        ch.recipes[recipe].last = Some(values.to_vec());
+        ch.writer
+            .write_all(&bytes)
+            .map_err(|e| RtdeError::io("send input package", e))
+    }
+
+    fn write_raw(&self, kind: PacketType) -> Result<(), RtdeError> {
+        let bytes = Packet::new(kind, Vec::new()).encode()?;
+        self.lock()
+            .writer
+            .write_all(&bytes)
+            .map_err(|e| RtdeError::io(format!("send '{}'", char::from(kind.byte())), e))
+    }
+}
+
+struct Session {
+    stream: TcpStream,
+    shared: Arc<Shared>,
+    reader: Option<JoinHandle<()>>,
+}
+
+impl Session {
+    fn close(&mut self) {
+        self.shared.stop.store(true, Ordering::SeqCst);
+        // Unblocks the reader at once; an error only means the socket is already gone.
+        let _ = self.stream.shutdown(Shutdown::Both);
+        if let Some(h) = self.reader.take()
+            && h.join().is_err()
+        {
+            tracing::error!("rtde reader thread panicked");
+        }
+    }
+}
+
+/// An RTDE connection that streams outputs and accepts inputs.
+pub struct RtdeClient {
+    addr: SocketAddr,
+    cfg: RtdeConfig,
+    recipes: Recipes,
+    version: ControllerVersion,
+    session: Session,
+    inputs: InputSender,
+}
+
+struct Handshake {
+    stream: TcpStream,
+    frames: FrameBuffer,
+    version: ControllerVersion,
+    output: Vec<(String, FieldType)>,
+    output_id: u8,
+    inputs: Vec<(u8, Vec<(String, FieldType)>)>,
+}
+
+fn request(
+    stream: &mut TcpStream,
+    frames: &mut FrameBuffer,
+    packet: Packet,
+    expect: PacketType,
+    timeout: Duration,
+) -> Result<Packet, RtdeError> {
+    let bytes = packet.encode()?;
+    stream
+        .write_all(&bytes)
+        .map_err(|e| RtdeError::io(format!("send '{}'", packet.kind_char()), e))?;
+    let deadline = Instant::now() + timeout;
+    let mut buf = [0u8; 4096];
+    loop {
+        while let Some(p) = frames.pop()? {
+            if p.kind == expect.byte() {
+                return Ok(p);
+            }
+            if p.kind == PacketType::TextMessage.byte() {
+                log_text(&p);
+                continue;
+            }
+            return Err(RtdeError::UnexpectedPacket {
+                expected: char::from(expect.byte()),
+                got: p.kind_char(),
+            });
+        }
+        let left = deadline.saturating_duration_since(Instant::now());
+        if left.is_zero() {
+            return Err(RtdeError::Timeout {
+                what: format!("'{}' reply", char::from(expect.byte())),
+                after: timeout,
+            });
+        }
+        stream
+            .set_read_timeout(Some(left))
+            .map_err(|e| RtdeError::io("set read timeout", e))?;
+        match stream.read(&mut buf) {
+            Ok(0) => {
+                return Err(RtdeError::StreamLost {
+                    reason: format!(
+                        "controller closed the connection while we waited for '{}'",
+                        char::from(expect.byte())
+                    ),
+                });
+            }
+            Ok(n) => frames.push(&buf[..n]),
+            Err(e) if is_timeout(&e) => {}
+            Err(e) => return Err(RtdeError::io("read handshake reply", e)),
+        }
+    }
+}
+
+fn is_timeout(e: &io::Error) -> bool {
+    matches!(
+        e.kind(),
+        io::ErrorKind::WouldBlock | io::ErrorKind::TimedOut
+    )
+}
+
+fn log_text(p: &Packet) {
+    match TextMessage::decode(p) {
+        Ok(m) if m.level <= 1 => {
+            tracing::error!(source = %m.source, level = m.level, "controller: {}", m.message)
+        }
+        Ok(m) => tracing::info!(source = %m.source, level = m.level, "controller: {}", m.message),
+        Err(e) => tracing::warn!("unreadable text message: {e}"),
+    }
+}
+
+/// Matches a setup reply's types against the names asked for.
+fn parse_setup_reply(
+    recipe: &'static str,
+    names: &[String],
+    reply: &Packet,
+    expected: impl Fn(&str) -> Option<FieldType>,
+) -> Result<(u8, Vec<(String, FieldType)>), RtdeError> {
+    let mut r = PayloadReader::new(reply);
+    let id = r.u8("recipe id")?;
+    let types = r.rest_string();
+    let got: Vec<&str> = types.split(',').collect();
+    if got.len() != names.len() {
+        return Err(RtdeError::RecipeRejected {
+            recipe,
+            detail: format!(
+                "asked for {} fields, the reply lists {} types ({types:?})",
+                names.len(),
+                got.len()
+            ),
+        });
+    }
+    let mut fields = Vec::with_capacity(names.len());
+    for (name, ty) in names.iter().zip(got) {
+        match ty {
+            "NOT_FOUND" => {
+                return Err(RtdeError::FieldNotFound {
+                    recipe,
+                    field: name.clone(),
+                });
+            }
+            "IN_USE" => {
+                return Err(RtdeError::FieldInUse {
+                    field: name.clone(),
+                });
+            }
+            _ => {}
+        }
+        let parsed = FieldType::parse(ty).ok_or_else(|| RtdeError::Malformed {
+            packet: reply.kind_char(),
+            what: format!("unknown type {ty:?} for `{name}`"),
+        })?;
+        if let Some(want) = expected(name)
+            && want != parsed
+        {
+            return Err(RtdeError::TypeMismatch {
+                field: name.clone(),
+                expected: want.name(),
+                got: ty.to_owned(),
+            });
+        }
+        fields.push((name.clone(), parsed));
+    }
+    if id == 0 {
+        return Err(RtdeError::RecipeRejected {
+            recipe,
+            detail: "the controller returned recipe id 0".into(),
+        });
+    }
+    Ok((id, fields))
+}
+
+fn handshake(
+    addr: SocketAddr,
+    cfg: &RtdeConfig,
+    recipes: &Recipes,
+) -> Result<Handshake, RtdeError> {
+    let mut stream =
+        TcpStream::connect_timeout(&addr, cfg.connect_timeout).map_err(|e| RtdeError::Connect {
+            addr,
+            source: Arc::new(e),
+        })?;
+    stream
+        .set_nodelay(true)
+        .map_err(|e| RtdeError::io("set TCP_NODELAY", e))?;
+    stream
+        .set_write_timeout(Some(cfg.reply_timeout))
+        .map_err(|e| RtdeError::io("set write timeout", e))?;
+    let mut frames = FrameBuffer::default();
+    let t = cfg.reply_timeout;
+
+    let reply = request(
+        &mut stream,
+        &mut frames,
+        Packet::new(
+            PacketType::RequestProtocolVersion,
+            wire::PROTOCOL_VERSION.to_be_bytes().to_vec(),
+        ),
+        PacketType::RequestProtocolVersion,
+        t,
+    )?;
+    let mut r = PayloadReader::new(&reply);
+    if r.u8("accepted")? != 1 {
+        return Err(RtdeError::ProtocolVersionRefused {
+            version: wire::PROTOCOL_VERSION,
+        });
+    }
+
+    let reply = request(
+        &mut stream,
+        &mut frames,
+        Packet::new(PacketType::GetUrcontrolVersion, Vec::new()),
+        PacketType::GetUrcontrolVersion,
+        t,
+    )?;
+    let mut r = PayloadReader::new(&reply);
+    let version = ControllerVersion {
+        major: r.u32("major")?,
+        minor: r.u32("minor")?,
+        bugfix: r.u32("bugfix")?,
+        build: r.u32("build")?,
+    };
+    r.finish("the controller version")?;
+
+    let mut payload = cfg.frequency_hz.to_be_bytes().to_vec();
+    payload.extend_from_slice(recipes.outputs.join(",").as_bytes());
+    let reply = request(
+        &mut stream,
+        &mut frames,
+        Packet::new(PacketType::SetupOutputs, payload),
+        PacketType::SetupOutputs,
+        t,
+    )?;
+    let (output_id, output) =
+        parse_setup_reply("output", &recipes.outputs, &reply, wire::output_field_type)?;
+
+    let mut inputs = Vec::with_capacity(recipes.inputs.len());
+    for names in &recipes.inputs {
+        let reply = request(
+            &mut stream,
+            &mut frames,
+            Packet::new(PacketType::SetupInputs, names.join(",").into_bytes()),
+            PacketType::SetupInputs,
+            t,
+        )?;
+        inputs.push(parse_setup_reply(
+            "input",
+            names,
+            &reply,
+            wire::input_field_type,
+        )?);
+    }
+
+    let reply = request(
+        &mut stream,
+        &mut frames,
+        Packet::new(PacketType::Start, Vec::new()),
+        PacketType::Start,
+        t,
+    )?;
+    if PayloadReader::new(&reply).u8("accepted")? != 1 {
+        return Err(RtdeError::Refused {
+            what: "start streaming",
+        });
+    }
+    Ok(Handshake {
+        stream,
+        frames,
+        version,
+        output,
+        output_id,
+        inputs,
+    })
+}
+
+/// Reads packages until told to stop or the stream fails; the failure is left in the inbox.
+fn reader_loop(
+    mut stream: TcpStream,
+    mut frames: FrameBuffer,
+    shared: Arc<Shared>,
+    recipe: Arc<Vec<(String, FieldType)>>,
+    recipe_id: u8,
+    stale_after: Duration,
+) {
+    let fault = read_until_fault(
+        &mut stream,
+        &mut frames,
+        &shared,
+        &recipe,
+        recipe_id,
+        stale_after,
+    );
+    if !shared.stop.load(Ordering::SeqCst) {
+        tracing::warn!("{fault}");
+    }
+    shared.lock().fault = Some(fault);
+    shared.changed.notify_all();
+}
+
+fn read_until_fault(
+    stream: &mut TcpStream,
+    frames: &mut FrameBuffer,
+    shared: &Shared,
+    recipe: &Arc<Vec<(String, FieldType)>>,
+    recipe_id: u8,
+    stale_after: Duration,
+) -> RtdeError {
+    let poll = Duration::from_millis(20).min(stale_after);
+    if let Err(e) = stream.set_read_timeout(Some(poll)) {
+        return RtdeError::io("set read timeout", e);
+    }
+    let mut buf = [0u8; 8192];
+    let mut last_rx = Instant::now();
+    loop {
+        if shared.stop.load(Ordering::SeqCst) {
+            return RtdeError::StreamLost {
+                reason: "connection closed by us".into(),
+            };
+        }
+        match stream.read(&mut buf) {
+            Ok(0) => {
+                return RtdeError::StreamLost {
+                    reason: "the controller closed the connection".into(),
+                };
+            }
+            Ok(n) => {
+                last_rx = Instant::now();
+                frames.push(&buf[..n]);
+            }
+            Err(e) if is_timeout(&e) => {
+                if shared.streaming.load(Ordering::SeqCst) && last_rx.elapsed() > stale_after {
+                    return RtdeError::Timeout {
+                        what: "output package".into(),
+                        after: stale_after,
+                    };
+                }
+                continue;
+            }
+            Err(e) => return RtdeError::io("read output stream", e),
+        }
+        loop {
+            let packet = match frames.pop() {
+                Ok(Some(p)) => p,
+                Ok(None) => break,
+                Err(e) => return e,
+            };
+            if let Err(e) = handle_packet(&packet, shared, recipe, recipe_id) {
+                return e;
+            }
+        }
+    }
+}
+
+fn handle_packet(
+    packet: &Packet,
+    shared: &Shared,
+    recipe: &Arc<Vec<(String, FieldType)>>,
+    recipe_id: u8,
+) -> Result<(), RtdeError> {
+    match PacketType::from_byte(packet.kind) {
+        Some(PacketType::DataPackage) => {
+            let mut r = PayloadReader::new(packet);
+            let id = r.u8("recipe id")?;
+            if id != recipe_id {
+                return Err(RtdeError::Malformed {
+                    packet: 'U',
+                    what: format!("recipe id {id}, expected the output recipe {recipe_id}"),
+                });
+            }
+            let mut values = Vec::with_capacity(recipe.len());
+            for (name, ty) in recipe.iter() {
+                values.push(Value::decode(*ty, &mut r, name)?);
+            }
+            r.finish("the output recipe")?;
+            let mut inbox = shared.lock();
+            inbox.count += 1;
+            inbox.latest = Some(Sample {
+                recipe: Arc::clone(recipe),
+                values,
+                received: Instant::now(),
+                count: inbox.count,
+            });
+        }
+        Some(PacketType::TextMessage) => log_text(packet),
+        Some(PacketType::Start) => {
+            let ok = PayloadReader::new(packet).u8("accepted")? == 1;
+            shared.lock().start_ack = Some(ok);
+        }
+        Some(PacketType::Pause) => {
+            let ok = PayloadReader::new(packet).u8("accepted")? == 1;
+            shared.lock().pause_ack = Some(ok);
+        }
+        _ => {
+            tracing::warn!(
+                "rtde: ignoring an unexpected '{}' package while streaming",
+                packet.kind_char()
+            );
+            return Ok(());
+        }
+    }
+    shared.changed.notify_all();
+    Ok(())
+}
+
+fn open_session(
+    addr: SocketAddr,
+    cfg: &RtdeConfig,
+    recipes: &Recipes,
+) -> Result<(Session, Handshake), RtdeError> {
+    let mut hs = handshake(addr, cfg, recipes)?;
+    let shared = Arc::new(Shared {
+        inbox: Mutex::new(Inbox::default()),
+        changed: Condvar::new(),
+        streaming: AtomicBool::new(true),
+        stop: AtomicBool::new(false),
+    });
+    let read_half = hs
+        .stream
+        .try_clone()
+        .map_err(|e| RtdeError::io("clone the socket for the reader", e))?;
+    let recipe = Arc::new(hs.output.clone());
+    let (sh, id, stale) = (Arc::clone(&shared), hs.output_id, cfg.stale_after);
+    // Output packages may have arrived in the same read as the start reply.
+    let frames = std::mem::take(&mut hs.frames);
+    let reader = thread::Builder::new()
+        .name("rtde-reader".into())
+        .spawn(move || reader_loop(read_half, frames, sh, recipe, id, stale))
+        .map_err(|e| RtdeError::io("spawn the reader thread", e))?;
+    let stream = hs
+        .stream
+        .try_clone()
+        .map_err(|e| RtdeError::io("clone the socket", e))?;
+    Ok((
+        Session {
+            stream,
+            shared,
+            reader: Some(reader),
+        },
+        hs,
+    ))
+}
+
+impl RtdeClient {
+    /// Connects, checks the protocol version, sets up the recipes and starts streaming.
+    pub fn connect(addr: SocketAddr, cfg: RtdeConfig, recipes: Recipes) -> Result<Self, RtdeError> {
+        let (session, mut hs) = open_session(addr, &cfg, &recipes)?;
+        let writer = hs
+            .stream
+            .try_clone()
+            .map_err(|e| RtdeError::io("clone the socket for writing", e))?;
+        let input_recipes = std::mem::take(&mut hs.inputs)
+            .into_iter()
+            .map(|(id, fields)| InputRecipe {
+                id,
+                fields,
+                last: None,
+            })
+            .collect();
+        tracing::info!(%addr, version = %hs.version, "rtde connected");
+        Ok(RtdeClient {
+            addr,
+            cfg,
+            recipes,
+            version: hs.version,
+            session,
+            inputs: InputSender {
+                channel: Arc::new(Mutex::new(InputChannel {
+                    writer,
+                    recipes: input_recipes,
+                })),
+            },
+        })
+    }
+
+    /// The controller's version, read during the handshake.
+    pub fn controller_version(&self) -> ControllerVersion {
+        self.version
+    }
+
+    /// The address this client talks to.
+    pub fn addr(&self) -> SocketAddr {
+        self.addr
+    }
+
+    /// A handle that sends input packages, valid across reconnections.
+    pub fn input_sender(&self) -> InputSender {
+        self.inputs.clone()
+    }
+
+    /// Sends input recipe `recipe`'s values (see [`InputSender::send`]).
+    pub fn send_inputs(&self, recipe: usize, values: &[Value]) -> Result<(), RtdeError> {
+        self.inputs.send(recipe, values)
+    }
+
+    /// The newest output package, failing if the stream broke or went silent.
+    pub fn latest(&self) -> Result<Sample, RtdeError> {
+        let inbox = self.session.shared.lock();
+        if let Some(f) = &inbox.fault {
+            return Err(f.clone());
+        }
+        match &inbox.latest {
+            Some(s) if s.received.elapsed() <= self.cfg.stale_after => Ok(s.clone()),
+            _ => Err(RtdeError::Timeout {
+                what: "fresh output package".into(),
+                after: self.cfg.stale_after,
+            }),
+        }
+    }
+
+    /// Waits for a package newer than number `after` (0: any), at most `stale_after`.
+    pub fn next_sample(&self, after: u64) -> Result<Sample, RtdeError> {
+        let deadline = Instant::now() + self.cfg.stale_after;
+        let shared = &self.session.shared;
+        let mut inbox = shared.lock();
+        loop {
+            if let Some(f) = &inbox.fault {
+                return Err(f.clone());
+            }
+            if let Some(s) = &inbox.latest
+                && s.count > after
+            {
+                return Ok(s.clone());
+            }
+            let left = deadline.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                return Err(RtdeError::Timeout {
+                    what: "output package".into(),
+                    after: self.cfg.stale_after,
+                });
+            }
+            inbox = shared
+                .changed
+                .wait_timeout(inbox, left)
+                .unwrap_or_else(|e| e.into_inner())
+                .0;
+        }
+    }
+
+    fn wait_ack(
+        &self,
+        pick: fn(&mut Inbox) -> Option<bool>,
+        what: &'static str,
+    ) -> Result<(), RtdeError> {
+        let deadline = Instant::now() + self.cfg.reply_timeout;
+        let shared = &self.session.shared;
+        let mut inbox = shared.lock();
+        loop {
+            if let Some(ok) = pick(&mut inbox) {
+                return if ok {
+                    Ok(())
+                } else {
+                    Err(RtdeError::Refused { what })
+                };
+            }
+            if let Some(f) = &inbox.fault {
+                return Err(f.clone());
+            }
+            let left = deadline.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                return Err(RtdeError::Timeout {
+                    what: format!("reply to {what}"),
+                    after: self.cfg.reply_timeout,
+                });
+            }
+            inbox = shared
+                .changed
+                .wait_timeout(inbox, left)
+                .unwrap_or_else(|e| e.into_inner())
+                .0;
+        }
+    }
+
+    /// Pauses the output stream (`P`).
+    pub fn pause(&self) -> Result<(), RtdeError> {
+        self.session.shared.streaming.store(false, Ordering::SeqCst);
+        self.session.shared.lock().pause_ack = None;
+        self.inputs.write_raw(PacketType::Pause)?;
+        self.wait_ack(|i| i.pause_ack.take(), "pause streaming")
+    }
+
+    /// Resumes the output stream after [`RtdeClient::pause`] (`S`).
+    pub fn resume(&self) -> Result<(), RtdeError> {
+        self.session.shared.lock().start_ack = None;
+        self.inputs.write_raw(PacketType::Start)?;
+        self.wait_ack(|i| i.start_ack.take(), "start streaming")?;
+        self.session.shared.streaming.store(true, Ordering::SeqCst);
+        Ok(())
+    }
+
+    /// Drops the connection and connects again with the same recipes, up to
+    /// [`RtdeConfig::reconnect_attempts`] times; the last input values are sent again.
+    pub fn reconnect(&mut self) -> Result<(), RtdeError> {
+        self.session.close();
+        let mut last = None;
+        for attempt in 1..=self.cfg.reconnect_attempts {
+            thread::sleep(self.cfg.reconnect_backoff * attempt);
+            match open_session(self.addr, &self.cfg, &self.recipes) {
+                Ok((session, hs)) => {
+                    let writer = hs
+                        .stream
+                        .try_clone()
+                        .map_err(|e| RtdeError::io("clone the socket for writing", e))?;
+                    self.session = session;
+                    self.version = hs.version;
+                    let resend = {
+                        let mut ch = self.inputs.lock();
+                        ch.writer = writer;
+                        for (r, (id, fields)) in ch.recipes.iter_mut().zip(hs.inputs) {
+                            r.id = id;
+                            r.fields = fields;
+                        }
+                        ch.recipes
+                            .iter()
+                            .enumerate()
+                            .filter_map(|(i, r)| r.last.clone().map(|v| (i, v)))
+                            .collect::<Vec<_>>()
+                    };
+                    for (i, values) in resend {
+                        self.inputs.send(i, &values)?;
+                    }
+                    tracing::info!(addr = %self.addr, attempt, "rtde reconnected");
+                    return Ok(());
+                }
+                Err(e) if e.is_configuration() => return Err(e),
+                Err(e) => {
+                    tracing::warn!(addr = %self.addr, attempt, "rtde reconnection failed: {e}");
+                    last = Some(e);
+                }
+            }
+        }
+        Err(RtdeError::ReconnectFailed {
+            addr: self.addr,
+            attempts: self.cfg.reconnect_attempts,
+            last: Box::new(last.unwrap_or(RtdeError::StreamLost {
+                reason: "no attempt was made (reconnect_attempts = 0)".into(),
+            })),
+        })
+    }
+}
+
+impl Drop for RtdeClient {
+    fn drop(&mut self) {
+        self.session.close();
+    }
+}
