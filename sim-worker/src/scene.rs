@@ -1,0 +1,541 @@
+//! The rapier3d world: table, tray, the parallel-jaw gripper and the objects, and how an action
+//! moves the gripper (spec §4.1 "step semantics").
+//!
+//! # The gripper
+//! A Panda-like hand: two fingers, each 0–4 cm from the axis, closing along the hand's local x
+//! (world x at yaw 0). Physically it is a chain
+//! `anchor (kinematic) ⇒ palm (dynamic) ⇒ two fingers (dynamic)`:
+//! - the anchor follows the commanded straight-line path; the palm is tied to it by a joint
+//!   whose x, y, z and yaw are force-limited position motors (roll and pitch locked), so the
+//!   hand **stops at obstacles** (table, tray walls, an object pressed against the table) with
+//!   at most [`ARM_MAX_FORCE_N`] instead of passing through them;
+//! - each finger is on a prismatic joint with a force-limited position motor: a grasp holds by
+//!   friction with at most [`GRIP_MAX_FORCE_N`] per finger (STACK-NOTES: kinematic fingers make
+//!   the squeeze effectively unbounded and break grasps).
+//!
+//! The gripper's *position* is the point between the finger pads 1 cm above the fingertips, so
+//! at the workspace floor z = 0.01 the fingertips touch the table.
+
+use rapier3d::prelude::*;
+
+use crate::Workspace;
+use crate::objects::{Kind, ShapeSpec};
+
+/// Physics step, seconds (the reference's pybullet step).
+pub const DT: f32 = 1.0 / 240.0;
+/// Largest speed of the commanded path, m/s.
+pub const ARM_SPEED_M_S: f32 = 0.4;
+/// Largest yaw rate of the commanded path, rad/s.
+pub const ARM_YAW_RATE: f32 = 6.0;
+/// The arm's largest push along each axis, newtons.
+pub const ARM_MAX_FORCE_N: f32 = 40.0;
+/// Stiffness and damping of the arm's position motors (N/m, N·s/m): a held block sags the
+/// hand by under a millimetre, and the most contact can push it off its target is
+/// `ARM_MAX_FORCE_N / ARM_STIFFNESS_N_M` ≈ 1.3 cm.
+pub const ARM_STIFFNESS_N_M: f32 = 3000.0;
+const ARM_DAMPING_N_S_M: f32 = 120.0;
+/// Largest squeeze of each finger, newtons.
+pub const GRIP_MAX_FORCE_N: f32 = 15.0;
+/// Finger mass, kg. Light fingers sink into what they squeeze (the contact spring scales with
+/// the effective mass) and let a squeezed block tilt out of the grasp; 0.15 kg keeps the
+/// penetration well under a millimetre.
+const FINGER_MASS_KG: f32 = 0.15;
+/// Each finger's travel from the axis, metres.
+pub const FINGER_TRAVEL_M: f32 = 0.04;
+/// Finger motor stiffness and damping (N/m, N·s/m): 1.5 cm short of its target a finger
+/// already squeezes with the full grip force.
+const FINGER_STIFFNESS_N_M: f32 = 1000.0;
+const FINGER_DAMPING_N_S_M: f32 = 10.0;
+/// Finger closing speed, m/s.
+const FINGER_SPEED_M_S: f32 = 0.25;
+/// Finger pad extent along the closing axis / across it / vertically, metres.
+pub const FINGER_THICKNESS_M: f32 = 0.015;
+pub const FINGER_WIDTH_M: f32 = 0.02;
+const FINGER_LENGTH_M: f32 = 0.05;
+/// Fingertips are this far below the gripper position, metres.
+pub const FINGERTIP_BELOW_M: f32 = 0.01;
+/// Half extents of the palm above the fingers, metres.
+const PALM_HALF: [f32; 3] = [0.065, 0.015, 0.015];
+
+/// Inner floor half-width of the tray, metres (reference tray 0.25 m).
+pub const TRAY_HALF_M: f32 = 0.125;
+/// Tray wall height, metres.
+pub const TRAY_HEIGHT_M: f32 = 0.1;
+/// Inner wall inclination from the horizontal (reference: 70°).
+const TRAY_WALL_DEG: f32 = 70.0;
+
+/// Collision group of the gripper's colliders: they never collide with each other, and the
+/// observation's ray casts skip them.
+const GRIPPER_GROUP: Group = Group::GROUP_2;
+
+/// One object of the scene.
+#[derive(Clone, Copy, Debug)]
+pub struct Object {
+    pub kind: Kind,
+    pub body: RigidBodyHandle,
+    pub collider: ColliderHandle,
+}
+
+/// The pose of an object as the experts and success tests read it.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ObjectPose {
+    pub kind: Kind,
+    /// Body origin in the world, metres.
+    pub position: [f32; 3],
+    /// Yaw about world +z of the body's x axis, radians in (−π, π].
+    pub yaw: f32,
+    /// The body's z axis in the world (upright = (0, 0, 1)).
+    pub up: [f32; 3],
+    /// Top of the object's bounding box, metres.
+    pub top_z: f32,
+}
+
+/// INVARIANT: the gripper's bodies and joints are never removed from the world, so indexing
+/// the body set by these handles cannot panic.
+struct Gripper {
+    anchor: RigidBodyHandle,
+    palm: RigidBodyHandle,
+    fingers: [RigidBodyHandle; 2],
+    finger_colliders: [ColliderHandle; 2],
+    finger_joints: [ImpulseJointHandle; 2],
+    /// The finger offset the motors are driving to now, metres.
+    commanded_offset: f32,
+}
+
+/// A task's physical scene.
+pub struct Scene {
+    world: PhysicsWorld,
+    gripper: Gripper,
+    objects: Vec<Object>,
+    workspace: Workspace,
+}
+
+fn gripper_groups() -> InteractionGroups {
+    InteractionGroups::new(
+        GRIPPER_GROUP,
+        Group::ALL ^ GRIPPER_GROUP,
+        InteractionTestMode::And,
+    )
+}
+
+/// The query groups of the observation: everything but the gripper.
+pub(crate) fn scene_only() -> InteractionGroups {
+    InteractionGroups::new(
+        Group::GROUP_1,
+        Group::ALL ^ GRIPPER_GROUP,
+        InteractionTestMode::And,
+    )
+}
+
+fn yaw_of(rot: Rotation) -> f32 {
+    let x = rot * Vector::X;
+    x.y.atan2(x.x)
+}
+
+impl Scene {
+    /// An empty table with the tray, and the gripper open at `(x_c, y_c, 0.2)`, yaw 0.
+    pub fn new(workspace: Workspace) -> Scene {
+        let mut world = PhysicsWorld::new();
+        world.gravity = Vector::new(0.0, 0.0, -9.81);
+        let p = &mut world.integration_parameters;
+        p.dt = DT;
+        p.length_unit = 0.05;
+        p.contact_softness.natural_frequency = 120.0;
+        p.static_contact_softness.natural_frequency = 240.0;
+        p.num_solver_iterations = 4;
+
+        // The table: its top is z = 0.
+        world.insert(
+            RigidBodyBuilder::fixed().translation(Vector::new(0.45, 0.0, -0.05)),
+            ColliderBuilder::cuboid(1.0, 1.0, 0.05).friction(0.5),
+        );
+        let centre = workspace.centre();
+        let tray = world.insert_body(
+            RigidBodyBuilder::fixed().translation(Vector::new(centre[0], centre[1], 0.0)),
+        );
+        let run = TRAY_HEIGHT_M / TRAY_WALL_DEG.to_radians().tan();
+        for k in 0..4 {
+            let (pose, shape) = crate::objects::leaning_slab(
+                TRAY_HALF_M,
+                0.0,
+                TRAY_HEIGHT_M,
+                run,
+                2.0 * (TRAY_HALF_M + run) + 0.02,
+                0.01,
+                k as f32 * std::f32::consts::FRAC_PI_2,
+            );
+            world.insert_collider(
+                ColliderBuilder::new(shape).position(pose).friction(0.5),
+                Some(tray),
+            );
+        }
+
+        let home = Vector::new(centre[0], centre[1], 0.2);
+        let gripper = Self::build_gripper(&mut world, home);
+        let mut scene = Scene {
+            world,
+            gripper,
+            objects: Vec::new(),
+            workspace,
+        };
+        scene.settle(2);
+        scene
+    }
+
+    fn build_gripper(world: &mut PhysicsWorld, home: Vector) -> Gripper {
+        let anchor = world.insert_body(
+            RigidBodyBuilder::kinematic_position_based()
+                .translation(home)
+                .can_sleep(false),
+        );
+        let palm = world.insert_body(
+            RigidBodyBuilder::dynamic()
+                .translation(home)
+                .gravity_scale(0.0)
+                .can_sleep(false),
+        );
+        let [hx, hy, hz] = PALM_HALF;
+        world.insert_collider(
+            ColliderBuilder::cuboid(hx, hy, hz)
+                .translation(Vector::new(
+                    0.0,
+                    0.0,
+                    FINGER_LENGTH_M - FINGERTIP_BELOW_M + hz,
+                ))
+                .mass(1.0)
+                .collision_groups(gripper_groups()),
+            Some(palm),
+        );
+        let (k, c, f) = (ARM_STIFFNESS_N_M, ARM_DAMPING_N_S_M, ARM_MAX_FORCE_N);
+        let mut arm = GenericJointBuilder::new(JointAxesMask::ANG_X | JointAxesMask::ANG_Y)
+            .contacts_enabled(false);
+        for axis in [JointAxis::LinX, JointAxis::LinY, JointAxis::LinZ] {
+            arm = arm
+                .motor_model(axis, MotorModel::ForceBased)
+                .motor_position(axis, 0.0, k, c)
+                .motor_max_force(axis, f);
+        }
+        arm = arm
+            .motor_model(JointAxis::AngZ, MotorModel::ForceBased)
+            .motor_position(JointAxis::AngZ, 0.0, 30.0, 0.5)
+            .motor_max_force(JointAxis::AngZ, 5.0);
+        world.insert_impulse_joint(anchor, palm, arm);
+
+        let mut fingers = [palm; 2];
+        let mut finger_colliders = [ColliderHandle::invalid(); 2];
+        let mut finger_joints = [ImpulseJointHandle::invalid(); 2];
+        for (i, sign) in [1.0f32, -1.0].into_iter().enumerate() {
+            let axis = Vector::new(sign, 0.0, 0.0);
+            let body = world.insert_body(
+                RigidBodyBuilder::dynamic()
+                    .translation(home + axis * FINGER_TRAVEL_M)
+                    .gravity_scale(0.0)
+                    .can_sleep(false),
+            );
+            finger_colliders[i] = world.insert_collider(
+                ColliderBuilder::cuboid(
+                    FINGER_THICKNESS_M / 2.0,
+                    FINGER_WIDTH_M / 2.0,
+                    FINGER_LENGTH_M / 2.0,
+                )
+                .translation(Vector::new(
+                    sign * FINGER_THICKNESS_M / 2.0,
+                    0.0,
+                    FINGER_LENGTH_M / 2.0 - FINGERTIP_BELOW_M,
+                ))
+                .mass(FINGER_MASS_KG)
+                .friction(1.0)
+                .collision_groups(gripper_groups()),
+                Some(body),
+            );
+            let joint = PrismaticJointBuilder::new(axis)
+                .contacts_enabled(false)
+                .limits([0.0, FINGER_TRAVEL_M])
+                .motor_model(MotorModel::ForceBased)
+                .motor_position(FINGER_TRAVEL_M, FINGER_STIFFNESS_N_M, FINGER_DAMPING_N_S_M)
+                .motor_max_force(GRIP_MAX_FORCE_N);
+            finger_joints[i] = world.insert_impulse_joint(palm, body, joint);
+            fingers[i] = body;
+        }
+        Gripper {
+            anchor,
+            palm,
+            fingers,
+            finger_colliders,
+            finger_joints,
+            commanded_offset: FINGER_TRAVEL_M,
+        }
+    }
+
+    /// Puts the gripper back at `home`, yaw 0, fingers open, at rest (the reference resets the
+    /// arm's joints directly); the objects stay where they are.
+    pub fn reset_gripper(&mut self, home: [f32; 3]) {
+        let home = Vector::from_array(home);
+        let g = &self.gripper;
+        let mut place = |h: RigidBodyHandle, at: Vector| {
+            if let Some(b) = self.world.bodies.get_mut(h) {
+                b.set_position(Pose::from_translation(at), true);
+                b.set_linvel(Vector::ZERO, true);
+                b.set_angvel(Vector::ZERO, true);
+            }
+        };
+        place(g.anchor, home);
+        place(g.palm, home);
+        place(g.fingers[0], home + Vector::X * FINGER_TRAVEL_M);
+        place(g.fingers[1], home - Vector::X * FINGER_TRAVEL_M);
+        self.command_fingers(FINGER_TRAVEL_M);
+    }
+
+    /// Adds a dynamic object at `position` with yaw `yaw` (and `tilt`, a rotation applied
+    /// before the yaw, e.g. to stand a cylinder upright).
+    pub fn add_object(&mut self, spec: ShapeSpec, position: [f32; 3], yaw: f32, tilt: Rotation) {
+        let [x, y, z] = position;
+        let body = self
+            .world
+            .insert_body(RigidBodyBuilder::dynamic().pose(Pose::from_parts(
+                Vector::new(x, y, z),
+                Rotation::from_rotation_z(yaw) * tilt,
+            )));
+        let collider = self.world.insert_collider(
+            ColliderBuilder::new(spec.shape)
+                .mass(spec.mass_kg)
+                .friction(spec.friction),
+            Some(body),
+        );
+        self.objects.push(Object {
+            kind: spec.kind,
+            body,
+            collider,
+        });
+    }
+
+    /// Moves object `index` to `position` with yaw `yaw` (upright), at rest — for staging a
+    /// scene by hand in tests and tools.
+    pub fn place_object(&mut self, index: usize, position: [f32; 3], yaw: f32) {
+        let Some(o) = self.objects.get(index) else {
+            return;
+        };
+        if let Some(b) = self.world.bodies.get_mut(o.body) {
+            let pose =
+                Pose::from_parts(Vector::from_array(position), Rotation::from_rotation_z(yaw));
+            b.set_position(pose, true);
+            b.set_linvel(Vector::ZERO, true);
+            b.set_angvel(Vector::ZERO, true);
+        }
+    }
+
+    /// Removes object `index` (Clutter Grasping takes a grasped object out of the bin).
+    pub fn remove_object(&mut self, index: usize) {
+        if index < self.objects.len() {
+            let o = self.objects.remove(index);
+            self.world.remove_body(o.body);
+        }
+    }
+
+    pub fn objects(&self) -> &[Object] {
+        &self.objects
+    }
+
+    pub fn workspace(&self) -> &Workspace {
+        &self.workspace
+    }
+
+    /// Runs `n` physics steps with the commands as they are.
+    pub fn settle(&mut self, n: usize) {
+        for _ in 0..n {
+            self.world.step();
+        }
+    }
+
+    /// Steps until every object is at rest (or `max` steps passed).
+    pub fn settle_objects(&mut self, max: usize) {
+        for i in 0..max {
+            self.world.step();
+            if i >= 10 && self.objects.iter().all(|o| self.is_at_rest(o.body)) {
+                return;
+            }
+        }
+    }
+
+    fn is_at_rest(&self, body: RigidBodyHandle) -> bool {
+        self.world.bodies.get(body).is_none_or(|b| {
+            b.is_sleeping() || (b.linvel().length() < 0.005 && b.angvel().length() < 0.05)
+        })
+    }
+
+    pub fn object_pose(&self, index: usize) -> Option<ObjectPose> {
+        let o = self.objects.get(index)?;
+        let body = self.world.bodies.get(o.body)?;
+        let col = self.world.colliders.get(o.collider)?;
+        let t = body.translation();
+        let aabb = col.compute_aabb();
+        Some(ObjectPose {
+            kind: o.kind,
+            position: [t.x, t.y, t.z],
+            yaw: yaw_of(*body.rotation()),
+            up: (*body.rotation() * Vector::Z).to_array(),
+            top_z: aabb.maxs.z,
+        })
+    }
+
+    /// The gripper's position (metres) and yaw (radians in (−π, π]), as measured.
+    pub fn gripper_pose(&self) -> ([f32; 3], f32) {
+        let palm = &self.world.bodies[self.gripper.palm];
+        (palm.translation().to_array(), yaw_of(*palm.rotation()))
+    }
+
+    /// Each finger's measured distance from the gripper axis to its inner face, metres.
+    pub fn finger_offsets(&self) -> [f32; 2] {
+        let palm = self.world.bodies[self.gripper.palm].position();
+        std::array::from_fn(|i| {
+            let f = self.world.bodies[self.gripper.fingers[i]].translation();
+            let local = palm.inverse_transform_point(f);
+            let sign = if i == 0 { 1.0 } else { -1.0 };
+            (sign * local.x).clamp(0.0, FINGER_TRAVEL_M)
+        })
+    }
+
+    /// The measured open ratio: the mean finger offset over the travel (spec §4.2 step 4).
+    pub fn open_ratio(&self) -> f32 {
+        let [a, b] = self.finger_offsets();
+        (a + b) / 2.0 / FINGER_TRAVEL_M
+    }
+
+    /// Moves the gripper to `target` (clipped to the workspace) and `yaw` along a straight
+    /// line, then waits until it comes to rest — at the target, or stalled on an obstacle.
+    pub fn move_gripper(&mut self, target: [f32; 3], yaw: f32) {
+        let target = self.workspace.clip(target);
+        let (start, start_yaw) = self.gripper_pose();
+        let start = Vector::from_array(start);
+        // Re-anchor where the hand really is, so a stalled push from the last step is released.
+        let start_pose = Pose::from_parts(start, Rotation::from_rotation_z(start_yaw));
+        if let Some(anchor) = self.world.bodies.get_mut(self.gripper.anchor) {
+            anchor.set_position(start_pose, true);
+        }
+        let delta = Vector::from_array(target) - start;
+        let dyaw = yaw - start_yaw;
+        let time = (delta.length() / ARM_SPEED_M_S).max(dyaw.abs() / ARM_YAW_RATE);
+        let n = ((time / DT).ceil() as usize).max(1);
+        for k in 1..=n {
+            let t = k as f32 / n as f32;
+            let pose = Pose::from_parts(
+                start + delta * t,
+                Rotation::from_rotation_z(start_yaw + dyaw * t),
+            );
+            if let Some(anchor) = self.world.bodies.get_mut(self.gripper.anchor) {
+                anchor.set_next_kinematic_position(pose);
+            }
+            self.world.step();
+        }
+        // Arrived or stalled: the hand has stopped moving.
+        for i in 0..60 {
+            let palm = &self.world.bodies[self.gripper.palm];
+            if i >= 2 && palm.linvel().length() < 0.005 && palm.angvel().length() < 0.05 {
+                break;
+            }
+            self.world.step();
+        }
+    }
+
+    /// Drives both fingers to `open_ratio` × 4 cm at the finger speed, then waits until they
+    /// stop (on the target or on an object, squeezing with at most the grip force).
+    pub fn actuate_gripper(&mut self, open_ratio: f32) {
+        let target = open_ratio.clamp(0.0, 1.0) * FINGER_TRAVEL_M;
+        let from = self.gripper.commanded_offset;
+        let n = ((target - from).abs() / FINGER_SPEED_M_S / DT).ceil() as usize;
+        for k in 1..=n {
+            self.command_fingers(from + (target - from) * k as f32 / n as f32);
+            self.world.step();
+        }
+        self.command_fingers(target);
+        for i in 0..30 {
+            let moving = self.gripper.fingers.iter().any(|f| {
+                let b = &self.world.bodies[*f];
+                let palm = &self.world.bodies[self.gripper.palm];
+                (b.linvel() - palm.linvel()).length() > 0.005
+            });
+            if i >= 4 && !moving {
+                break;
+            }
+            self.world.step();
+        }
+    }
+
+    fn command_fingers(&mut self, offset: f32) {
+        self.gripper.commanded_offset = offset;
+        for j in self.gripper.finger_joints {
+            if let Some(joint) = self.world.impulse_joints.get_mut(j, true) {
+                joint.data.set_motor_position(
+                    JointAxis::LinX,
+                    offset,
+                    FINGER_STIFFNESS_N_M,
+                    FINGER_DAMPING_N_S_M,
+                );
+            }
+        }
+    }
+
+    /// The object held between the fingers: the first one that both fingers touch with a
+    /// horizontal contact (|n_z| < 0.2, spec §4.1 holding flag; we ask for one contact per
+    /// finger, not any two contact points).
+    pub fn held_object(&self) -> Option<usize> {
+        self.objects.iter().position(|o| {
+            self.gripper.finger_colliders.iter().all(|f| {
+                self.world
+                    .narrow_phase
+                    .contact_pair(*f, o.collider)
+                    .is_some_and(|pair| {
+                        pair.manifolds().iter().any(|m| {
+                            m.data.normal.z.abs() < 0.2 && m.points.iter().any(|p| p.dist < 1e-3)
+                        })
+                    })
+            })
+        })
+    }
+
+    /// True when two objects' colliders touch (Block in Bowl's "block touches the bowl").
+    pub fn touching(&self, a: usize, b: usize) -> bool {
+        let (Some(a), Some(b)) = (self.objects.get(a), self.objects.get(b)) else {
+            return false;
+        };
+        self.world
+            .narrow_phase
+            .contact_pair(a.collider, b.collider)
+            .is_some_and(|p| {
+                p.manifolds()
+                    .iter()
+                    .any(|m| m.points.iter().any(|p| p.dist < 1e-3))
+            })
+    }
+
+    /// Height of the highest surface below `z_top` at world `(x, y)`, ignoring the gripper,
+    /// or the table's 0 if nothing is there. A ray starting inside an object reports `z_top`.
+    pub fn surface_z(&self, query: &QueryPipeline<'_>, x: f32, y: f32, z_top: f32) -> f32 {
+        let ray = Ray::new(Vector::new(x, y, z_top), Vector::new(0.0, 0.0, -1.0));
+        query
+            .cast_ray(&ray, z_top + 1.0, true)
+            .map_or(0.0, |(_, toi)| z_top - toi)
+    }
+
+    /// A query pipeline over everything but the gripper.
+    pub fn query(&self) -> QueryPipeline<'_> {
+        self.world
+            .query_pipeline_with_filter(QueryFilter::default().groups(scene_only()))
+    }
+
+    /// The same with the gripper included (for the top-view picture).
+    pub fn query_all(&self) -> QueryPipeline<'_> {
+        self.world.query_pipeline()
+    }
+
+    /// The first hit along `dir` from `origin` (both world), in units of `dir`'s length.
+    pub fn cast(
+        query: &QueryPipeline<'_>,
+        origin: [f32; 3],
+        dir: [f32; 3],
+        max: f32,
+    ) -> Option<f32> {
+        let ray = Ray::new(Vector::from_array(origin), Vector::from_array(dir));
+        query.cast_ray(&ray, max, true).map(|(_, toi)| toi)
+    }
+}
