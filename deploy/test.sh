@@ -12,6 +12,8 @@ step "cargo fmt --check"
 cargo fmt --all -- --check || { echo "test.sh: formatting differs: run 'cargo fmt --all'" >&2; exit 1; }
 step "cargo clippy --workspace --all-targets -- -D warnings"
 cargo clippy --workspace --all-targets -- -D warnings
+step "cargo build --workspace --bins (the system tests start the real binaries)"
+cargo build --workspace --bins
 step "cargo test --workspace"
 cargo test --workspace "$@"
 step "all checks passed"

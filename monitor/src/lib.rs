@@ -1,9 +1,27 @@
 //! # monitor
 //!
-//! Owns the `monitor` binary: it attaches to a running bus, shows live status, writes metrics
-//! as JSONL and renders PNG plots.
+//! Owns the `monitor` binary: it attaches to a running bus at any time ([`live::attach`]),
+//! shows a live status line, writes the metrics as JSONL ([`metrics`]) and renders PNG
+//! plots with plotters ([`plot`]); `monitor plot <metrics.jsonl>...` renders the same
+//! figures offline, with mean ± standard error over runs when given several files.
+//!
+//! It never slows the run: it only subscribes, every service it reads overwrites (or, for
+//! transitions, skips it) when it lags, and it publishes nothing.
 //!
 //! Must not know: anything it does not read from the bus or from metrics files.
+//!
+//! ```
+//! use monitor::plot::curve;
+//! // Two runs, two env-step bins: the mean over runs and its standard error per bin.
+//! let c = curve(&[vec![(10, 0.0), (20, 1.0)], vec![(10, 1.0), (20, 1.0)]], 2);
+//! assert_eq!(c.mean, vec![0.5, 1.0]);
+//! assert_eq!(c.se[0], Some(0.5));
+//! ```
+
+pub mod live;
+pub mod metrics;
+pub mod plot;
+pub mod state;
 
 /// The success rate over the most recent `window` episodes (1.0 = all succeeded), or `None`
 /// before the first episode.

@@ -1,22 +1,114 @@
-//! `monitor`: attach to a running equiloop bus.
+//! `monitor`: attach to a running equiloop bus, or plot metrics files offline.
 
-use clap::Parser;
+use std::path::PathBuf;
+use std::time::Duration;
 
-/// Watch a running equiloop run: live status, metrics, plots.
+use anyhow::{Context, Result};
+use clap::{Parser, Subcommand};
+use monitor::{live, metrics, plot};
+
+/// Watch a running equiloop run (live status, metrics JSONL, PNG plots), or plot metrics
+/// files. Ctrl-C detaches without disturbing the run.
 #[derive(Parser, Debug)]
 #[command(version, about)]
 struct Args {
-    /// Run name: the bus namespace to attach to.
-    #[arg(long, default_value = "sim")]
-    run: String,
+    /// Run name: the bus namespace to attach to (required unless `plot` is given).
+    #[arg(long)]
+    run: Option<String>,
+    /// Folder for metrics.jsonl and the figures [default: runs/<run>/monitor].
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Worker whose latest observation is drawn.
+    #[arg(long, default_value_t = 0)]
+    worker: u32,
+    /// Seconds between redraws of the figures.
+    #[arg(long, default_value_t = 30.0)]
+    plot_every: f64,
+    /// Seconds between status lines.
+    #[arg(long, default_value_t = 1.0)]
+    status_every: f64,
+    /// Env-step bins of the learning curves.
+    #[arg(long, default_value_t = 40)]
+    bins: usize,
+    #[command(subcommand)]
+    cmd: Option<Cmd>,
 }
 
-fn main() -> anyhow::Result<()> {
+#[derive(Subcommand, Debug)]
+enum Cmd {
+    /// Render the learning curves of one or more metrics files (one per run; several give
+    /// mean ± standard error over runs).
+    Plot {
+        /// metrics.jsonl files written by `monitor --run`.
+        #[arg(required = true)]
+        files: Vec<PathBuf>,
+        /// Output folder for the PNG files.
+        #[arg(long, default_value = ".")]
+        out: PathBuf,
+        /// Env-step bins of the learning curves.
+        #[arg(long, default_value_t = 40)]
+        bins: usize,
+    },
+}
+
+fn main() -> Result<()> {
     tracing_subscriber::fmt()
-        .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn")),
+        )
+        .with_writer(std::io::stderr)
         .init();
     let args = Args::parse();
-    let names = bus::ServiceNames::for_run(&args.run)?;
-    println!("monitor for run '{}': would read {}", args.run, names.stats);
-    anyhow::bail!("attaching to a live bus is not part of this build yet (bus issue)")
+    match args.cmd {
+        Some(Cmd::Plot { files, out, bins }) => {
+            let runs = files
+                .iter()
+                .map(|f| metrics::read(f))
+                .collect::<Result<Vec<_>, _>>()
+                .context("read metrics")?;
+            for f in plot::learning_curves(&runs, &out, bins).context("render learning curves")? {
+                println!("wrote {}", f.display());
+            }
+        }
+        None => {
+            let run = args.run.context("--run is required to attach")?;
+            let positive = |name: &str, v: f64| -> Result<Duration> {
+                anyhow::ensure!(
+                    v.is_finite() && v > 0.0,
+                    "--{name} must be > 0 seconds, got {v}"
+                );
+                Ok(Duration::from_secs_f64(v))
+            };
+            let cfg = live::AttachConfig {
+                out: args
+                    .out
+                    .unwrap_or_else(|| PathBuf::from("runs").join(&run).join("monitor")),
+                run,
+                worker: args.worker,
+                plot_every: positive("plot-every", args.plot_every)?,
+                status_every: positive("status-every", args.status_every)?,
+                bins: args.bins,
+            };
+            let summary = live::attach(&cfg, || false)
+                .with_context(|| format!("monitor of run '{}'", cfg.run))?;
+            println!(
+                "detached from run '{}': {} episodes, {} learner reports, metrics in {}",
+                cfg.run,
+                summary.episodes,
+                summary.learner_reports,
+                cfg.out.join("metrics.jsonl").display()
+            );
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn the_command_line_is_consistent() {
+        use clap::CommandFactory;
+        super::Args::command().debug_assert();
+    }
 }

@@ -4,21 +4,56 @@
 //! frame of each field and the schema version stamped into every message.
 //!
 //! Must not know: tch, rapier, iceoryx2 — this crate is plain data, cheap to depend on.
+//! The wire messages are `#[repr(C)]` structs of plain numbers without implicit padding, so
+//! every bit pattern is a valid value (booleans are bit flags or `u8`, enums travel as `u32`
+//! codes with `from_code`); the `bus` crate declares them shareable over iceoryx2 with a
+//! `#[repr(transparent)]` wrapper, which keeps iceoryx2 (and its build-time bindgen) out of
+//! every crate that only needs the types or the configs.
 //!
 //! Frames: the *world* frame is z-up, metres; the workspace centre is at x = 0.45 m, y = 0.
 //! Height-map images are indexed `[row, col]` with row = world +x and col = world +y
 //! (`../shared/spec/EQUIVARIANCE.md`).
 //!
+//! Messages, grouped by direction:
+//! - [`actor_to_learner`]: the [`TransitionHeader`] (+ the obs/next_obs slice), [`EpisodeStats`],
+//!   [`WorkerStatus`];
+//! - [`learner_to_actor`]: the [`WeightsHeader`] (+ the parameter slice), [`Ack`],
+//!   [`RateCounter`], [`LearnerStats`];
+//! - [`control`]: commands, [`Control`].
+//!
+//! Every message starts with a [`Stamp`]: [`SCHEMA_VERSION`], the [`RunId`], the send time.
+//!
 //! ```
-//! use schemas::{Action, Task};
+//! use schemas::{Action, RunId, Stamp, Task, TransitionHeader};
 //! let a = Action::from_array([1.0, 0.0, 0.5, -0.5, 0.0]);
 //! assert_eq!(a.p, 1.0);
 //! assert_eq!("block_picking".parse::<Task>().unwrap(), Task::BlockPicking);
+//! let h = TransitionHeader { stamp: Stamp::now(RunId::of("run7")), side: 128, action: a, ..Default::default() };
+//! assert_eq!(TransitionHeader::payload_len(h.side as usize), 2 * 128 * 128);
+//! assert!(h.stamp.check(RunId::of("run7")).is_ok());
 //! ```
 
+pub mod actor_to_learner;
+pub mod config;
+pub mod control;
 pub mod env;
+pub mod learner_to_actor;
+pub mod stamp;
 
+pub use actor_to_learner::{
+    EpisodeStats, MAX_WORKERS, TransitionError, TransitionFlags, TransitionHeader, TransitionView,
+    WorkerKind, WorkerState, WorkerStatus,
+};
+pub use config::{
+    Algorithm, BufferAugmentation, BufferConfig, ConfigError, EnvConfig, Group, Model,
+    NetworkConfig, RobotConfig, RunConfig, RunSection, SacConfig, SampleAugmentation,
+};
+pub use control::{Command, Control, TARGET_ALL, TARGET_LEARNER};
 pub use env::{Action, Observation, ObservationError, PhysicalAction, Task, UnknownName};
+pub use learner_to_actor::{
+    Ack, LearnerStats, NO_SEQ, RateCounter, WeightsError, WeightsHeader, params_checksum,
+};
+pub use stamp::{RunId, Stamp, StampError, is_valid_run_name, unix_ns_now};
 
 /// Version of every wire type in this crate. Bump it whenever a message layout changes, so
 /// that a process built from older code refuses to talk instead of misreading bytes.

@@ -1,9 +1,15 @@
 //! # tests
 //!
 //! System tests of equiloop: they start the real binaries as processes over a real bus.
-//! This library holds what the tests share: finding the workspace's binaries.
+//! This library holds what the tests share: finding the workspace's binaries, and child
+//! processes whose output is read with timeouts, so that no test can hang.
 
+use std::io::{BufRead, BufReader, Read};
 use std::path::PathBuf;
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::mpsc::{Receiver, RecvTimeoutError, channel};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
 
 /// The path of a workspace binary built by the same `cargo test` run (they sit one folder
 /// above the test executables, in `target/<profile>/`).
@@ -15,4 +21,171 @@ pub fn binary(name: &str) -> PathBuf {
         .and_then(|deps| deps.parent())
         .expect("test executable inside target/<profile>/deps");
     profile_dir.join(name)
+}
+
+/// A run name no other test (or earlier run of this test) uses.
+pub fn unique_run(test: &str) -> String {
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.subsec_nanos())
+        .unwrap_or(0);
+    format!("t-{test}-{}-{nanos}", std::process::id())
+}
+
+/// Removes what the killed processes of `run` left in shared memory (call at the end of a
+/// test, after its children are gone).
+pub fn reap(run: &str) {
+    if let Ok(bus) = bus::Bus::open(run, bus::Role::Tool("reaper")) {
+        drop(bus);
+    }
+}
+
+/// Pixel value the `bus-probe worker` writes (same formula as in `bus/src/bin/bus-probe.rs`).
+pub fn expected_value(worker: u32, seq: u64, img: usize, i: usize) -> f32 {
+    let k = (seq as usize * 7919 + i * 31 + img * 17 + worker as usize * 1_000_003) % 65_521;
+    k as f32 * 1e-5
+}
+
+/// A child process whose stdout lines arrive on a channel and whose stderr is kept for
+/// failure messages. Killed (SIGKILL) when dropped, after which the shared memory it left
+/// on its run (`--run <name>` among its arguments) is removed.
+pub struct Proc {
+    pub name: String,
+    run: Option<String>,
+    child: Child,
+    lines: Receiver<String>,
+    stderr: Arc<Mutex<String>>,
+    /// Every stdout line seen so far.
+    pub seen: Vec<String>,
+}
+
+impl Proc {
+    /// Starts the workspace binary `bin` with `args`.
+    pub fn spawn(bin: &str, args: &[&str]) -> Proc {
+        let path = binary(bin);
+        assert!(
+            path.exists(),
+            "{} is not built: run `cargo build --workspace --bins` first (deploy/test.sh does)",
+            path.display()
+        );
+        let mut child = Command::new(&path)
+            .args(args)
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap_or_else(|e| panic!("spawn {}: {e}", path.display()));
+        let (tx, lines) = channel();
+        let out = child.stdout.take().expect("piped stdout");
+        std::thread::spawn(move || {
+            for line in BufReader::new(out).lines().map_while(Result::ok) {
+                if tx.send(line).is_err() {
+                    break;
+                }
+            }
+        });
+        let stderr = Arc::new(Mutex::new(String::new()));
+        let err = child.stderr.take().expect("piped stderr");
+        let keep = stderr.clone();
+        std::thread::spawn(move || {
+            let mut buf = String::new();
+            let _ = BufReader::new(err).read_to_string(&mut buf);
+            if let Ok(mut s) = keep.lock() {
+                s.push_str(&buf);
+            }
+        });
+        let run = args
+            .iter()
+            .position(|a| *a == "--run")
+            .and_then(|i| args.get(i + 1))
+            .map(|r| (*r).to_owned());
+        Proc {
+            name: format!("{bin} {}", args.join(" ")),
+            run,
+            child,
+            lines,
+            stderr,
+            seen: Vec::new(),
+        }
+    }
+
+    pub fn pid(&self) -> u32 {
+        self.child.id()
+    }
+
+    /// Waits up to `timeout` for a stdout line starting with `prefix`; returns the rest.
+    pub fn wait_for(&mut self, prefix: &str, timeout: Duration) -> Option<String> {
+        let deadline = Instant::now() + timeout;
+        loop {
+            let left = deadline.saturating_duration_since(Instant::now());
+            match self.lines.recv_timeout(left) {
+                Ok(line) => {
+                    self.seen.push(line.clone());
+                    if let Some(rest) = line.strip_prefix(prefix) {
+                        return Some(rest.trim().to_owned());
+                    }
+                }
+                Err(RecvTimeoutError::Timeout | RecvTimeoutError::Disconnected) => return None,
+            }
+        }
+    }
+
+    /// Like [`Proc::wait_for`] but panics with the child's output when nothing came.
+    pub fn expect(&mut self, prefix: &str, timeout: Duration) -> String {
+        match self.wait_for(prefix, timeout) {
+            Some(v) => v,
+            None => panic!(
+                "{}: no '{prefix}' line within {timeout:?}\nstdout: {:?}\nstderr: {}",
+                self.name,
+                self.seen,
+                self.stderr()
+            ),
+        }
+    }
+
+    /// The newest numeric value of `key` printed within `within` (reads all lines then).
+    pub fn newest_number(&mut self, key: &str, within: Duration) -> Option<u64> {
+        let deadline = Instant::now() + within;
+        let mut newest = None;
+        while let Some(v) = self.wait_for(key, deadline.saturating_duration_since(Instant::now())) {
+            newest = v.parse().ok().or(newest);
+        }
+        newest
+    }
+
+    pub fn stderr(&self) -> String {
+        self.stderr.lock().map(|s| s.clone()).unwrap_or_default()
+    }
+
+    /// Sends `signal` (e.g. `libc::SIGKILL`, `libc::SIGINT`).
+    pub fn signal(&self, signal: i32) {
+        let pid = i32::try_from(self.child.id()).expect("pid fits i32");
+        // SAFETY: kill(2) on the pid of our own child, which we have not waited for yet.
+        let rc = unsafe { libc::kill(pid, signal) };
+        assert_eq!(rc, 0, "kill({pid}, {signal}) failed");
+    }
+
+    /// Waits up to `timeout` for the child to exit.
+    pub fn wait_exit(&mut self, timeout: Duration) -> Option<ExitStatus> {
+        let deadline = Instant::now() + timeout;
+        loop {
+            if let Ok(Some(status)) = self.child.try_wait() {
+                return Some(status);
+            }
+            if Instant::now() >= deadline {
+                return None;
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+        if let Some(run) = &self.run {
+            reap(run);
+        }
+    }
 }

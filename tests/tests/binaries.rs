@@ -16,7 +16,7 @@ fn every_binary_answers_help_without_ld_library_path() {
         let path = tests::binary(name);
         assert!(
             path.exists(),
-            "{} is not built: run cargo build --workspace",
+            "{} is not built: run `cargo build --workspace --bins` first (deploy/test.sh does)",
             path.display()
         );
         let out = Command::new(&path)

@@ -1,0 +1,167 @@
+//! Metrics files: one JSON object per line, names namespaced like cleanrl's
+//! (`charts/episodic_return`, `losses/critic`, `perf/sgd_steps_per_s`).
+
+use std::fs::File;
+use std::io::{BufRead, BufReader, BufWriter, Write};
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+/// Σ r of one episode.
+pub const EPISODIC_RETURN: &str = "charts/episodic_return";
+/// Σ γᵗ r of one episode (γ = 0.99): the paper's "discounted reward".
+pub const DISCOUNTED_RETURN: &str = "charts/discounted_return";
+/// 1 if the episode succeeded, else 0.
+pub const SUCCESS: &str = "charts/success";
+pub const EPISODE_LENGTH: &str = "charts/episode_length";
+pub const ALPHA: &str = "charts/alpha";
+pub const ENTROPY: &str = "charts/entropy";
+pub const Q_MEAN: &str = "charts/q_mean";
+pub const CRITIC_LOSS: &str = "losses/critic";
+pub const ACTOR_LOSS: &str = "losses/actor";
+pub const ALPHA_LOSS: &str = "losses/alpha";
+pub const SGD_STEPS_PER_S: &str = "perf/sgd_steps_per_s";
+pub const UPDATE_TO_DATA: &str = "perf/update_to_data";
+pub const BUFFER_LEN: &str = "perf/buffer_len";
+pub const SGD_STEPS: &str = "perf/sgd_steps";
+
+/// One metric value.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Record {
+    /// Namespaced metric name.
+    pub name: String,
+    pub value: f64,
+    /// Env steps of the whole run (all workers) when the value was taken.
+    pub env_step: u64,
+    /// The learner's SGD steps when the value was taken.
+    pub sgd_step: u64,
+    /// Seconds since the monitor attached.
+    pub wall_s: f64,
+    /// The worker, for per-episode metrics.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub worker: Option<u32>,
+    /// True for episodes acted by the scripted expert.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub expert: bool,
+}
+
+/// Why a metrics file cannot be used.
+#[derive(Debug, thiserror::Error)]
+pub enum MetricsError {
+    /// The file cannot be read or written: check the path and permissions.
+    #[error("metrics {}: {source}", path.display())]
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    /// A line is not a metric record: the file is not a monitor metrics file, or truncated.
+    #[error("metrics {}:{line}: {message}", path.display())]
+    Parse {
+        path: PathBuf,
+        line: usize,
+        message: String,
+    },
+}
+
+/// Appends records to a JSONL file (created if absent, so that re-attaching continues it).
+pub struct MetricsWriter {
+    path: PathBuf,
+    out: BufWriter<File>,
+}
+
+impl MetricsWriter {
+    pub fn append(path: &Path) -> Result<Self, MetricsError> {
+        let io = |source| MetricsError::Io {
+            path: path.to_owned(),
+            source,
+        };
+        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir).map_err(io)?;
+        }
+        let file = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(path)
+            .map_err(io)?;
+        Ok(MetricsWriter {
+            path: path.to_owned(),
+            out: BufWriter::new(file),
+        })
+    }
+
+    pub fn write(&mut self, r: &Record) -> Result<(), MetricsError> {
+        let io = |source| MetricsError::Io {
+            path: self.path.clone(),
+            source,
+        };
+        serde_json::to_writer(&mut self.out, r).map_err(|e| io(e.into()))?;
+        self.out.write_all(b"\n").map_err(io)
+    }
+
+    pub fn flush(&mut self) -> Result<(), MetricsError> {
+        self.out.flush().map_err(|source| MetricsError::Io {
+            path: self.path.clone(),
+            source,
+        })
+    }
+}
+
+/// Reads every record of a JSONL metrics file; blank lines are skipped.
+pub fn read(path: &Path) -> Result<Vec<Record>, MetricsError> {
+    let file = File::open(path).map_err(|source| MetricsError::Io {
+        path: path.to_owned(),
+        source,
+    })?;
+    let mut out = Vec::new();
+    for (i, line) in BufReader::new(file).lines().enumerate() {
+        let line = line.map_err(|source| MetricsError::Io {
+            path: path.to_owned(),
+            source,
+        })?;
+        if line.trim().is_empty() {
+            continue;
+        }
+        let r = serde_json::from_str(&line).map_err(|e| MetricsError::Parse {
+            path: path.to_owned(),
+            line: i + 1,
+            message: e.to_string(),
+        })?;
+        out.push(r);
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn records_round_trip_through_a_file_and_appending_continues_it() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("sub/metrics.jsonl");
+        let r = Record {
+            name: SUCCESS.into(),
+            value: 1.0,
+            env_step: 10,
+            sgd_step: 9,
+            wall_s: 0.5,
+            worker: Some(2),
+            expert: false,
+        };
+        for _ in 0..2 {
+            let mut w = MetricsWriter::append(&path).unwrap();
+            w.write(&r).unwrap();
+            w.flush().unwrap();
+        }
+        assert_eq!(read(&path).unwrap(), vec![r.clone(), r]);
+    }
+
+    #[test]
+    fn a_bad_line_names_the_file_and_line() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("m.jsonl");
+        std::fs::write(&path, "\n{\"name\":\"x\"}\n").unwrap();
+        let e = read(&path).unwrap_err().to_string();
+        assert!(e.contains("m.jsonl:2"), "{e}");
+    }
+}

@@ -1,0 +1,362 @@
+//! PNG figures: learning curves against env steps (mean ± standard error over runs) and a
+//! height-map observation. Text is drawn with the bundled DejaVu Sans, so no system font is
+//! needed.
+
+use std::path::{Path, PathBuf};
+use std::sync::Once;
+
+use plotters::prelude::*;
+
+use crate::metrics::{self, Record};
+
+static FONT: Once = Once::new();
+
+fn ensure_font() {
+    FONT.call_once(|| {
+        let bytes: &'static [u8] = include_bytes!("../assets/DejaVuSans.ttf");
+        if plotters::style::register_font("sans-serif", FontStyle::Normal, bytes).is_err() {
+            tracing::warn!("bundled font rejected: plots will have no text");
+        }
+    });
+}
+
+/// A figure could not be drawn or written.
+#[derive(Debug, thiserror::Error)]
+pub enum PlotError {
+    /// Writing the PNG failed: check the output folder.
+    #[error("plot {}: {message}", path.display())]
+    Draw { path: PathBuf, message: String },
+    /// Nothing to draw: the metric has no values yet.
+    #[error("plot {}: no '{metric}' values to draw", path.display())]
+    Empty { path: PathBuf, metric: String },
+}
+
+fn draw_err(path: &Path) -> impl Fn(String) -> PlotError + '_ {
+    move |message| PlotError::Draw {
+        path: path.to_owned(),
+        message,
+    }
+}
+
+/// A binned learning curve: at each bin centre, the mean over runs of each run's mean in
+/// that bin, and the standard error over runs where at least two runs have the bin.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Curve {
+    pub x: Vec<f64>,
+    pub mean: Vec<f64>,
+    pub se: Vec<Option<f64>>,
+    pub runs: usize,
+}
+
+/// Bins `runs` (each a list of (env step, value)) into `bins` equal env-step intervals.
+pub fn curve(runs: &[Vec<(u64, f64)>], bins: usize) -> Curve {
+    let x_max = runs
+        .iter()
+        .flatten()
+        .map(|(x, _)| *x)
+        .max()
+        .unwrap_or(0)
+        .max(1);
+    let bins = bins.max(1);
+    let width = (x_max as f64 / bins as f64).max(1.0);
+    let bin_of = |x: u64| {
+        (((x as f64) / width).ceil() as usize)
+            .saturating_sub(1)
+            .min(bins - 1)
+    };
+    // per_run[r][b] = (sum, count)
+    let per_run: Vec<Vec<(f64, usize)>> = runs
+        .iter()
+        .map(|run| {
+            let mut acc = vec![(0.0, 0usize); bins];
+            for (x, v) in run {
+                let b = &mut acc[bin_of(*x)];
+                b.0 += v;
+                b.1 += 1;
+            }
+            acc
+        })
+        .collect();
+    let mut c = Curve {
+        x: Vec::new(),
+        mean: Vec::new(),
+        se: Vec::new(),
+        runs: runs.len(),
+    };
+    for b in 0..bins {
+        let means: Vec<f64> = per_run
+            .iter()
+            .filter(|r| r[b].1 > 0)
+            .map(|r| r[b].0 / r[b].1 as f64)
+            .collect();
+        if means.is_empty() {
+            continue;
+        }
+        let n = means.len() as f64;
+        let mean = means.iter().sum::<f64>() / n;
+        let se = (means.len() >= 2).then(|| {
+            let var = means.iter().map(|m| (m - mean).powi(2)).sum::<f64>() / (n - 1.0);
+            (var / n).sqrt()
+        });
+        c.x.push((b as f64 + 0.5) * width);
+        c.mean.push(mean);
+        c.se.push(se);
+    }
+    c
+}
+
+/// The (env step, value) pairs of `metric` in one run's records, expert episodes excluded
+/// unless the run has nothing else.
+pub fn series(records: &[Record], metric: &str) -> Vec<(u64, f64)> {
+    let pick = |expert_ok: bool| -> Vec<(u64, f64)> {
+        records
+            .iter()
+            .filter(|r| r.name == metric && (expert_ok || !r.expert))
+            .map(|r| (r.env_step, r.value))
+            .collect()
+    };
+    let learned = pick(false);
+    if learned.is_empty() {
+        pick(true)
+    } else {
+        learned
+    }
+}
+
+/// Draws `c` as a line with a ±1 standard-error band into a PNG.
+pub fn plot_curve(
+    path: &Path,
+    title: &str,
+    y_label: &str,
+    y_range: (f64, f64),
+    c: &Curve,
+) -> Result<(), PlotError> {
+    ensure_font();
+    if c.x.is_empty() {
+        return Err(PlotError::Empty {
+            path: path.to_owned(),
+            metric: title.to_owned(),
+        });
+    }
+    let err = draw_err(path);
+    let root = BitMapBackend::new(path, (900, 560)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| err(e.to_string()))?;
+    let x_max = c.x.last().copied().unwrap_or(1.0) * 1.02;
+    let caption = if c.runs > 1 {
+        format!("{title} (mean ± s.e. over {} runs)", c.runs)
+    } else {
+        title.to_owned()
+    };
+    let mut chart = ChartBuilder::on(&root)
+        .caption(caption, ("sans-serif", 26))
+        .margin(16)
+        .x_label_area_size(48)
+        .y_label_area_size(64)
+        .build_cartesian_2d(0.0..x_max, y_range.0..y_range.1)
+        .map_err(|e| err(e.to_string()))?;
+    chart
+        .configure_mesh()
+        .x_desc("env steps")
+        .x_label_formatter(&|x| format!("{x:.0}"))
+        .y_desc(y_label)
+        .label_style(("sans-serif", 16))
+        .axis_desc_style(("sans-serif", 18))
+        .draw()
+        .map_err(|e| err(e.to_string()))?;
+    let colour = RGBColor(31, 119, 180);
+    let band: Vec<(f64, f64, f64)> =
+        c.x.iter()
+            .zip(&c.mean)
+            .zip(&c.se)
+            .filter_map(|((x, m), se)| se.map(|s| (*x, m - s, m + s)))
+            .collect();
+    if band.len() >= 2 {
+        let mut poly: Vec<(f64, f64)> = band.iter().map(|(x, _, hi)| (*x, *hi)).collect();
+        poly.extend(band.iter().rev().map(|(x, lo, _)| (*x, *lo)));
+        chart
+            .draw_series(std::iter::once(Polygon::new(poly, colour.mix(0.25))))
+            .map_err(|e| err(e.to_string()))?;
+    }
+    chart
+        .draw_series(LineSeries::new(
+            c.x.iter().copied().zip(c.mean.iter().copied()),
+            colour.stroke_width(2),
+        ))
+        .map_err(|e| err(e.to_string()))?;
+    chart
+        .draw_series(
+            c.x.iter()
+                .zip(&c.mean)
+                .map(|(x, m)| Circle::new((*x, *m), 3, colour.filled())),
+        )
+        .map_err(|e| err(e.to_string()))?;
+    root.present().map_err(|e| err(e.to_string()))
+}
+
+/// Renders the discounted-reward and success-rate curves of one or more runs into `out`.
+/// Returns the files written.
+pub fn learning_curves(
+    runs: &[Vec<Record>],
+    out: &Path,
+    bins: usize,
+) -> Result<Vec<PathBuf>, PlotError> {
+    std::fs::create_dir_all(out).map_err(|e| PlotError::Draw {
+        path: out.to_owned(),
+        message: e.to_string(),
+    })?;
+    let mut written = Vec::new();
+    for (metric, file, title, y_label) in [
+        (
+            metrics::DISCOUNTED_RETURN,
+            "discounted_reward.png",
+            "Discounted reward",
+            "Σ γ^t r (γ = 0.99)",
+        ),
+        (
+            metrics::SUCCESS,
+            "success_rate.png",
+            "Success rate",
+            "success rate",
+        ),
+    ] {
+        let per_run: Vec<Vec<(u64, f64)>> = runs.iter().map(|r| series(r, metric)).collect();
+        let path = out.join(file);
+        plot_curve(&path, title, y_label, (0.0, 1.05), &curve(&per_run, bins))?;
+        written.push(path);
+    }
+    Ok(written)
+}
+
+/// A perceptual blue→green→yellow ramp (viridis anchors), t in [0, 1].
+fn ramp(t: f64) -> RGBColor {
+    const ANCHORS: [(f64, f64, f64); 5] = [
+        (68.0, 1.0, 84.0),
+        (59.0, 82.0, 139.0),
+        (33.0, 145.0, 140.0),
+        (94.0, 201.0, 98.0),
+        (253.0, 231.0, 37.0),
+    ];
+    let t = if t.is_finite() {
+        t.clamp(0.0, 1.0)
+    } else {
+        0.0
+    } * (ANCHORS.len() - 1) as f64;
+    let i = (t.floor() as usize).min(ANCHORS.len() - 2);
+    let f = t - i as f64;
+    let (a, b) = (ANCHORS[i], ANCHORS[i + 1]);
+    let mix = |x: f64, y: f64| (x + (y - x) * f).round() as u8;
+    RGBColor(mix(a.0, b.0), mix(a.1, b.1), mix(a.2, b.2))
+}
+
+/// Draws a height map (`side`², row-major, metres; row = world +x downwards, col = world +y
+/// to the right) with its colour scale: near surfaces (small depth) bright.
+pub fn observation(path: &Path, side: usize, depth: &[f32], title: &str) -> Result<(), PlotError> {
+    ensure_font();
+    let err = draw_err(path);
+    if side == 0 || depth.len() != side * side {
+        return Err(err(format!(
+            "depth has {} values, side {side} needs {}",
+            depth.len(),
+            side * side
+        )));
+    }
+    let scale = (512 / side).max(1);
+    let img = (side * scale) as u32;
+    let root = BitMapBackend::new(path, (img + 140, img + 70)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| err(e.to_string()))?;
+    let (lo, hi) = depth
+        .iter()
+        .fold((f32::INFINITY, f32::NEG_INFINITY), |(a, b), v| {
+            (a.min(*v), b.max(*v))
+        });
+    let span = f64::from((hi - lo).max(1e-6));
+    let colour = |v: f32| ramp(1.0 - f64::from(v - lo) / span);
+    root.draw(&Text::new(title.to_owned(), (10, 12), ("sans-serif", 20)))
+        .map_err(|e| err(e.to_string()))?;
+    let (ox, oy) = (10i32, 50i32);
+    for r in 0..side {
+        for c in 0..side {
+            let (x, y) = (ox + (c * scale) as i32, oy + (r * scale) as i32);
+            let rect = Rectangle::new(
+                [(x, y), (x + scale as i32, y + scale as i32)],
+                colour(depth[r * side + c]).filled(),
+            );
+            root.draw(&rect).map_err(|e| err(e.to_string()))?;
+        }
+    }
+    // Colour scale with its depth labels (metres).
+    let bar_x = ox + img as i32 + 20;
+    for k in 0..img as i32 {
+        let t = f64::from(k) / f64::from(img);
+        let rect = Rectangle::new(
+            [(bar_x, oy + k), (bar_x + 20, oy + k + 1)],
+            ramp(1.0 - t).filled(),
+        );
+        root.draw(&rect).map_err(|e| err(e.to_string()))?;
+    }
+    for (label, y) in [(lo, oy), (hi, oy + img as i32 - 14)] {
+        root.draw(&Text::new(
+            format!("{label:.3} m"),
+            (bar_x + 26, y),
+            ("sans-serif", 15),
+        ))
+        .map_err(|e| err(e.to_string()))?;
+    }
+    root.present().map_err(|e| err(e.to_string()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_curve_averages_runs_per_bin_with_a_standard_error() {
+        let a = vec![(10, 0.0), (20, 1.0)];
+        let b = vec![(10, 1.0), (20, 1.0)];
+        let c = curve(&[a.clone(), b], 2);
+        assert_eq!(c.x, vec![5.0, 15.0]);
+        assert_eq!(c.mean, vec![0.5, 1.0]);
+        assert!((c.se[0].unwrap() - 0.5).abs() < 1e-12 && c.se[1] == Some(0.0));
+        let single = curve(&[a], 2);
+        assert_eq!(single.se, vec![None, None]);
+    }
+
+    #[test]
+    fn plots_are_written_as_png_files() {
+        let dir = tempfile::tempdir().unwrap();
+        let rec = |env_step, value, name: &str| Record {
+            name: name.into(),
+            value,
+            env_step,
+            sgd_step: env_step,
+            wall_s: 0.0,
+            worker: Some(0),
+            expert: false,
+        };
+        let runs: Vec<Vec<Record>> = (0..3)
+            .map(|r| {
+                (1..200u64)
+                    .flat_map(|i| {
+                        let v = ((i as f64 / 200.0) + 0.1 * r as f64).min(1.0);
+                        [
+                            rec(i * 10, v * 0.9, metrics::DISCOUNTED_RETURN),
+                            rec(i * 10, (v > 0.5) as u8 as f64, metrics::SUCCESS),
+                        ]
+                    })
+                    .collect()
+            })
+            .collect();
+        let files = learning_curves(&runs, dir.path(), 40).unwrap();
+        let depth: Vec<f32> = (0..128 * 128).map(|i| ((i % 128) as f32) * 0.002).collect();
+        let obs = dir.path().join("obs.png");
+        observation(&obs, 128, &depth, "worker 0").unwrap();
+        for f in files.iter().chain([&obs]) {
+            let bytes = std::fs::read(f).unwrap();
+            assert_eq!(&bytes[1..4], b"PNG", "{}", f.display());
+        }
+        assert!(matches!(
+            learning_curves(&[vec![]], dir.path(), 10),
+            Err(PlotError::Empty { .. })
+        ));
+    }
+}

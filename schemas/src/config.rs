@@ -1,0 +1,586 @@
+//! Run configuration, read from TOML.
+//!
+//! Every struct denies unknown fields and defaults to the paper's settings (CoRL 2022 command
+//! in `spec/REFERENCE-IMPLEMENTATION.md` §2, §4.1), so an empty file reproduces the paper.
+//! Errors name the file and the key.
+//!
+//! ```
+//! let cfg = schemas::RunConfig::from_toml_str("[sac]\nbatch_size = 32\n", "inline.toml").unwrap();
+//! assert_eq!(cfg.sac.batch_size, 32);
+//! assert_eq!(cfg.sac.gamma, 0.99);
+//! let err = schemas::RunConfig::from_toml_str("[sac]\nbatchsize = 32\n", "run.toml").unwrap_err();
+//! assert!(err.to_string().contains("run.toml") && err.to_string().contains("sac.batchsize"));
+//! ```
+
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use crate::env::Task;
+
+macro_rules! coded_enum {
+    ($(#[$m:meta])* $name:ident { $($(#[$vm:meta])* $v:ident = $code:literal => $s:literal,)+ }) => {
+        $(#[$m])*
+        #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+        #[repr(u32)]
+        pub enum $name {
+            $($(#[$vm])* #[serde(rename = $s)] $v = $code,)+
+        }
+
+        impl $name {
+            pub const ALL: &'static [$name] = &[$($name::$v),+];
+
+            /// The variant with wire code `code`, if any.
+            pub fn from_code(code: u32) -> Option<Self> {
+                Self::ALL.iter().copied().find(|v| *v as u32 == code)
+            }
+
+            /// The name used in TOML and on the command line.
+            pub fn name(self) -> &'static str {
+                match self { $($name::$v => $s,)+ }
+            }
+        }
+
+        impl std::fmt::Display for $name {
+            fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+                f.write_str(self.name())
+            }
+        }
+    };
+}
+
+coded_enum! {
+    /// The symmetry group of the equivariant networks (spec §1.1).
+    Group {
+        /// Rotations by multiples of 90°.
+        C4 = 0 => "c4",
+        /// Rotations by multiples of 45°.
+        C8 = 1 => "c8",
+        /// C4 and the flip world y → −y.
+        D4 = 2 => "d4",
+        /// C8 and the flip.
+        D8 = 3 => "d8",
+        /// All rotations, maximum frequency 3.
+        So2 = 4 => "so2",
+        /// All rotations and the flip, maximum frequency 3.
+        O2 = 5 => "o2",
+    }
+}
+
+coded_enum! {
+    /// Which networks the agent uses (`--model` of the reference, spec §1).
+    Model {
+        /// Equivariant actor and critic (`equi_both`).
+        Equi = 0 => "equi",
+        /// Equivariant actor, CNN critic.
+        EquiActor = 1 => "equi_actor",
+        /// CNN actor, equivariant critic.
+        EquiCritic = 2 => "equi_critic",
+        /// Plain CNN SAC (spec §1.7).
+        Cnn = 3 => "cnn",
+        /// The FERM encoder (spec §1.8).
+        Ferm = 4 => "ferm",
+    }
+}
+
+coded_enum! {
+    /// The learning algorithm (`--alg` of the reference).
+    Algorithm {
+        /// Soft actor-critic.
+        Sac = 0 => "sac",
+        /// SAC from demonstrations: + an MSE to the expert action on expert samples.
+        Sacfd = 1 => "sacfd",
+        /// DrQ shift augmentation, K = M = 2 (spec §1.9).
+        SacDrq = 2 => "sac_drq",
+        /// FERM / CURL contrastive SAC (spec §1.8).
+        CurlSac = 3 => "curl_sac",
+        /// Equivariance aux loss (spec §3.3).
+        SacAux = 4 => "sac_aux",
+    }
+}
+
+coded_enum! {
+    /// What the replay buffer adds on every `add` (spec §3.1).
+    BufferAugmentation {
+        /// Only the original transition.
+        None = 0 => "none",
+        /// `aug_n` copies rotated by θ ~ U[0, 2π) (the paper's buffer augmentation).
+        So2 = 1 => "so2",
+    }
+}
+
+coded_enum! {
+    /// What is applied to each sampled batch (spec §1.9, §3.2).
+    SampleAugmentation {
+        None = 0 => "none",
+        /// Rot-RAD: one fresh rotation per sample.
+        So2 = 1 => "so2",
+        /// RAD: a random 128 crop of a 142 image.
+        Crop = 2 => "crop",
+        /// DrQ: pad 4 and shift.
+        Shift = 3 => "shift",
+    }
+}
+
+/// The whole configuration of one run. `[run]`, `[env]`, `[network]`, `[sac]`, `[buffer]`,
+/// `[robot]` sections; every key optional.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct RunConfig {
+    pub run: RunSection,
+    pub env: EnvConfig,
+    pub network: NetworkConfig,
+    pub sac: SacConfig,
+    pub buffer: BufferConfig,
+    pub robot: RobotConfig,
+}
+
+/// Naming, seeding and length of the run.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RunSection {
+    /// Bus namespace: every service is `equiloop/<name>/...`.
+    pub name: String,
+    /// Master seed: every random choice of every process derives from it.
+    pub seed: u64,
+    /// Number of actor workers.
+    pub workers: u32,
+    /// SGD updates after which the run ends (CoRL: 10,000).
+    pub max_train_steps: u64,
+    /// The learner publishes actor weights every this many SGD updates.
+    pub weights_every: u64,
+    /// The learner checkpoints every this many SGD updates.
+    pub checkpoint_every: u64,
+}
+
+impl Default for RunSection {
+    fn default() -> Self {
+        RunSection {
+            name: "sim".to_owned(),
+            seed: 0,
+            workers: 1,
+            max_train_steps: 10_000,
+            weights_every: 1,
+            checkpoint_every: 1_000,
+        }
+    }
+}
+
+/// The environment and the expert phase.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EnvConfig {
+    pub task: Task,
+    /// Steps after which an episode times out (`--max_episode_steps=50`).
+    pub max_episode_steps: u32,
+    /// Successful expert episodes stored before training (`--planner_episode=20`).
+    pub expert_episodes: u32,
+    /// Largest translation per step, metres (`--dpos=0.05`).
+    pub dpos_m: f32,
+    /// Largest yaw increment per step, radians (π/`drot_n`, drot_n = 4).
+    pub drot_rad: f32,
+    /// Height-map side in pixels: 128, or 142 for the crop baselines.
+    pub heightmap_size: u32,
+}
+
+impl Default for EnvConfig {
+    fn default() -> Self {
+        EnvConfig {
+            task: Task::BlockPicking,
+            max_episode_steps: 50,
+            expert_episodes: 20,
+            dpos_m: 0.05,
+            drot_rad: std::f32::consts::FRAC_PI_4,
+            heightmap_size: 128,
+        }
+    }
+}
+
+/// The networks.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct NetworkConfig {
+    pub model: Model,
+    /// Symmetry group of the equivariant parts.
+    pub group: Group,
+    /// Width `n_hidden` (64 in both reference branches).
+    pub n_hidden: u32,
+}
+
+impl Default for NetworkConfig {
+    fn default() -> Self {
+        NetworkConfig {
+            model: Model::Equi,
+            group: Group::D4,
+            n_hidden: 64,
+        }
+    }
+}
+
+/// SAC hyper-parameters (spec §2.1).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SacConfig {
+    pub algorithm: Algorithm,
+    /// Adam learning rate of the actor.
+    pub actor_lr: f64,
+    /// Adam learning rate of the critic.
+    pub critic_lr: f64,
+    /// Adam learning rate of log α.
+    pub alpha_lr: f64,
+    /// Initial temperature α₀.
+    pub init_alpha: f64,
+    /// Target entropy, nats (−action dimension).
+    pub target_entropy: f64,
+    /// Discount γ.
+    pub gamma: f64,
+    /// Soft target update rate τ, after every update.
+    pub tau: f64,
+    pub batch_size: u32,
+    /// Updates start once the buffer holds this many transitions.
+    pub training_offset: u64,
+    /// SGD updates per env step the learner keeps (1 in the paper).
+    pub update_to_data: f64,
+}
+
+impl Default for SacConfig {
+    fn default() -> Self {
+        SacConfig {
+            algorithm: Algorithm::Sac,
+            actor_lr: 1e-3,
+            critic_lr: 1e-3,
+            alpha_lr: 1e-3,
+            init_alpha: 1e-2,
+            target_entropy: -5.0,
+            gamma: 0.99,
+            tau: 0.01,
+            batch_size: 64,
+            training_offset: 100,
+            update_to_data: 1.0,
+        }
+    }
+}
+
+/// The replay buffer (spec §2.1, §3).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct BufferConfig {
+    /// FIFO capacity in entries, augmented copies included.
+    pub capacity: u64,
+    pub augmentation: BufferAugmentation,
+    /// Augmented copies per stored transition (`buffer_aug_n`).
+    pub aug_n: u32,
+    pub sample_augmentation: SampleAugmentation,
+}
+
+impl Default for BufferConfig {
+    fn default() -> Self {
+        BufferConfig {
+            capacity: 100_000,
+            augmentation: BufferAugmentation::So2,
+            aug_n: 4,
+            sample_augmentation: SampleAugmentation::None,
+        }
+    }
+}
+
+/// The real robot: addresses (`spec/ROBOT.md`) and the workspace it may not leave.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RobotConfig {
+    /// Host name or IP of the UR controller.
+    pub host: String,
+    /// RTDE port.
+    pub rtde_port: u16,
+    /// Dashboard server port.
+    pub dashboard_port: u16,
+    /// Secondary interface, where URScript programs are sent.
+    pub script_port: u16,
+    /// Robotiq URCap gripper socket.
+    pub gripper_port: u16,
+    /// Workspace limits of the gripper, metres, robot base frame: [min, max] per axis.
+    pub workspace_x_m: [f32; 2],
+    pub workspace_y_m: [f32; 2],
+    pub workspace_z_m: [f32; 2],
+}
+
+impl Default for RobotConfig {
+    fn default() -> Self {
+        RobotConfig {
+            host: "192.168.56.101".to_owned(),
+            rtde_port: 30004,
+            dashboard_port: 29999,
+            script_port: 30002,
+            gripper_port: 63352,
+            workspace_x_m: [0.30, 0.60],
+            workspace_y_m: [-0.15, 0.15],
+            workspace_z_m: [0.01, 0.25],
+        }
+    }
+}
+
+/// A configuration that cannot be used; the message names the file and the key.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// The file cannot be read: check the path.
+    #[error("config {}: cannot read: {source}", path.display())]
+    Read {
+        path: PathBuf,
+        source: std::io::Error,
+    },
+    /// Not valid TOML, an unknown key, or a value of the wrong type: fix the key named.
+    #[error("config {}: key '{key}': {message}", path.display())]
+    Parse {
+        path: PathBuf,
+        key: String,
+        message: String,
+    },
+    /// A value outside its range: fix the key named.
+    #[error("config {}: key '{key}': {message}", path.display())]
+    Invalid {
+        path: PathBuf,
+        key: &'static str,
+        message: String,
+    },
+}
+
+impl RunConfig {
+    /// Reads and validates a TOML file.
+    pub fn from_file(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            path: path.to_owned(),
+            source,
+        })?;
+        Self::from_toml_str(&text, path)
+    }
+
+    /// Parses and validates TOML text; `origin` names it in errors.
+    pub fn from_toml_str(text: &str, origin: impl AsRef<Path>) -> Result<Self, ConfigError> {
+        let path = origin.as_ref().to_owned();
+        let cfg: RunConfig = toml::from_str(text).map_err(|e| {
+            let key = key_at(text, &e);
+            ConfigError::Parse {
+                path: path.clone(),
+                key,
+                message: e.message().to_owned(),
+            }
+        })?;
+        cfg.validate()
+            .map_err(|(key, message)| ConfigError::Invalid { path, key, message })?;
+        Ok(cfg)
+    }
+
+    /// The configuration as TOML, e.g. to write the effective config into the run folder.
+    pub fn to_toml(&self) -> String {
+        // INVARIANT: every field is a plain number, string, enum or array: always serialisable.
+        toml::to_string(self).expect("RunConfig serialises to TOML")
+    }
+
+    fn validate(&self) -> Result<(), (&'static str, String)> {
+        let positive = |key: &'static str, v: f64| {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err((key, format!("must be > 0, got {v}")))
+            }
+        };
+        let at_least_1 = |key: &'static str, v: u64| {
+            if v >= 1 {
+                Ok(())
+            } else {
+                Err((key, "must be at least 1".to_owned()))
+            }
+        };
+        if !crate::is_valid_run_name(&self.run.name) {
+            return Err((
+                "run.name",
+                format!(
+                    "'{}' is not a valid run name (1-64 of letters, digits, '-', '_', '.')",
+                    self.run.name
+                ),
+            ));
+        }
+        let workers = u64::from(self.run.workers);
+        if workers == 0 || workers > crate::MAX_WORKERS as u64 {
+            return Err((
+                "run.workers",
+                format!("must be in 1..={}, got {workers}", crate::MAX_WORKERS),
+            ));
+        }
+        at_least_1("run.weights_every", self.run.weights_every)?;
+        at_least_1("run.checkpoint_every", self.run.checkpoint_every)?;
+        at_least_1("env.max_episode_steps", self.env.max_episode_steps.into())?;
+        positive("env.dpos_m", self.env.dpos_m.into())?;
+        positive("env.drot_rad", self.env.drot_rad.into())?;
+        if !matches!(self.env.heightmap_size, 128 | 142) {
+            return Err((
+                "env.heightmap_size",
+                format!("must be 128 or 142, got {}", self.env.heightmap_size),
+            ));
+        }
+        at_least_1("network.n_hidden", self.network.n_hidden.into())?;
+        positive("sac.actor_lr", self.sac.actor_lr)?;
+        positive("sac.critic_lr", self.sac.critic_lr)?;
+        positive("sac.alpha_lr", self.sac.alpha_lr)?;
+        positive("sac.init_alpha", self.sac.init_alpha)?;
+        positive("sac.update_to_data", self.sac.update_to_data)?;
+        if !(self.sac.gamma > 0.0 && self.sac.gamma <= 1.0) {
+            return Err((
+                "sac.gamma",
+                format!("must be in (0, 1], got {}", self.sac.gamma),
+            ));
+        }
+        if !(self.sac.tau > 0.0 && self.sac.tau <= 1.0) {
+            return Err((
+                "sac.tau",
+                format!("must be in (0, 1], got {}", self.sac.tau),
+            ));
+        }
+        if !self.sac.target_entropy.is_finite() {
+            return Err(("sac.target_entropy", "must be finite".to_owned()));
+        }
+        at_least_1("sac.batch_size", self.sac.batch_size.into())?;
+        at_least_1("buffer.capacity", self.buffer.capacity)?;
+        for (key, [lo, hi]) in [
+            ("robot.workspace_x_m", self.robot.workspace_x_m),
+            ("robot.workspace_y_m", self.robot.workspace_y_m),
+            ("robot.workspace_z_m", self.robot.workspace_z_m),
+        ] {
+            if !(lo.is_finite() && hi.is_finite() && lo < hi) {
+                return Err((
+                    key,
+                    format!("must be [min, max] with min < max, got [{lo}, {hi}]"),
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The dotted key (`section.key`) at the position of a TOML error, found from its span:
+/// the key on that line, prefixed with the nearest `[section]` above it.
+fn key_at(text: &str, err: &toml::de::Error) -> String {
+    let Some(span) = err.span() else {
+        return "<file>".to_owned();
+    };
+    let start = span.start.min(text.len());
+    let line_start = text[..start].rfind('\n').map_or(0, |i| i + 1);
+    let line_end = text[start..].find('\n').map_or(text.len(), |i| start + i);
+    let line = &text[line_start..line_end];
+    let section = text[..line_start]
+        .lines()
+        .rev()
+        .map(str::trim)
+        .find(|l| l.starts_with('[') && l.ends_with(']'))
+        .map(|l| l.trim_matches(|c| c == '[' || c == ']').trim().to_owned());
+    let trimmed = line.trim();
+    if trimmed.starts_with('[') {
+        return trimmed
+            .trim_matches(|c| c == '[' || c == ']')
+            .trim()
+            .to_owned();
+    }
+    let key = trimmed.split('=').next().unwrap_or("").trim();
+    // An unknown field is reported at its key; an unknown section's key at the section.
+    match (section, key.is_empty()) {
+        (Some(s), false) => format!("{s}.{key}"),
+        (Some(s), true) => s,
+        (None, false) => key.to_owned(),
+        (None, true) => "<file>".to_owned(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_empty_file_gives_the_papers_settings() {
+        let c = RunConfig::from_toml_str("", "empty.toml").unwrap();
+        assert_eq!(c, RunConfig::default());
+        assert_eq!(
+            (c.sac.actor_lr, c.sac.critic_lr, c.sac.alpha_lr),
+            (1e-3, 1e-3, 1e-3)
+        );
+        assert_eq!((c.sac.init_alpha, c.sac.target_entropy), (0.01, -5.0));
+        assert_eq!((c.sac.gamma, c.sac.tau, c.sac.batch_size), (0.99, 0.01, 64));
+        assert_eq!((c.buffer.capacity, c.buffer.aug_n), (100_000, 4));
+        assert_eq!(c.buffer.augmentation, BufferAugmentation::So2);
+        assert_eq!((c.env.expert_episodes, c.env.max_episode_steps), (20, 50));
+        assert_eq!(
+            (c.env.dpos_m, c.env.drot_rad),
+            (0.05, std::f32::consts::FRAC_PI_4)
+        );
+        assert_eq!(
+            (c.network.n_hidden, c.network.group, c.network.model),
+            (64, Group::D4, Model::Equi)
+        );
+        assert_eq!(c.env.task, Task::BlockPicking);
+    }
+
+    #[test]
+    fn the_defaults_round_trip_through_toml() {
+        let c = RunConfig {
+            network: NetworkConfig {
+                group: Group::C8,
+                ..Default::default()
+            },
+            ..Default::default()
+        };
+        assert_eq!(RunConfig::from_toml_str(&c.to_toml(), "x.toml").unwrap(), c);
+    }
+
+    #[test]
+    fn unknown_keys_and_sections_name_the_key_and_the_file() {
+        let e = RunConfig::from_toml_str("[sac]\ngamma = 0.9\nlrr = 1.0\n", "cfg/run.toml")
+            .unwrap_err();
+        let m = e.to_string();
+        assert!(
+            m.contains("cfg/run.toml") && m.contains("'sac.lrr'") && m.contains("unknown field"),
+            "{m}"
+        );
+        let e = RunConfig::from_toml_str("[optimizer]\nlr = 1.0\n", "a.toml").unwrap_err();
+        assert!(e.to_string().contains("optimizer"), "{e}");
+    }
+
+    #[test]
+    fn wrong_types_and_names_name_the_key() {
+        let e = RunConfig::from_toml_str("[network]\ngroup = 'd5'\n", "a.toml").unwrap_err();
+        assert!(e.to_string().contains("network.group"), "{e}");
+        let e = RunConfig::from_toml_str("[sac]\nbatch_size = 'big'\n", "a.toml").unwrap_err();
+        assert!(e.to_string().contains("sac.batch_size"), "{e}");
+    }
+
+    #[test]
+    fn out_of_range_values_are_refused_with_their_key() {
+        for (text, key) in [
+            ("[sac]\ngamma = 1.5", "sac.gamma"),
+            ("[sac]\nactor_lr = 0.0", "sac.actor_lr"),
+            ("[run]\nworkers = 0", "run.workers"),
+            ("[run]\nname = 'a/b'", "run.name"),
+            ("[env]\nheightmap_size = 100", "env.heightmap_size"),
+            ("[robot]\nworkspace_z_m = [0.3, 0.1]", "robot.workspace_z_m"),
+        ] {
+            let e = RunConfig::from_toml_str(text, "r.toml").unwrap_err();
+            assert!(
+                matches!(e, ConfigError::Invalid { .. }) && e.to_string().contains(key),
+                "{text}: {e}"
+            );
+        }
+    }
+
+    #[test]
+    fn a_missing_file_names_the_path() {
+        let e = RunConfig::from_file(Path::new("/nonexistent/run.toml")).unwrap_err();
+        assert!(e.to_string().contains("/nonexistent/run.toml"), "{e}");
+    }
+
+    #[test]
+    fn coded_enums_round_trip() {
+        for g in Group::ALL {
+            assert_eq!(Group::from_code(*g as u32), Some(*g));
+        }
+        assert_eq!(Model::from_code(99), None);
+        assert_eq!(Algorithm::SacDrq.name(), "sac_drq");
+    }
+}
