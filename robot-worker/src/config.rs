@@ -15,7 +15,10 @@ use std::time::Duration;
 
 use serde::{Deserialize, Serialize};
 
+use schemas::Task;
+
 use crate::arm::ArmConfig;
+use crate::camera::Extrinsics;
 use crate::gripper::GripperConfig;
 use crate::recovery::RecoveryConfig;
 use crate::rtde::RtdeConfig;
@@ -41,6 +44,8 @@ pub struct RobotConfig {
     pub bins: Vec<BinConfig>,
     /// The depth cameras, as bus streams from the camera bridge.
     pub cameras: Vec<CameraConfig>,
+    /// The robot `Env`.
+    pub env: EnvSection,
 }
 
 /// How the robot is reached.
@@ -120,13 +125,41 @@ pub struct BinConfig {
     pub size: [f64; 2],
 }
 
-/// One depth camera stream.
+/// One depth camera stream (the extrinsics format: [`crate::camera`]).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct CameraConfig {
     pub name: String,
+    /// The camera id the bridge stamps on its frames (unique).
+    pub id: u32,
     /// Bus service the camera bridge publishes depth frames on.
     pub stream: String,
+    /// Camera → base, from calibration.
+    pub extrinsics: Extrinsics,
+}
+
+/// The robot `Env`: task, episode length, the bins' floor, heights and the reset routine.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EnvSection {
+    /// Which task's reward check runs (`block_picking`, `block_pushing`, ...).
+    pub task: Task,
+    /// Steps per episode (the paper: 50).
+    pub max_steps: u32,
+    /// The bins' floor (where objects rest), base frame z, metres.
+    pub floor_z: f64,
+    /// TCP height above the active bin's centre at the start of an episode, base z, metres.
+    pub home_z: f64,
+    /// Block Picking succeeds when an object is held with the TCP above this base z, metres.
+    pub pick_success_z: f64,
+    /// Longest wait for a new frame of each camera, seconds.
+    pub camera_timeout_s: f64,
+    /// A placed object lands within ± this of the other bin's centre, metres.
+    pub place_jitter_m: f64,
+    /// A bin is empty when fewer than `empty_pixels` pixels of the map over its centre are
+    /// higher than `floor_z + empty_height_m` (spec/ROBOT.md §5, `isBinEmpty`), metres.
+    pub empty_height_m: f64,
+    pub empty_pixels: u32,
 }
 
 /// A value outside the lab's safe range.
@@ -337,6 +370,7 @@ impl RobotConfig {
                 }
             }
         }
+        int_range("cameras (count)", self.cameras.len() as u64, 1, 4)?;
         for (i, c) in self.cameras.iter().enumerate() {
             if c.stream.trim().is_empty() {
                 return Err(UnsafeSetting {
@@ -344,6 +378,58 @@ impl RobotConfig {
                     value: "\"\"".into(),
                     allowed: "a bus service name".into(),
                 });
+            }
+            if self.cameras[..i].iter().any(|o| o.id == c.id) {
+                return Err(UnsafeSetting {
+                    key: format!("cameras[{i}].id"),
+                    value: c.id.to_string(),
+                    allowed: "an id no other camera has".into(),
+                });
+            }
+            if let Some(defect) = c.extrinsics.defect() {
+                return Err(UnsafeSetting {
+                    key: format!("cameras[{i}].extrinsics"),
+                    value: defect,
+                    allowed: "a rigid transform (orthonormal rotation, det +1, within 3 m)".into(),
+                });
+            }
+        }
+        self.check_env()
+    }
+
+    fn check_env(&self) -> Result<(), UnsafeSetting> {
+        let e = &self.env;
+        let ws = &self.workspace;
+        int_range("env.max_steps", e.max_steps.into(), 1, 200)?;
+        // The TCP's lowest point must stay above the floor: reaching it is a collision.
+        in_range("env.floor_z", e.floor_z, ws.min[2] - 0.2, ws.min[2], false)?;
+        in_range("env.home_z", e.home_z, ws.min[2] + 0.05, ws.max[2], false)?;
+        in_range(
+            "env.pick_success_z",
+            e.pick_success_z,
+            ws.min[2] + 0.02,
+            ws.max[2],
+            false,
+        )?;
+        in_range(
+            "env.camera_timeout_s",
+            e.camera_timeout_s,
+            0.05,
+            10.0,
+            false,
+        )?;
+        in_range("env.place_jitter_m", e.place_jitter_m, 0.0, 0.1, false)?;
+        in_range("env.empty_height_m", e.empty_height_m, 0.005, 0.2, false)?;
+        int_range("env.empty_pixels", e.empty_pixels.into(), 1, 10_000)?;
+        for (i, b) in self.bins.iter().enumerate() {
+            for a in 0..2 {
+                if e.place_jitter_m * 2.0 > b.size[a] {
+                    return Err(UnsafeSetting {
+                        key: "env.place_jitter_m".into(),
+                        value: e.place_jitter_m.to_string(),
+                        allowed: format!("at most half of bins[{i}].size[{a}]"),
+                    });
+                }
             }
         }
         Ok(())
@@ -421,6 +507,11 @@ impl RobotConfig {
         secs(self.robot.timeout_s)
     }
 
+    /// The longest wait for a camera frame.
+    pub fn camera_timeout(&self) -> Duration {
+        secs(self.env.camera_timeout_s)
+    }
+
     /// The wrist-3 limit in radians.
     pub fn wrist3_limit_rad(&self) -> f64 {
         self.motion.wrist3_limit_deg.to_radians()
@@ -449,6 +540,21 @@ mod tests {
             include_str!("../../deploy/robot.toml").replace("[motion]", "[motion]\nturbo = true");
         let err = RobotConfig::from_toml_str(&text).unwrap_err().to_string();
         assert!(err.contains("turbo"), "{err}");
+    }
+
+    #[test]
+    fn camera_extrinsics_parse_and_refuse_unknown_keys() {
+        let cfg = deployed();
+        let e = cfg.cameras[1].extrinsics;
+        assert_eq!(e.position, [-0.50, -0.53033, 0.43033]);
+        assert_eq!(e.rotation[0], [1.0, 0.0, 0.0]);
+        let text = include_str!("../../deploy/robot.toml").replacen(
+            "[cameras.extrinsics]",
+            "[cameras.extrinsics]\nscale = 1.0",
+            1,
+        );
+        let err = RobotConfig::from_toml_str(&text).unwrap_err().to_string();
+        assert!(err.contains("scale"), "{err}");
     }
 
     #[test]
@@ -492,6 +598,20 @@ mod tests {
                 }),
             ),
             ("robot.host", Box::new(|c| c.robot.host = " ".into())),
+            (
+                "cameras[1].id",
+                Box::new(|c| c.cameras[1].id = c.cameras[0].id),
+            ),
+            (
+                "cameras[0].extrinsics",
+                Box::new(|c| c.cameras[0].extrinsics.rotation[0][0] = 2.0),
+            ),
+            ("env.floor_z", Box::new(|c| c.env.floor_z = 0.0)),
+            ("env.max_steps", Box::new(|c| c.env.max_steps = 0)),
+            (
+                "env.place_jitter_m",
+                Box::new(|c| c.env.place_jitter_m = 0.2),
+            ),
         ];
         for (key, change) in cases {
             let mut cfg = deployed();

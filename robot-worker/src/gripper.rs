@@ -20,6 +20,8 @@ use std::time::{Duration, Instant};
 pub const CLOSED: u8 = 255;
 /// Finger position when fully open.
 pub const OPEN: u8 = 0;
+/// The 2F-85's stroke: the gap between the fingers when fully open, metres.
+pub const STROKE_M: f64 = 0.085;
 
 /// The gripper's address and motion settings.
 #[derive(Clone, Debug, PartialEq)]

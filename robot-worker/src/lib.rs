@@ -6,12 +6,15 @@
 //!
 //! Must not know: the learner's internals.
 //!
-//! What is here so far (the protocol half): [`rtde`] (our RTDE client), [`script`] (our
-//! URScript control program and its upload), [`arm`] (state, heartbeat, acknowledged moves),
-//! [`dashboard`] and [`recovery`] (protective stops), [`gripper`] (Robotiq 2F-85),
-//! [`safety`] (workspace clipping, wrist-3 limit), [`config`] (`deploy/robot.toml`),
-//! [`check`] (the start-up checklist), [`robot`] (one RL step of motion) and [`fake`] (a fake
-//! UR5 on loopback).
+//! The parts: [`rtde`] (our RTDE client), [`script`] (our URScript control program and its
+//! upload), [`arm`] (state, heartbeat, acknowledged moves), [`dashboard`] and [`recovery`]
+//! (protective stops), [`gripper`] (Robotiq 2F-85), [`safety`] (workspace clipping, wrist-3
+//! limit), [`config`] (`deploy/robot.toml`), [`check`] (the start-up checklist), [`robot`]
+//! (one RL step of motion), [`camera`] (the camera bridge's depth frames, the extrinsics
+//! format, fusion into the observation through the `heightmap` crate), [`env`](mod@env) (the robot as
+//! an `actor::Env`: rewards, 50-step episodes, resets between two bins), [`selftest`] (the
+//! `Env` against an in-process fake) and [`fake`] (a fake UR5 with a block and fake depth
+//! cameras on loopback).
 //!
 //! ```
 //! use robot_worker::arm::{Arm, ArmConfig};
@@ -27,9 +30,11 @@
 //! ```
 
 pub mod arm;
+pub mod camera;
 pub mod check;
 pub mod config;
 pub mod dashboard;
+pub mod env;
 pub mod fake;
 pub mod gripper;
 pub mod recovery;
@@ -37,4 +42,5 @@ pub mod robot;
 pub mod rtde;
 pub mod safety;
 pub mod script;
+pub mod selftest;
 pub mod status;

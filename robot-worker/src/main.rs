@@ -26,6 +26,10 @@ enum Command {
     /// Connect to the robot without moving it and print the checklist of what was verified;
     /// fails unless every item passed.
     Check,
+    /// Run the robot Env end to end against an in-process fake UR5 and fake cameras, with
+    /// this configuration's bins and limits (nothing real moves): an expert pick and the
+    /// reset to the other bin.
+    SelfTest,
     /// Run a fake UR5 (RTDE, script port, dashboard, Robotiq socket) on 127.0.0.1.
     FakeUr5(FakeArgs),
 }
@@ -38,6 +42,7 @@ fn main() -> anyhow::Result<()> {
     let args = Args::parse();
     match args.command {
         Some(Command::Check) => check(&args.config),
+        Some(Command::SelfTest) => self_test(&args.config),
         Some(Command::FakeUr5(f)) => fake(&f),
         None => {
             let cfg = RobotConfig::load(&args.config)
@@ -47,8 +52,9 @@ fn main() -> anyhow::Result<()> {
                 args.run, cfg.robot.host, cfg.motion.tool_speed_m_s
             );
             bail!(
-                "the robot Env is not part of this build yet (robot-worker issue); \
-                 `robot-worker check` verifies the robot"
+                "training on the robot is not available yet: the learner does not train and \
+                 the camera bridge is not on the bus yet; `robot-worker check` verifies the \
+                 robot, `robot-worker self-test` runs the Env against a fake"
             )
         }
     }
@@ -67,6 +73,14 @@ fn check(path: &std::path::Path) -> anyhow::Result<()> {
     } else {
         bail!("refusing to start: a check failed (see the list above)")
     }
+}
+
+fn self_test(path: &std::path::Path) -> anyhow::Result<()> {
+    let cfg = RobotConfig::load(path).with_context(|| format!("loading {}", path.display()))?;
+    let report = robot_worker::selftest::run(&cfg).context("Env self-test against the fake UR5")?;
+    print!("{report}");
+    println!("Env self-test passed (in-process fake UR5, nothing real moved)");
+    Ok(())
 }
 
 fn fake(f: &FakeArgs) -> anyhow::Result<()> {

@@ -3,7 +3,7 @@
 //! the gripper command started, the arm moved, a protective stop recovered and flagged (the
 //! step earns −0.1), then the fingers waited for and the holding signal read.
 //!
-//! Cameras, rewards and resets are not here: they come with the `Env`.
+//! Cameras, rewards and resets are not here: they are the `Env`'s ([`crate::env`]).
 
 use schemas::PhysicalAction;
 
@@ -53,6 +53,9 @@ pub struct Robot {
     gripper: Gripper,
     dashboard: Dashboard,
     recovery: Recovery,
+    /// The configured box: nothing ever moves outside it.
+    configured: WorkspaceBox,
+    /// Where the actions may go now: the configured box, or a part of it (one bin).
     workspace: WorkspaceBox,
     wrist3_limit_rad: f64,
 }
@@ -90,6 +93,7 @@ impl Robot {
             gripper,
             dashboard,
             recovery: Recovery::new(recovery),
+            configured: workspace,
             workspace,
             wrist3_limit_rad,
         })
@@ -106,20 +110,7 @@ impl Robot {
             self.wrist3_limit_rad,
         )?;
         self.gripper.start_open_ratio(action.open_ratio)?;
-        let (state, protective_stop) = match self.arm.move_to(target.pose) {
-            Ok(s) => (s, false),
-            Err(ArmError::ProtectiveStop { observed }) => {
-                tracing::warn!("protective stop during the step: recovering (reward −0.1)");
-                self.recovery.recover(
-                    &mut self.arm,
-                    &mut self.dashboard,
-                    observed,
-                    &self.workspace,
-                )?;
-                (self.arm.next_state()?, true)
-            }
-            Err(e) => return Err(e.into()),
-        };
+        let (state, protective_stop) = self.move_safely(target.pose)?;
         let fingers = self.gripper.wait_stopped()?;
         let holding = self.gripper.is_holding()?;
         Ok(StepMotion {
@@ -129,6 +120,42 @@ impl Robot {
             fingers,
             holding,
         })
+    }
+
+    /// Moves to `pose`, its position clipped to the configured box (resets use this); a
+    /// protective stop is recovered and reported as `true`.
+    pub fn move_safely(&mut self, pose: [f64; 6]) -> Result<(RobotState, bool), RobotError> {
+        let p = self.configured.clip([pose[0], pose[1], pose[2]]);
+        let pose = [p[0], p[1], p[2], pose[3], pose[4], pose[5]];
+        match self.arm.move_to(pose) {
+            Ok(s) => Ok((s, false)),
+            Err(ArmError::ProtectiveStop { observed }) => {
+                tracing::warn!("protective stop during a move: recovering (reward −0.1)");
+                self.recovery.recover(
+                    &mut self.arm,
+                    &mut self.dashboard,
+                    observed,
+                    &self.configured,
+                )?;
+                Ok((self.arm.next_state()?, true))
+            }
+            Err(e) => Err(e.into()),
+        }
+    }
+
+    /// Narrows where actions may go to `b` ∩ the configured box (one bin's part of it).
+    pub fn restrict_to(&mut self, b: WorkspaceBox) {
+        let mut w = self.configured;
+        for i in 0..3 {
+            let lo = b.min[i].max(w.min[i]);
+            let hi = b.max[i].min(w.max[i]);
+            // An empty intersection keeps the configured axis: never widens, never inverts.
+            if lo < hi {
+                w.min[i] = lo;
+                w.max[i] = hi;
+            }
+        }
+        self.workspace = w;
     }
 
     /// The arm (state, direct moves for resets).
@@ -141,8 +168,13 @@ impl Robot {
         &mut self.gripper
     }
 
-    /// The configured workspace box.
+    /// Where actions may go now (see [`Robot::restrict_to`]).
     pub fn workspace(&self) -> &WorkspaceBox {
         &self.workspace
+    }
+
+    /// The configured workspace box.
+    pub fn configured_workspace(&self) -> &WorkspaceBox {
+        &self.configured
     }
 }

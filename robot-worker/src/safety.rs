@@ -12,7 +12,7 @@
 //! assert!((t.pose[2] - 0.15).abs() < 1e-12);
 //! ```
 
-use nalgebra::{Rotation3, Vector3};
+use nalgebra::{Rotation3, UnitQuaternion, Vector3};
 use schemas::PhysicalAction;
 use serde::{Deserialize, Serialize};
 
@@ -75,6 +75,25 @@ fn finite_or_zero(v: f32) -> f64 {
     if v.is_finite() { f64::from(v) } else { 0.0 }
 }
 
+/// The axis-angle vector (angle in [0, π]) of a rotation, finite for every rotation.
+///
+/// nalgebra's `Rotation3::scaled_axis` takes `acos((trace − 1) / 2)`, which rounding pushes
+/// just below −1 at an angle of π — and every tool-pointing-down pose is a rotation by π about
+/// a horizontal axis. Through the quaternion and `atan2` there is no such edge.
+pub fn rotation_vector(r: &Rotation3<f64>) -> [f64; 3] {
+    let q = UnitQuaternion::from_rotation_matrix(r);
+    let (w, v) = (q.w, q.imag());
+    // q and −q are the same rotation: pick w ≥ 0 so that the angle is at most π.
+    let (w, v) = if w < 0.0 { (-w, -v) } else { (w, v) };
+    let n = v.norm();
+    if n < 1e-15 {
+        return [0.0; 3];
+    }
+    let angle = 2.0 * n.atan2(w);
+    let axis = v / n;
+    [axis.x * angle, axis.y * angle, axis.z * angle]
+}
+
 /// Target = current + delta, clipped to `ws`; the yaw turns about world +z unless the wrist-3
 /// joint `q_wrist3` (radians) is past `±wrist3_limit` and the turn would take it further.
 /// Non-finite action entries count as 0 (no motion on that axis).
@@ -110,9 +129,9 @@ pub fn target_pose(
     if wrist_limited {
         dtheta = 0.0;
     }
-    let rv = (Rotation3::from_axis_angle(&Vector3::z_axis(), dtheta) * r).scaled_axis();
+    let rv = rotation_vector(&(Rotation3::from_axis_angle(&Vector3::z_axis(), dtheta) * r));
     Ok(Target {
-        pose: [pos[0], pos[1], pos[2], rv.x, rv.y, rv.z],
+        pose: [pos[0], pos[1], pos[2], rv[0], rv[1], rv[2]],
         clipped,
         wrist_limited,
     })
@@ -161,6 +180,20 @@ mod tests {
             prop_assert!(WS.contains([t.pose[0], t.pose[1], t.pose[2]]), "{:?}", t);
             prop_assert!(t.pose.iter().all(|v| v.is_finite()));
         }
+    }
+
+    #[test]
+    fn tool_down_rotations_of_pi_have_finite_round_tripping_rotation_vectors() {
+        for k in 0..720 {
+            let yaw = f64::from(k) * PI / 360.0;
+            let r = Rotation3::from_axis_angle(&Vector3::z_axis(), yaw)
+                * Rotation3::from_axis_angle(&Vector3::x_axis(), PI);
+            let v = rotation_vector(&r);
+            assert!(v.iter().all(|x| x.is_finite()), "yaw {yaw}: {v:?}");
+            let back = Rotation3::from_scaled_axis(Vector3::new(v[0], v[1], v[2]));
+            assert!((back.matrix() - r.matrix()).abs().max() < 1e-9, "yaw {yaw}");
+        }
+        assert_eq!(rotation_vector(&Rotation3::identity()), [0.0; 3]);
     }
 
     #[test]

@@ -18,6 +18,23 @@ pub struct FakeArgs {
     /// Refuse to unlock a protective stop earlier than this, milliseconds (UR: 5000).
     #[arg(long, default_value_t = 5000)]
     pub unlock_delay_ms: u64,
+    /// Answer `is in remote control` with false (the pendant in local control).
+    #[arg(long)]
+    pub local_control: bool,
+    /// Start powered off (before `power on` and `brake release`).
+    #[arg(long)]
+    pub powered_off: bool,
+    /// Place a 4 cm block on the floor at this x,y (metres, base frame).
+    #[arg(long, value_parser = parse_xy)]
+    pub block: Option<[f64; 2]>,
+}
+
+fn parse_xy(s: &str) -> Result<[f64; 2], String> {
+    let (x, y) = s
+        .split_once(',')
+        .ok_or_else(|| format!("'{s}': expected x,y"))?;
+    let num = |v: &str| v.trim().parse::<f64>().map_err(|e| format!("'{v}': {e}"));
+    Ok([num(x)?, num(y)?])
 }
 
 impl FakeArgs {
@@ -31,6 +48,11 @@ impl FakeArgs {
             },
             lifetime: Duration::from_secs(self.seconds),
             unlock_delay: Duration::from_millis(self.unlock_delay_ms),
+            remote_control: !self.local_control,
+            powered_off: self.powered_off,
+            block: self
+                .block
+                .map(|center| super::FakeBlock { center, size: 0.04 }),
             ..FakeConfig::default()
         }
     }

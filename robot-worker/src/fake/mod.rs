@@ -5,8 +5,10 @@
 //! The arm is **kinematic** for now: the TCP moves in a straight line at the program's
 //! `TOOL_SPEED` (orientation slerped), wrist 3 follows the yaw, and nothing is in the way
 //! except a floor (going below `floor_z` is a protective stop, as a collision with the table
-//! would be). Objects and contact will come from the sim-worker's physics later. The
-//! gripper closes onto one configurable object when the TCP is low enough.
+//! would be). Physical objects and contact will come from the sim-worker's physics later. The
+//! gripper closes onto one configurable object when the TCP is low enough, or onto a
+//! [`FakeBlock`] lying on the floor when the TCP is between its faces; the block follows the
+//! TCP while held and drops when released. [`cameras`] renders depth frames of the scene.
 //!
 //! The fake does not interpret URScript: it checks that an uploaded program is ours
 //! ([`crate::script::ScriptParams::parse`]) and then emulates that program's protocol with the
@@ -22,6 +24,7 @@
 //! assert_ne!(fake.ports().rtde, 0);
 //! ```
 
+pub mod cameras;
 pub mod cli;
 mod dashboard_server;
 mod gripper_server;
@@ -37,6 +40,7 @@ use std::time::{Duration, Instant};
 
 use nalgebra::{Rotation3, Vector3};
 
+use crate::gripper::STROKE_M;
 use crate::rtde::ControllerVersion;
 use crate::script::{ScriptParams, ScriptState};
 use crate::status::{RobotMode, RuntimeState, SafetyBits, SafetyStatus};
@@ -51,6 +55,36 @@ pub struct FakeObject {
     pub contact_pos: u8,
     /// Highest TCP z, metres, from which the fingers reach it.
     pub max_tcp_z: f64,
+}
+
+/// A cube resting on the floor (`floor_z`) that the fingers can grasp: closing with the TCP
+/// between its faces (TCP x, y within half its side of its centre, TCP z between its bottom
+/// and 5 mm below its top) stops the fingers on it (`OBJ 2`); while held it follows the TCP,
+/// and when the fingers open it drops to the floor where it is.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FakeBlock {
+    /// Centre x, y on the floor, base frame, metres.
+    pub center: [f64; 2],
+    /// Side, metres (≤ 0.085, the 2F-85's stroke).
+    pub size: f64,
+}
+
+/// Where the block is now.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct BlockState {
+    /// Centre of its bottom face, base frame, metres.
+    pub bottom_center: [f64; 3],
+    pub size: f64,
+    pub held: bool,
+}
+
+impl BlockState {
+    /// Its axis-aligned box, `(min, max)` corners, metres.
+    pub fn aabb(&self) -> ([f64; 3], [f64; 3]) {
+        let [x, y, z] = self.bottom_center;
+        let h = self.size / 2.0;
+        ([x - h, y - h, z], [x + h, y + h, z + self.size])
+    }
 }
 
 /// The fake's settings.
@@ -77,12 +111,16 @@ pub struct FakeConfig {
     pub angular_speed: f64,
     /// `is in remote control` answer.
     pub remote_control: bool,
+    /// Start powered off (robot mode POWER_OFF), as before `power on` and `brake release`.
+    pub powered_off: bool,
     /// Registers 0..=23 answer `IN_USE` (a fieldbus owns them).
     pub fieldbus_registers: bool,
     /// Gripper activation time.
     pub gripper_activation: Duration,
-    /// What lies between the fingers.
+    /// What lies between the fingers (wherever the TCP is).
     pub object: Option<FakeObject>,
+    /// A block on the floor, graspable where it lies.
+    pub block: Option<FakeBlock>,
 }
 
 /// Listening ports (127.0.0.1).
@@ -135,9 +173,11 @@ impl Default for FakeConfig {
             floor_z: -0.10,
             angular_speed: 1.0,
             remote_control: true,
+            powered_off: false,
             fieldbus_registers: true,
             gripper_activation: Duration::from_millis(800),
             object: None,
+            block: None,
         }
     }
 }
@@ -191,6 +231,8 @@ pub struct FakeSnapshot {
     pub dashboard_log: Vec<String>,
     pub gripper_pos: u8,
     pub gripper_obj: u8,
+    /// The block, if there is one.
+    pub block: Option<BlockState>,
 }
 
 struct Motion {
@@ -232,9 +274,9 @@ impl Motion {
                     rotation(&self.to)
                 }
             });
-        let v = r.scaled_axis();
+        let v = crate::safety::rotation_vector(&r);
         let lerp = |i: usize| self.from[i] + s * (self.to[i] - self.from[i]);
-        [lerp(0), lerp(1), lerp(2), v.x, v.y, v.z]
+        [lerp(0), lerp(1), lerp(2), v[0], v[1], v[2]]
     }
 }
 
@@ -282,6 +324,7 @@ struct World {
     out_double: [f64; 48],
     gripper: GripperSim,
     object: Option<FakeObject>,
+    block: Option<BlockState>,
     hang: bool,
     out_of_range: bool,
     drop_generation: u64,
@@ -357,6 +400,42 @@ impl World {
         self.step_program(cfg);
         self.step_motion(cfg);
         self.step_gripper();
+        self.step_block(cfg);
+    }
+
+    /// The object the closing fingers meet now: the configured one, or the block when the
+    /// TCP is between its faces.
+    fn contact_object(&self) -> Option<FakeObject> {
+        if self.object.is_some() {
+            return self.object;
+        }
+        let b = self.block.filter(|b| !b.held)?;
+        let (lo, hi) = b.aabb();
+        let h = b.size / 2.0;
+        let [x, y, z] = [self.pose[0], self.pose[1], self.pose[2]];
+        let between = (x - b.bottom_center[0]).abs() <= h
+            && (y - b.bottom_center[1]).abs() <= h
+            && z >= lo[2]
+            && z <= hi[2] - 0.005;
+        between.then(|| FakeObject {
+            contact_pos: ((1.0 - (b.size / STROKE_M).clamp(0.0, 1.0)) * 255.0).round() as u8,
+            max_tcp_z: hi[2],
+        })
+    }
+
+    /// A held block follows the TCP; a released one drops to the floor.
+    fn step_block(&mut self, cfg: &FakeConfig) {
+        let holding = self.gripper.holding;
+        let pose = self.pose;
+        let Some(b) = self.block.as_mut() else {
+            return;
+        };
+        if b.held && holding {
+            b.bottom_center = [pose[0], pose[1], pose[2] - b.size / 2.0];
+        } else if b.held {
+            b.held = false;
+            b.bottom_center[2] = cfg.floor_z;
+        }
     }
 
     /// The control program's main loop, one `sync()` per tick (scripts/control.script).
@@ -432,7 +511,8 @@ impl World {
 
     fn step_gripper(&mut self) {
         let tcp_z = self.pose[2];
-        let object = self.object;
+        let object = self.contact_object();
+        let block_contact = self.object.is_none() && object.is_some();
         let g = &mut self.gripper;
         if let Some(t) = g.active_at
             && self.time >= t
@@ -455,6 +535,9 @@ impl World {
                     g.pos = f64::from(o.contact_pos);
                     g.obj = 2;
                     g.holding = true;
+                    if block_contact && let Some(b) = self.block.as_mut() {
+                        b.held = true;
+                    }
                 }
                 _ => {
                     g.pos = next;
@@ -571,7 +654,11 @@ impl FakeUr5 {
             q: cfg.start_q,
             force: [0.0; 6],
             motion: None,
-            robot_mode: RobotMode::Running,
+            robot_mode: if cfg.powered_off {
+                RobotMode::PowerOff
+            } else {
+                RobotMode::Running
+            },
             safety: SafetyStatus::Normal,
             stopped_at: None,
             popup_open: false,
@@ -584,6 +671,11 @@ impl FakeUr5 {
             out_double: [0.0; 48],
             gripper: GripperSim::default(),
             object: cfg.object,
+            block: cfg.block.map(|b| BlockState {
+                bottom_center: [b.center[0], b.center[1], cfg.floor_z],
+                size: b.size,
+                held: false,
+            }),
             hang: false,
             out_of_range: false,
             drop_generation: 0,
@@ -667,23 +759,24 @@ impl FakeUr5 {
         self.shared.world().object = object;
     }
 
+    /// Places (or removes) the block on the floor.
+    pub fn set_block(&self, block: Option<FakeBlock>) {
+        let floor = self.shared.cfg.floor_z;
+        self.shared.world().block = block.map(|b| BlockState {
+            bottom_center: [b.center[0], b.center[1], floor],
+            size: b.size,
+            held: false,
+        });
+    }
+
+    /// A handle that reads the fake's state from other threads (the fake cameras).
+    pub fn scene(&self) -> FakeScene {
+        FakeScene(Arc::clone(&self.shared))
+    }
+
     /// What the fake's state is now.
     pub fn snapshot(&self) -> FakeSnapshot {
-        let w = self.shared.world();
-        FakeSnapshot {
-            pose: w.pose,
-            q: w.q,
-            moving: w.motion.is_some(),
-            robot_mode: w.robot_mode,
-            safety: w.safety,
-            popup_open: w.popup_open,
-            program_running: w.program_running(),
-            script_uploads: w.script_uploads,
-            last_script_error: w.last_script_error.clone(),
-            dashboard_log: w.dashboard_log.clone(),
-            gripper_pos: w.gripper.pos.round().clamp(0.0, 255.0) as u8,
-            gripper_obj: w.gripper.obj,
-        }
+        snapshot(&self.shared)
     }
 
     /// Blocks until the fake's lifetime ends (the `fake-ur5` binary's main loop).
@@ -871,4 +964,40 @@ fn serve_lines(
         }
     }
     let _ = stream.shutdown(std::net::Shutdown::Both);
+}
+
+/// Reads a running fake's state (it does not keep the fake alive: once the fake is dropped the
+/// state stays frozen).
+#[derive(Clone)]
+pub struct FakeScene(Arc<Shared>);
+
+impl FakeScene {
+    /// What the fake's state is now.
+    pub fn snapshot(&self) -> FakeSnapshot {
+        snapshot(&self.0)
+    }
+
+    /// The floor's height (the fake's `floor_z`), metres.
+    pub fn floor_z(&self) -> f64 {
+        self.0.cfg.floor_z
+    }
+}
+
+fn snapshot(shared: &Shared) -> FakeSnapshot {
+    let w = shared.world();
+    FakeSnapshot {
+        pose: w.pose,
+        q: w.q,
+        moving: w.motion.is_some(),
+        robot_mode: w.robot_mode,
+        safety: w.safety,
+        popup_open: w.popup_open,
+        program_running: w.program_running(),
+        script_uploads: w.script_uploads,
+        last_script_error: w.last_script_error.clone(),
+        dashboard_log: w.dashboard_log.clone(),
+        gripper_pos: w.gripper.pos.round().clamp(0.0, 255.0) as u8,
+        gripper_obj: w.gripper.obj,
+        block: w.block,
+    }
 }

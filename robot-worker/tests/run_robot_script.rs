@@ -1,0 +1,185 @@
+//! `deploy/run-robot.sh` against the `fake-ur5` binary: it prints the checklist, runs the Env
+//! self-test and says training is not available; it refuses to start when the robot is in
+//! local control, not running, or a configuration value is unsafe.
+#![allow(clippy::unwrap_used)]
+
+use std::io::{BufRead, BufReader, Read};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::thread;
+use std::time::{Duration, Instant};
+
+/// The fake-ur5 binary, killed when dropped.
+struct FakeProcess {
+    child: Child,
+    ports: [u16; 4],
+}
+
+impl FakeProcess {
+    fn start(extra: &[&str]) -> Self {
+        let mut child = Command::new(env!("CARGO_BIN_EXE_fake-ur5"))
+            .args(["--ephemeral", "--seconds", "90", "--unlock-delay-ms", "300"])
+            .args(extra)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap();
+        let mut line = String::new();
+        BufReader::new(child.stdout.take().unwrap())
+            .read_line(&mut line)
+            .unwrap();
+        let port = |key: &str| -> u16 {
+            let rest = &line[line.find(&format!("{key}=")).unwrap() + key.len() + 1..];
+            rest.split_whitespace().next().unwrap().parse().unwrap()
+        };
+        let ports = [
+            port("rtde"),
+            port("script"),
+            port("dashboard"),
+            port("gripper"),
+        ];
+        FakeProcess { child, ports }
+    }
+
+    /// deploy/robot.toml pointed at this fake, with `edit` applied to the text, in a file.
+    fn config(&self, name: &str, edit: impl Fn(String) -> String) -> PathBuf {
+        let [rtde, script, dashboard, gripper] = self.ports;
+        let text = include_str!("../../deploy/robot.toml")
+            .replace("host = \"192.168.1.102\"", "host = \"127.0.0.1\"")
+            .replace("rtde_port = 30004", &format!("rtde_port = {rtde}"))
+            .replace("script_port = 30002", &format!("script_port = {script}"))
+            .replace(
+                "dashboard_port = 29999",
+                &format!("dashboard_port = {dashboard}"),
+            )
+            .replace("gripper_port = 63352", &format!("gripper_port = {gripper}"));
+        let path =
+            std::env::temp_dir().join(format!("run-robot-{}-{name}.toml", std::process::id()));
+        std::fs::write(&path, edit(text)).unwrap();
+        path
+    }
+}
+
+impl Drop for FakeProcess {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// Runs the script (no build, the test's binaries) and kills it after `secs`.
+fn run_script(config: &Path, secs: u64) -> Output {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let bin_dir = Path::new(env!("CARGO_BIN_EXE_robot-worker"))
+        .parent()
+        .unwrap();
+    let mut child = Command::new("bash")
+        .arg(root.join("deploy/run-robot.sh"))
+        .arg("--config")
+        .arg(config)
+        .arg("--no-build")
+        .arg("--bin-dir")
+        .arg(bin_dir)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Drain both pipes while waiting, so a chatty child cannot block on a full pipe.
+    let mut out = child.stdout.take().unwrap();
+    let mut err = child.stderr.take().unwrap();
+    let t_out = thread::spawn(move || {
+        let mut s = Vec::new();
+        out.read_to_end(&mut s).unwrap();
+        s
+    });
+    let t_err = thread::spawn(move || {
+        let mut s = Vec::new();
+        err.read_to_end(&mut s).unwrap();
+        s
+    });
+    let deadline = Instant::now() + Duration::from_secs(secs);
+    let status = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break s;
+        }
+        if Instant::now() > deadline {
+            let _ = child.kill();
+            let _ = child.wait();
+            panic!("run-robot.sh did not finish within {secs} s");
+        }
+        thread::sleep(Duration::from_millis(50));
+    };
+    let _ = std::fs::remove_file(config);
+    Output {
+        status,
+        stdout: t_out.join().unwrap(),
+        stderr: t_err.join().unwrap(),
+    }
+}
+
+fn text(o: &Output) -> String {
+    format!(
+        "{}\n{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    )
+}
+
+#[test]
+fn the_script_checks_the_robot_runs_the_self_test_and_says_training_is_not_available() {
+    let fake = FakeProcess::start(&[]);
+    let out = run_script(&fake.config("healthy", |t| t), 90);
+    let all = text(&out);
+    assert!(out.status.success(), "{all}");
+    for line in [
+        "[ok] configuration within safe ranges",
+        "[ok] remote control",
+        "[ok] robot powered on and brakes released",
+        "[ok] safety status normal",
+        "[ok] TCP inside the workspace box",
+        "[ok] Robotiq gripper socket answers",
+        "all checks passed",
+        "[ok] expert picked the block",
+        "Env self-test passed",
+        "training on the robot is not available",
+    ] {
+        assert!(all.contains(line), "missing {line:?} in:\n{all}");
+    }
+}
+
+#[test]
+fn the_script_refuses_a_robot_in_local_control() {
+    let fake = FakeProcess::start(&["--local-control"]);
+    let out = run_script(&fake.config("local", |t| t), 60);
+    let all = text(&out);
+    assert_eq!(out.status.code(), Some(1), "{all}");
+    assert!(all.contains("[FAIL] remote control"), "{all}");
+    assert!(all.contains("REFUSING TO START"), "{all}");
+    assert!(!all.contains("self-test passed"), "{all}");
+}
+
+#[test]
+fn the_script_refuses_a_robot_that_is_not_running() {
+    let fake = FakeProcess::start(&["--powered-off"]);
+    let out = run_script(&fake.config("off", |t| t), 60);
+    let all = text(&out);
+    assert_eq!(out.status.code(), Some(1), "{all}");
+    assert!(
+        all.contains("[FAIL] robot powered on and brakes released: robot mode POWER_OFF"),
+        "{all}"
+    );
+    assert!(all.contains("REFUSING TO START"), "{all}");
+}
+
+#[test]
+fn the_script_refuses_an_unsafe_setting_and_names_it() {
+    let fake = FakeProcess::start(&[]);
+    let cfg = fake.config("fast", |t| {
+        t.replace("tool_speed_m_s = 0.1", "tool_speed_m_s = 0.5")
+    });
+    let out = run_script(&cfg, 60);
+    let all = text(&out);
+    assert_eq!(out.status.code(), Some(1), "{all}");
+    assert!(all.contains("motion.tool_speed_m_s = 0.5"), "{all}");
+    assert!(all.contains("REFUSING TO START"), "{all}");
+}
