@@ -1,0 +1,217 @@
+//! Benchmark of the Equivariant SAC networks on this machine.
+//!
+//! For each network (D4 at n_hidden 64, 16, 8; C8 at 64; the CNN baseline) and each compute
+//! mode (fp32 or bf16 convolutions, NCHW or channels-last), times actor and critic forward +
+//! backward at batch 64 on 2×128×128, and greedy actor inference at batch 1 with cached
+//! filters; then checks each mode still trains (a short critic regression).
+//!
+//! `cargo run -p equi --example bench -- --threads 2` (the dev profile builds dependencies at
+//! opt-level 3 and this crate at 1: its code only assembles tensors).
+
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use clap::Parser;
+use equi::group::Group;
+use equi::models::{self, Architecture, NetConfig};
+use equi::nn::Compute;
+use tch::nn::{OptimizerConfig, VarStore};
+use tch::{Device, Kind, Tensor};
+
+#[derive(Parser)]
+struct Args {
+    /// Torch intra-op threads.
+    #[arg(long, default_value_t = 2)]
+    threads: i32,
+    /// Timed repetitions (after one warm-up) per measurement; the minimum is reported.
+    #[arg(long, default_value_t = 3)]
+    reps: usize,
+    /// Training batch size.
+    #[arg(long, default_value_t = 64)]
+    batch: i64,
+    /// Only networks whose label contains this (e.g. "D4/8").
+    #[arg(long)]
+    only: Option<String>,
+    /// Only these compute modes (comma-separated of fp32, fp32-cl, bf16, bf16-cl).
+    #[arg(long, default_value = "fp32,fp32-cl,bf16,bf16-cl")]
+    modes: String,
+    /// Inference repetitions at batch 1 per round (the minimum is reported).
+    #[arg(long, default_value_t = 20)]
+    infer_reps: usize,
+}
+
+fn time_ms(f: impl FnOnce() -> Result<()>) -> Result<f64> {
+    let start = Instant::now();
+    f()?;
+    Ok(start.elapsed().as_secs_f64() * 1e3)
+}
+
+fn mode(name: &str) -> Result<Compute> {
+    Ok(match name {
+        "fp32" => Compute {
+            bf16: false,
+            channels_last: false,
+        },
+        "fp32-cl" => Compute {
+            bf16: false,
+            channels_last: true,
+        },
+        "bf16" => Compute {
+            bf16: true,
+            channels_last: false,
+        },
+        "bf16-cl" => Compute {
+            bf16: true,
+            channels_last: true,
+        },
+        other => anyhow::bail!("unknown mode {other}"),
+    })
+}
+
+fn obs(batch: i64) -> Tensor {
+    let depth = Tensor::rand([batch, 1, 128, 128], (Kind::Float, Device::Cpu)) * 0.3;
+    Tensor::cat(
+        &[
+            depth,
+            Tensor::zeros([batch, 1, 128, 128], (Kind::Float, Device::Cpu)),
+        ],
+        1,
+    )
+}
+
+/// Relative loss after 30 Adam steps of fitting Q to fixed random targets (1.0 = no progress).
+fn trains(cfg: &NetConfig, compute: Compute) -> Result<f64> {
+    tch::manual_seed(0);
+    let vs = VarStore::new(Device::Cpu);
+    let critic = models::critic(&(vs.root() / "critic"), cfg)?;
+    critic.set_compute(compute);
+    let s = obs(16);
+    let a = Tensor::rand([16, 5], (Kind::Float, Device::Cpu)) * 2.0 - 1.0;
+    let y = Tensor::randn([16, 1], (Kind::Float, Device::Cpu));
+    let mut opt = tch::nn::Adam::default().build(&vs, 1e-3)?;
+    let mut first = None;
+    let mut last = 0.0;
+    for _ in 0..30 {
+        let (q1, q2) = critic.forward(&s, &a)?;
+        let loss = (q1 - &y).square().mean(Kind::Float) + (q2 - &y).square().mean(Kind::Float);
+        last = loss.double_value(&[]);
+        first.get_or_insert(last);
+        opt.backward_step(&loss);
+    }
+    Ok(last / first.unwrap_or(1.0))
+}
+
+fn main() -> Result<()> {
+    let args = Args::parse();
+    tch::set_num_threads(args.threads);
+    tch::manual_seed(0);
+    let nets: Vec<(String, NetConfig)> = [
+        (Architecture::Equivariant(Group::Dihedral(4)), 64),
+        (Architecture::Equivariant(Group::Dihedral(4)), 16),
+        (Architecture::Equivariant(Group::Dihedral(4)), 8),
+        (Architecture::Equivariant(Group::Cyclic(8)), 64),
+        (Architecture::Cnn, 64),
+    ]
+    .into_iter()
+    .map(|(arch, n)| {
+        let label = match arch {
+            Architecture::Equivariant(g) => format!("{g}/{n}"),
+            other => format!("{other:?}"),
+        };
+        (
+            label,
+            NetConfig {
+                arch,
+                n_hidden: n,
+                dtheta_sign: false,
+                compute: Compute::default(),
+            },
+        )
+    })
+    .filter(|(l, _)| args.only.as_ref().is_none_or(|o| l.contains(o.as_str())))
+    .collect();
+    let modes: Vec<(&str, Compute)> = args
+        .modes
+        .split(',')
+        .map(|m| mode(m).map(|c| (m, c)))
+        .collect::<Result<_>>()?;
+
+    println!(
+        "threads {}, batch {}, minimum of {} round-robin reps (+1 warm-up)",
+        args.threads, args.batch, args.reps
+    );
+    println!(
+        "| network | params actor/critic | mode | actor fwd+bwd ms | critic fwd+bwd ms | actor infer b1 ms (cached) | trains (loss ratio) |"
+    );
+    println!("|---|---|---|---|---|---|---|");
+    let s = obs(args.batch);
+    let a = Tensor::rand([args.batch, 5], (Kind::Float, Device::Cpu)) * 2.0 - 1.0;
+    let s1 = obs(1);
+    for (label, cfg) in &nets {
+        let actor_vs = VarStore::new(Device::Cpu);
+        let actor =
+            models::actor(&(actor_vs.root() / "actor"), cfg).context("building the actor")?;
+        let critic_vs = VarStore::new(Device::Cpu);
+        let critic =
+            models::critic(&(critic_vs.root() / "critic"), cfg).context("building the critic")?;
+        let counts = format!(
+            "{} / {}",
+            equi::params::num_parameters(&actor_vs),
+            equi::params::num_parameters(&critic_vs)
+        );
+        let equivariant = matches!(cfg.arch, Architecture::Equivariant(_));
+        let net_modes: Vec<(&str, Compute)> = modes
+            .iter()
+            .copied()
+            .filter(|(m, _)| equivariant || *m == "fp32")
+            .collect();
+        // Round-robin over the modes, keeping each one's minimum: other processes on a shared
+        // machine then slow every mode alike instead of whichever ran during a burst.
+        let mut best = vec![[f64::INFINITY; 3]; net_modes.len()];
+        for rep in 0..=args.reps {
+            for (k, &(_, compute)) in net_modes.iter().enumerate() {
+                actor.set_compute(compute);
+                critic.set_compute(compute);
+                let actor_ms = time_ms(|| {
+                    let p = actor.sample(&s)?;
+                    (p.log_prob.mean(Kind::Float) + p.action.mean(Kind::Float)).backward();
+                    Ok(())
+                })?;
+                let critic_ms = time_ms(|| {
+                    let (q1, q2) = critic.forward(&s, &a)?;
+                    (q1 + q2).mean(Kind::Float).backward();
+                    Ok(())
+                })?;
+                actor.set_inference(true);
+                let _ = tch::no_grad(|| actor.greedy(&s1))?;
+                let mut infer_ms = f64::INFINITY;
+                for _ in 0..args.infer_reps {
+                    infer_ms = infer_ms.min(time_ms(|| {
+                        tch::no_grad(|| actor.greedy(&s1))
+                            .map(|_| ())
+                            .map_err(Into::into)
+                    })?);
+                }
+                actor.set_inference(false);
+                // Rep 0 is the warm-up.
+                if rep > 0 {
+                    let b = &mut best[k];
+                    *b = [b[0].min(actor_ms), b[1].min(critic_ms), b[2].min(infer_ms)];
+                }
+            }
+        }
+        for (&(mode_name, compute), [actor_ms, critic_ms, infer_ms]) in net_modes.iter().zip(best) {
+            let ratio = trains(
+                &NetConfig {
+                    n_hidden: 8,
+                    ..*cfg
+                },
+                compute,
+            )?;
+            println!(
+                "| {label} | {counts} | {mode_name} | {actor_ms:.0} | {critic_ms:.0} | {infer_ms:.2} | {ratio:.3} |"
+            );
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,146 @@
+//! Parameters as files and as one flat vector: safetensors checkpoints (PyTorch reads them),
+//! the flat `f32` vector published over the bus, and target-network updates.
+//!
+//! The flat layout is every variable of the store, sorted by name, each flattened row-major.
+//!
+//! ```
+//! let vs = tch::nn::VarStore::new(tch::Device::Cpu);
+//! let _ = vs.root().randn_standard("w", &[2, 3]);
+//! let flat = equi::params::to_flat(&vs).unwrap();
+//! assert_eq!(flat.len(), 6);
+//! let mut other = tch::nn::VarStore::new(tch::Device::Cpu);
+//! let _ = other.root().zeros("w", &[2, 3]);
+//! equi::params::load_flat(&mut other, &flat).unwrap();
+//! assert_eq!(equi::params::to_flat(&other).unwrap(), flat);
+//! ```
+
+use std::path::Path;
+
+use tch::nn::VarStore;
+use tch::{Kind, Tensor};
+
+use crate::error::{EquiError, Result};
+
+/// (name, shape) of every variable, in flat-vector order.
+pub fn layout(vs: &VarStore) -> Vec<(String, Vec<i64>)> {
+    let mut vars: Vec<(String, Vec<i64>)> = vs
+        .variables()
+        .into_iter()
+        .map(|(n, t)| (n, t.size()))
+        .collect();
+    vars.sort_by(|a, b| a.0.cmp(&b.0));
+    vars
+}
+
+/// The number of scalars in the store.
+pub fn num_parameters(vs: &VarStore) -> i64 {
+    vs.variables().values().map(|t| t.numel() as i64).sum()
+}
+
+fn sorted(vs: &VarStore) -> Vec<(String, Tensor)> {
+    let mut vars: Vec<(String, Tensor)> = vs.variables().into_iter().collect();
+    vars.sort_by(|a, b| a.0.cmp(&b.0));
+    vars
+}
+
+/// Every variable, in [`layout`] order, as one `f32` vector.
+pub fn to_flat(vs: &VarStore) -> Result<Vec<f32>> {
+    let vars = sorted(vs);
+    if vars.is_empty() {
+        return Ok(Vec::new());
+    }
+    let parts: Vec<Tensor> = vars
+        .iter()
+        .map(|(_, t)| {
+            t.detach()
+                .to_kind(Kind::Float)
+                .to_device(tch::Device::Cpu)
+                .reshape([-1])
+        })
+        .collect();
+    Ok(Vec::<f32>::try_from(&Tensor::f_cat(&parts, 0)?)?)
+}
+
+/// Writes a vector from [`to_flat`] back (converting to each variable's kind and device).
+pub fn load_flat(vs: &mut VarStore, flat: &[f32]) -> Result<()> {
+    let vars = sorted(vs);
+    let total: i64 = vars.iter().map(|(_, t)| t.numel() as i64).sum();
+    if total != flat.len() as i64 {
+        return Err(EquiError::ParamLayout(format!(
+            "{} values for a model of {total} parameters",
+            flat.len()
+        )));
+    }
+    let src = Tensor::from_slice(flat);
+    let _guard = tch::no_grad_guard();
+    let mut offset = 0i64;
+    for (_, mut t) in vars {
+        let n = t.numel() as i64;
+        let part = src
+            .f_narrow(0, offset, n)?
+            .f_reshape(t.size())?
+            .to_kind(t.kind())
+            .to_device(t.device());
+        t.f_copy_(&part)?;
+        offset += n;
+    }
+    Ok(())
+}
+
+/// target ← τ·source + (1 − τ)·target, matched by name (the SAC target-critic update).
+pub fn soft_update(target: &mut VarStore, source: &VarStore, tau: f64) -> Result<()> {
+    let src = source.variables();
+    let _guard = tch::no_grad_guard();
+    for (name, mut t) in target.variables() {
+        let s = src.get(&name).ok_or_else(|| {
+            EquiError::ParamLayout(format!("soft update: source has no variable {name}"))
+        })?;
+        let mixed = s.to_kind(t.kind()) * tau + &t * (1.0 - tau);
+        t.f_copy_(&mixed)?;
+    }
+    Ok(())
+}
+
+/// Writes the store as safetensors (names as in the store, e.g. `actor.enc.conv1.weight`).
+pub fn save_safetensors(vs: &VarStore, path: &Path) -> Result<()> {
+    let vars = sorted(vs);
+    let named: Vec<(&str, Tensor)> = vars
+        .iter()
+        .map(|(n, t)| (n.as_str(), t.detach().to_device(tch::Device::Cpu)))
+        .collect();
+    Tensor::write_safetensors(&named, path)?;
+    Ok(())
+}
+
+/// Loads a safetensors file written by [`save_safetensors`] into a store of the same model.
+pub fn load_safetensors(vs: &mut VarStore, path: &Path) -> Result<()> {
+    let file = Tensor::read_safetensors(path)?;
+    let vars = vs.variables();
+    if file.len() != vars.len() {
+        return Err(EquiError::ParamLayout(format!(
+            "{}: {} tensors for a model of {} variables",
+            path.display(),
+            file.len(),
+            vars.len()
+        )));
+    }
+    let _guard = tch::no_grad_guard();
+    for (name, value) in file {
+        let mut t = vars
+            .get(&name)
+            .ok_or_else(|| {
+                EquiError::ParamLayout(format!("{}: unknown variable {name}", path.display()))
+            })?
+            .shallow_clone();
+        if t.size() != value.size() {
+            return Err(EquiError::ParamLayout(format!(
+                "{}: {name} has shape {:?}, the model {:?}",
+                path.display(),
+                value.size(),
+                t.size()
+            )));
+        }
+        t.f_copy_(&value.to_kind(t.kind()).to_device(t.device()))?;
+    }
+    Ok(())
+}

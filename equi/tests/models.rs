@@ -1,0 +1,437 @@
+//! Whole-model tests: the critic is invariant, the actor's (dx, dy) mean rotates and the rest
+//! is unchanged; parameters round-trip through safetensors and the flat vector.
+#![allow(clippy::unwrap_used)]
+
+use equi::field::transform_image;
+use equi::group::{Element, Group};
+use equi::models::{
+    self, Architecture, EquiActor, EquiCritic, NetConfig, SacActor, SacCritic, act_on_action,
+};
+use equi::params;
+use tch::nn::VarStore;
+use tch::{Device, Kind, Tensor};
+
+const EXACT: f64 = 1e-4;
+
+fn rel_err(a: &Tensor, b: &Tensor) -> f64 {
+    let scale = b.abs().max().double_value(&[]).max(1e-12);
+    (a - b).abs().max().double_value(&[]) / scale
+}
+
+fn obs(batch: i64) -> Tensor {
+    let depth = Tensor::rand([batch, 1, 128, 128], tch::kind::FLOAT_CPU) * 0.3;
+    let holding = Tensor::ones([batch, 1, 128, 128], tch::kind::FLOAT_CPU) * 0.5;
+    Tensor::cat(&[depth, holding], 1)
+}
+
+/// The 90°-multiple elements (and their flips): those that move pixels exactly.
+fn exact_elements(group: Group) -> Vec<Element> {
+    let flips: &[bool] = if group.has_flip() {
+        &[false, true]
+    } else {
+        &[false]
+    };
+    let quarter = std::f64::consts::FRAC_PI_2;
+    flips
+        .iter()
+        .flat_map(|&f| (0..4).map(move |q| group.element_at_angle(f, f64::from(q) * quarter)))
+        .collect()
+}
+
+fn check_models(group: Group, dtheta_sign: bool) {
+    tch::manual_seed(7);
+    let vs = VarStore::new(Device::Cpu);
+    let actor = EquiActor::new(&(vs.root() / "actor"), group, 8, dtheta_sign).unwrap();
+    let critic = EquiCritic::new(&(vs.root() / "critic"), group, 8, dtheta_sign).unwrap();
+    // Random biases and weights of a trained-looking scale.
+    for (_, mut v) in vs.variables() {
+        let _ = tch::no_grad(|| v.g_add_(&(v.randn_like() * 0.05)));
+    }
+    let s = obs(2);
+    let a = Tensor::rand([2, 5], tch::kind::FLOAT_CPU) * 2.0 - 1.0;
+    let (mean, log_std) = actor.forward(&s).unwrap();
+    let (q1, q2) = critic.forward(&s, &a).unwrap();
+    for g in exact_elements(group) {
+        let gs = transform_image(&s, &g).unwrap();
+        let (gmean, glog_std) = actor.forward(&gs).unwrap();
+        let expect = act_on_action(&g, &mean, dtheta_sign).unwrap();
+        assert!(
+            rel_err(&gmean, &expect) <= EXACT,
+            "{group} actor mean {g:?}: {}",
+            rel_err(&gmean, &expect)
+        );
+        assert!(
+            rel_err(&glog_std, &log_std) <= EXACT,
+            "{group} actor log-std {g:?}"
+        );
+        let ga = act_on_action(&g, &a, dtheta_sign).unwrap();
+        let (gq1, gq2) = critic.forward(&gs, &ga).unwrap();
+        assert!(
+            rel_err(&gq1, &q1) <= EXACT && rel_err(&gq2, &q2) <= EXACT,
+            "{group} critic {g:?}"
+        );
+    }
+    // Not trivially invariant: a non-symmetric change of the action changes Q.
+    let (q1b, _) = critic.forward(&s, &(a.shallow_clone() * 0.5)).unwrap();
+    assert!(rel_err(&q1b, &q1) > 1e-4);
+    // And (dx, dy) really turns: a quarter turn maps it to (−dy, dx).
+    let g = group.element_at_angle(false, std::f64::consts::FRAC_PI_2);
+    let (gmean, _) = actor.forward(&transform_image(&s, &g).unwrap()).unwrap();
+    let turned = Tensor::cat(&[mean.narrow(1, 2, 1).neg(), mean.narrow(1, 1, 1)], 1);
+    assert!(rel_err(&gmean.narrow(1, 1, 2), &turned) <= EXACT);
+}
+
+#[test]
+fn c4_models_are_equivariant() {
+    check_models(Group::Cyclic(4), false);
+}
+
+#[test]
+fn d4_models_are_equivariant() {
+    check_models(Group::Dihedral(4), false);
+}
+
+#[test]
+fn c8_models_are_equivariant_for_90_degree_turns() {
+    check_models(Group::Cyclic(8), false);
+}
+
+#[test]
+fn d8_models_are_equivariant_for_90_degree_turns_and_flips() {
+    check_models(Group::Dihedral(8), false);
+}
+
+#[test]
+fn so2_models_are_equivariant_for_90_degree_turns() {
+    check_models(Group::So2 { max_freq: 3 }, false);
+}
+
+#[test]
+fn o2_models_are_equivariant_for_90_degree_turns_and_flips() {
+    check_models(Group::O2 { max_freq: 3 }, true);
+}
+
+#[test]
+fn d4_with_dtheta_as_the_sign_rep_negates_it_under_flips() {
+    check_models(Group::Dihedral(4), true);
+    // The flip negates dθ in the sign-rep action and keeps it in the reference's.
+    let a = Tensor::from_slice(&[0.1f32, 0.2, 0.3, 0.4, 0.5]).reshape([1, 5]);
+    let flip = Group::Dihedral(4).element(true, 0);
+    let signed = act_on_action(&flip, &a, true).unwrap();
+    let plain = act_on_action(&flip, &a, false).unwrap();
+    assert_eq!(
+        Vec::<f32>::try_from(signed.reshape([-1])).unwrap(),
+        [0.1, 0.2, -0.3, 0.4, -0.5]
+    );
+    assert_eq!(
+        Vec::<f32>::try_from(plain.reshape([-1])).unwrap(),
+        [0.1, 0.2, -0.3, 0.4, 0.5]
+    );
+}
+
+#[test]
+fn sampling_is_squashed_and_its_log_prob_is_corrected() {
+    tch::manual_seed(11);
+    let vs = VarStore::new(Device::Cpu);
+    let cfg = NetConfig {
+        arch: Architecture::Equivariant(Group::Cyclic(4)),
+        n_hidden: 8,
+        dtheta_sign: false,
+        compute: equi::nn::Compute::default(),
+    };
+    let actor = models::actor(&(vs.root() / "actor"), &cfg).unwrap();
+    let s = obs(3);
+    let sample = actor.sample(&s).unwrap();
+    assert!(sample.action.abs().max().double_value(&[]) < 1.0);
+    let (mean, log_std) = actor.forward(&s).unwrap();
+    assert!(sample.greedy.allclose(&mean.tanh(), 1e-6, 1e-6, false));
+    assert!(
+        actor
+            .greedy(&s)
+            .unwrap()
+            .allclose(&mean.tanh(), 1e-6, 1e-6, false)
+    );
+    // Recompute log π from the action: u = atanh(a).
+    let u = sample.action.atanh();
+    let std = log_std.exp();
+    let z = (&u - &mean) / &std;
+    let expect = (z.square() * -0.5
+        - &log_std
+        - 0.5 * (2.0 * std::f64::consts::PI).ln()
+        - (sample.action.square().neg() + 1.0 + 1e-6).log())
+    .sum_dim_intlist([1i64].as_slice(), true, Kind::Float);
+    assert!(
+        rel_err(&sample.log_prob, &expect) < 1e-3,
+        "{}",
+        rel_err(&sample.log_prob, &expect)
+    );
+    assert!(log_std.max().double_value(&[]) <= models::LOG_STD_MAX);
+}
+
+#[test]
+fn inference_mode_gives_the_same_actions() {
+    let vs = VarStore::new(Device::Cpu);
+    let actor = EquiActor::new(&(vs.root() / "actor"), Group::Dihedral(4), 8, false).unwrap();
+    let s = obs(1);
+    let plain = actor.greedy(&s).unwrap();
+    actor.set_inference(true);
+    let cached = tch::no_grad(|| actor.greedy(&s).unwrap());
+    let again = tch::no_grad(|| actor.greedy(&s).unwrap());
+    assert!(cached.allclose(&plain, 1e-5, 1e-6, false));
+    assert!(again.allclose(&cached, 0.0, 0.0, false));
+}
+
+#[test]
+fn parameters_round_trip_through_safetensors_and_the_flat_vector() {
+    tch::manual_seed(5);
+    let cfg = NetConfig {
+        arch: Architecture::Equivariant(Group::Dihedral(4)),
+        n_hidden: 8,
+        dtheta_sign: false,
+        compute: equi::nn::Compute::default(),
+    };
+    let build = || {
+        let vs = VarStore::new(Device::Cpu);
+        let actor = models::actor(&(vs.root() / "actor"), &cfg).unwrap();
+        (vs, actor)
+    };
+    let (vs, actor) = build();
+    let (mut vs2, actor2) = build();
+    let s = obs(1);
+    let before = actor.greedy(&s).unwrap();
+    assert!(
+        !actor2
+            .greedy(&s)
+            .unwrap()
+            .allclose(&before, 1e-4, 1e-4, false)
+    );
+
+    let dir = std::env::temp_dir().join(format!("equi-test-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("actor.safetensors");
+    params::save_safetensors(&vs, &path).unwrap();
+    params::load_safetensors(&mut vs2, &path).unwrap();
+    assert!(
+        actor2
+            .greedy(&s)
+            .unwrap()
+            .allclose(&before, 1e-6, 1e-6, false)
+    );
+    // tch's own VarStore reads the same file.
+    let (mut vs3, actor3) = build();
+    vs3.load(&path).unwrap();
+    assert!(
+        actor3
+            .greedy(&s)
+            .unwrap()
+            .allclose(&before, 1e-6, 1e-6, false)
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+
+    let (mut vs4, actor4) = build();
+    let flat = params::to_flat(&vs).unwrap();
+    assert_eq!(flat.len() as i64, params::num_parameters(&vs));
+    params::load_flat(&mut vs4, &flat).unwrap();
+    assert!(
+        actor4
+            .greedy(&s)
+            .unwrap()
+            .allclose(&before, 1e-6, 1e-6, false)
+    );
+    let err = params::load_flat(&mut vs4, &flat[1..])
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("parameter"), "{err}");
+    assert!(
+        params::layout(&vs)
+            .iter()
+            .any(|(n, _)| n == "actor.enc.conv1.weight")
+    );
+}
+
+#[test]
+fn soft_update_moves_the_target_by_tau() {
+    let cfg = NetConfig {
+        arch: Architecture::Equivariant(Group::Cyclic(4)),
+        n_hidden: 8,
+        dtheta_sign: false,
+        compute: equi::nn::Compute::default(),
+    };
+    let vs = VarStore::new(Device::Cpu);
+    let _critic = models::critic(&(vs.root() / "critic"), &cfg).unwrap();
+    let mut target = VarStore::new(Device::Cpu);
+    let _t = models::critic(&(target.root() / "critic"), &cfg).unwrap();
+    let src = params::to_flat(&vs).unwrap();
+    let old = params::to_flat(&target).unwrap();
+    params::soft_update(&mut target, &vs, 0.01).unwrap();
+    let new = params::to_flat(&target).unwrap();
+    for ((s, o), n) in src.iter().zip(&old).zip(&new) {
+        assert!((n - (0.01 * s + 0.99 * o)).abs() < 1e-6);
+    }
+    target.copy(&vs).unwrap();
+    assert_eq!(params::to_flat(&target).unwrap(), src);
+}
+
+#[test]
+fn baselines_have_the_reference_shapes() {
+    let vs = VarStore::new(Device::Cpu);
+    let s = obs(2);
+    let a = Tensor::zeros([2, 5], tch::kind::FLOAT_CPU);
+    for arch in [Architecture::Cnn, Architecture::Ferm] {
+        let cfg = NetConfig {
+            arch,
+            n_hidden: 64,
+            dtheta_sign: false,
+            compute: equi::nn::Compute::default(),
+        };
+        let name = format!("{arch:?}");
+        let actor = models::actor(&(vs.root() / &name / "actor"), &cfg).unwrap();
+        let critic = models::critic(&(vs.root() / &name / "critic"), &cfg).unwrap();
+        let (mean, log_std) = actor.forward(&s).unwrap();
+        assert_eq!(mean.size(), [2, 5]);
+        assert_eq!(log_std.size(), [2, 5]);
+        let (q1, q2) = critic.forward(&s, &a).unwrap();
+        assert_eq!(q1.size(), [2, 1]);
+        assert_eq!(q2.size(), [2, 1]);
+    }
+    // FERM's feature is 50-d and layer-normalised.
+    let enc = equi::models::FermEncoder::new(&(vs.root() / "ferm_enc"));
+    let f = enc.forward(&s, false).unwrap();
+    assert_eq!(f.size(), [2, 50]);
+    assert!(
+        f.mean_dim([1i64].as_slice(), false, Kind::Float)
+            .abs()
+            .max()
+            .double_value(&[])
+            < 1e-4
+    );
+}
+
+#[test]
+fn ferm_actor_shares_the_critic_convs_but_not_their_gradient() {
+    let vs = VarStore::new(Device::Cpu);
+    let critic = equi::models::FermCritic::new(&(vs.root() / "critic")).unwrap();
+    let actor = equi::models::FermActor::tied_to(&(vs.root() / "actor"), &critic);
+    // The actor adds no conv variables of its own.
+    assert!(
+        params::layout(&vs)
+            .iter()
+            .all(|(n, _)| !n.starts_with("actor.enc.convs"))
+    );
+    let (mean, _) = actor.forward(&obs(1)).unwrap();
+    mean.sum(Kind::Float).backward();
+    let vars = vs.variables();
+    assert!(!vars["critic.enc.convs.conv1.weight"].grad().defined());
+    assert!(
+        vars["actor.enc.fc.weight"]
+            .grad()
+            .abs()
+            .sum(Kind::Float)
+            .double_value(&[])
+            > 0.0
+    );
+}
+
+#[test]
+fn bad_inputs_are_clear_errors() {
+    let vs = VarStore::new(Device::Cpu);
+    let actor = EquiActor::new(&(vs.root() / "actor"), Group::Cyclic(4), 8, false).unwrap();
+    let err = actor
+        .forward(&Tensor::zeros([1, 2, 64, 64], tch::kind::FLOAT_CPU))
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("[batch, 2, 128, 128]"), "{err}");
+    assert!(EquiActor::new(&(vs.root() / "a2"), Group::Cyclic(4), 12, false).is_err());
+    assert!(EquiActor::new(&(vs.root() / "a3"), Group::Cyclic(2), 8, false).is_err());
+}
+
+/// The paper reports about 1.1M parameters for the D4, n_hidden 64 networks.
+#[test]
+fn d4_parameter_counts_next_to_the_paper() {
+    let vs = VarStore::new(Device::Cpu);
+    let _a = EquiActor::new(&(vs.root() / "actor"), Group::Dihedral(4), 64, false).unwrap();
+    let vc = VarStore::new(Device::Cpu);
+    let _c = EquiCritic::new(&(vc.root() / "critic"), Group::Dihedral(4), 64, false).unwrap();
+    let (na, nc) = (params::num_parameters(&vs), params::num_parameters(&vc));
+    println!("D4 n_hidden 64: actor {na} parameters, critic {nc} (paper: about 1.1M)");
+    assert!((900_000..1_400_000).contains(&na), "{na}");
+    assert!(nc > na);
+}
+
+#[test]
+fn bf16_and_channels_last_match_fp32_and_still_train() {
+    use equi::nn::Compute;
+    tch::manual_seed(9);
+    let vs = VarStore::new(Device::Cpu);
+    let critic = EquiCritic::new(&(vs.root() / "critic"), Group::Dihedral(4), 8, false).unwrap();
+    let s = obs(2);
+    let a = Tensor::rand([2, 5], tch::kind::FLOAT_CPU) * 2.0 - 1.0;
+    let (q32, _) = critic.forward(&s, &a).unwrap();
+    for compute in [
+        Compute {
+            bf16: false,
+            channels_last: true,
+        },
+        Compute {
+            bf16: true,
+            channels_last: false,
+        },
+        Compute {
+            bf16: true,
+            channels_last: true,
+        },
+    ] {
+        critic.set_compute(compute);
+        let (q, q2) = critic.forward(&s, &a).unwrap();
+        assert_eq!(q.kind(), Kind::Float);
+        let tol = if compute.bf16 { 5e-2 } else { 1e-5 };
+        assert!(
+            rel_err(&q, &q32) < tol,
+            "{compute:?}: {}",
+            rel_err(&q, &q32)
+        );
+        (q + q2).sum(Kind::Float).backward();
+        let w = &vs.variables()["critic.enc.conv1.weight"];
+        assert_eq!(w.kind(), Kind::Float);
+        assert!(w.grad().abs().sum(Kind::Float).double_value(&[]) > 0.0);
+        let _ = w.grad().zero_();
+    }
+}
+
+/// The default compute (bf16 encoder convolutions) changes outputs by bf16 rounding (~1e-3)
+/// but stays equivariant to 90° turns and flips: those permute pixels exactly and bf16
+/// rounding is pointwise (measured 1e-7).
+#[test]
+fn default_bf16_models_are_equivariant_to_bf16_precision() {
+    tch::manual_seed(13);
+    let cfg = NetConfig {
+        arch: Architecture::Equivariant(Group::Dihedral(4)),
+        n_hidden: 8,
+        ..Default::default()
+    };
+    assert!(cfg.compute.bf16 && cfg.compute.channels_last);
+    let vs = VarStore::new(Device::Cpu);
+    let actor = models::actor(&(vs.root() / "actor"), &cfg).unwrap();
+    let critic = models::critic(&(vs.root() / "critic"), &cfg).unwrap();
+    let s = obs(2);
+    let a = Tensor::rand([2, 5], tch::kind::FLOAT_CPU) * 2.0 - 1.0;
+    let (mean, _) = actor.forward(&s).unwrap();
+    let (q1, _) = critic.forward(&s, &a).unwrap();
+    let mut worst: f64 = 0.0;
+    for g in exact_elements(Group::Dihedral(4)) {
+        let gs = transform_image(&s, &g).unwrap();
+        let (gmean, _) = actor.forward(&gs).unwrap();
+        worst = worst.max(rel_err(&gmean, &act_on_action(&g, &mean, false).unwrap()));
+        let (gq1, _) = critic
+            .forward(&gs, &act_on_action(&g, &a, false).unwrap())
+            .unwrap();
+        worst = worst.max(rel_err(&gq1, &q1));
+    }
+    println!("bf16 D4 models: worst relative equivariance error {worst:.2e}");
+    // And bf16 really runs: the fp32 model differs from it by more than float rounding.
+    critic.set_compute(equi::nn::Compute::default());
+    let (q32, _) = critic.forward(&s, &a).unwrap();
+    println!("bf16 vs fp32 critic: {:.2e}", rel_err(&q1, &q32));
+    assert!(rel_err(&q1, &q32) > 1e-5);
+    assert!(worst < 1e-4, "{worst}");
+}
