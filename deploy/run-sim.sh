@@ -1,35 +1,97 @@
 #!/usr/bin/env bash
-# The main job: the learner with N simulated workers.
+# The main job: the learner with N simulated workers, then a greedy evaluation.
 # Usage: deploy/run-sim.sh [N] [--task T] [--group G] [--steps S] [--preset P] [--config F]
-#
-# State of this build (honest label): the learner (SAC over the bus) has not landed yet, so
-# this script sets everything up, builds the release binaries and runs what exists: the
-# libtorch smoke check of the compute device, and each binary's self-check. It parses the
-# final interface already so that scripts written against it keep working.
+#                          [--seed S] [--eval E] [--set section.key=value]...
+#   N         sim workers (default 1)            --task     block_picking (default), ...
+#   --group   d4 (default), c4, c8, d8, so2, o2  --steps    SGD steps (preset's default)
+#   --preset  paper (default; needs a GPU for real time) or quick (a narrow net for CPUs)
+#   --config  a TOML file instead of the preset  --eval     greedy evaluation episodes (50)
+#   --bin-dir use the binaries in this folder and skip set-up and build (tests do this)
+#   --runs-dir where run folders go (default runs/)
+# Writes runs/<task>__<algo>__<seed>__<time>/: config.toml, metrics.jsonl, PNG curves,
+# actor.safetensors, eval.json and every process's log. Ctrl-C stops every process cleanly.
 set -euo pipefail
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 cd "$root"
 
-workers=1 task=block_picking group=d4 steps=10000 preset=paper config=""
+workers=1 preset=paper config="" eval_episodes=50 seed=0 bin="" runs=runs
+sets=()
 while [ $# -gt 0 ]; do
   case "$1" in
     [0-9]*) workers=$1 ;;
-    --task) task=${2:?--task needs a value}; shift ;;
-    --group) group=${2:?--group needs a value}; shift ;;
-    --steps) steps=${2:?--steps needs a value}; shift ;;
+    --task) sets+=("env.task=${2:?--task needs a value}"); shift ;;
+    --group) sets+=("network.group=${2:?--group needs a value}"); shift ;;
+    --steps) sets+=("run.max_train_steps=${2:?--steps needs a value}"); shift ;;
     --preset) preset=${2:?--preset needs a value}; shift ;;
     --config) config=${2:?--config needs a value}; shift ;;
-    -h|--help) sed -n '2,9p' "$0"; exit 0 ;;
+    --seed) seed=${2:?--seed needs a value}; shift ;;
+    --eval) eval_episodes=${2:?--eval needs a value}; shift ;;
+    --set) sets+=("${2:?--set needs section.key=value}"); shift ;;
+    --bin-dir) bin=$(cd "${2:?--bin-dir needs a folder}" && pwd); shift ;;
+    --runs-dir) runs=${2:?--runs-dir needs a folder}; shift ;;
+    -h|--help) sed -n '2,12p' "$0"; exit 0 ;;
     *) echo "run-sim.sh: unknown argument '$1' (see --help)" >&2; exit 2 ;;
   esac
   shift
 done
+if [ -z "$config" ]; then
+  config="deploy/presets/$preset.toml"
+  [ -f "$config" ] || { echo "run-sim.sh: unknown preset '$preset' (deploy/presets/ has: $(ls deploy/presets | sed 's/\.toml//' | tr '\n' ' '))" >&2; exit 2; }
+fi
 
 step() { printf '\033[1m==> %s\033[0m\n' "$*"; }
-deploy/setup.sh --release
-bin="$root/target/release"
-step "run: $workers worker(s), task $task, group $group, $steps steps, preset $preset${config:+, config $config}"
-step "compute device check (libtorch)"
-"$bin/gpu-check" --device auto --batch 8 --reps 5
-echo
-echo "run-sim.sh: the learner has not landed yet; nothing was trained. See README 'Status'."
+if [ -z "$bin" ]; then
+  deploy/setup.sh --release
+  bin="$root/target/release"
+fi
+
+# The effective config: the file, the flags, the worker count, the seed and the run's name.
+tmpcfg=$(mktemp)
+"$bin/learner" --config "$config" "${sets[@]/#/--set=}" --set "run.workers=$workers" \
+  --set "run.seed=$seed" --write-config "$tmpcfg"
+task=$(sed -n 's/^task = "\(.*\)"/\1/p' "$tmpcfg")
+group=$(sed -n 's/^group = "\(.*\)"/\1/p' "$tmpcfg")
+name="${task}__sac-equi-${group}__${seed}__$(date +%Y%m%d-%H%M%S)"
+dir="$runs/$name"
+mkdir -p "$dir"
+"$bin/learner" --config "$tmpcfg" --set "run.name=\"$name\"" --write-config "$dir/config.toml"
+rm -f "$tmpcfg"
+step "run $name: $workers sim worker(s); config $dir/config.toml"
+
+pids=()
+stop_all() {
+  trap - INT TERM
+  echo; step "stopping every process"
+  for p in "${pids[@]}"; do kill -INT "$p" 2>/dev/null || true; done
+  wait || true
+  exit 130
+}
+trap stop_all INT TERM
+
+"$bin/learner" --config "$dir/config.toml" --run-dir "$dir" >"$dir/learner.log" 2>&1 &
+learner=$!; pids+=("$learner")
+"$bin/monitor" --run "$name" --out "$dir" --plot-every 30 &
+monitor=$!; pids+=("$monitor")
+for ((i = 0; i < workers; i++)); do
+  "$bin/sim-worker" --config "$dir/config.toml" --worker "$i" >"$dir/worker-$i.log" 2>&1 &
+  pids+=($!)
+done
+
+learner_rc=0
+wait "$learner" || learner_rc=$?
+for ((i = 2; i < ${#pids[@]}; i++)); do wait "${pids[$i]}" || true; done
+kill -INT "$monitor" 2>/dev/null || true
+wait "$monitor" || true
+trap - INT TERM
+if [ "$learner_rc" != 0 ]; then
+  echo "run-sim.sh: the learner failed (exit $learner_rc); its log:" >&2
+  tail -20 "$dir/learner.log" >&2
+  exit 1
+fi
+tail -1 "$dir/learner.log"
+
+step "greedy evaluation: $eval_episodes episodes"
+"$bin/sim-worker" --config "$dir/config.toml" eval --weights "$dir/actor.safetensors" \
+  --episodes "$eval_episodes" --out "$dir/eval.json"
+[ -s "$dir/metrics.jsonl" ] && "$bin/monitor" plot "$dir/metrics.jsonl" --out "$dir" >/dev/null
+step "done: $dir ($(ls "$dir" | tr '\n' ' '))"

@@ -5,7 +5,7 @@
 # Usage: deploy/setup.sh [--cuda] [--release] [--no-build]
 #   --cuda     install PyTorch's CUDA libraries too (cuBLAS, cuDNN, ...: ~2.7 GB) for a GPU
 #              workstation. The default is the slim CPU footprint (~1.3 GB), see README.
-#   --release  also build release binaries (what run-sim.sh uses).
+#   --release  build the release binaries (what run-sim.sh uses) instead of the debug workspace.
 #   --no-build only install PyTorch.
 set -euo pipefail
 
@@ -75,11 +75,12 @@ fi
 
 # --- build ---------------------------------------------------------------------------------
 if [ $build = 1 ]; then
-  step "building the workspace (the first build compiles libtorch's C++ wrapper: a few minutes)"
-  cargo build --workspace --all-targets
   if [ $release = 1 ]; then
-    step "building release binaries"
+    step "building the release binaries (the first build compiles libtorch's C++ wrapper and the physics: several minutes)"
     cargo build --workspace --release --bins
+  else
+    step "building the workspace (the first build compiles libtorch's C++ wrapper: several minutes)"
+    cargo build --workspace --all-targets
   fi
 fi
 step "set-up done"

@@ -1,9 +1,14 @@
 //! # actor
 //!
 //! Owns what every worker shares: the [`Env`] and [`Policy`] traits, the rollout loop and
-//! episode bookkeeping (later: weight hot-swap and the outbox of unacknowledged transitions).
+//! episode bookkeeping, and the worker loop over the bus with its expert phase and weight
+//! hot-swap ([`worker`]). (The outbox of unacknowledged transitions comes with issue 7.)
 //!
 //! Must not know: physics, robot protocols, the learner's internals.
+
+pub mod worker;
+
+use std::sync::atomic::{AtomicBool, Ordering};
 
 use schemas::{Action, Observation};
 
@@ -38,7 +43,18 @@ pub trait Env {
 /// Maps observations to actions.
 pub trait Policy {
     /// `greedy`: tanh(mean) for evaluation; otherwise a sample for exploration.
-    fn act(&mut self, obs: &Observation, greedy: bool) -> Action;
+    fn act(&mut self, obs: &Observation, greedy: bool) -> Result<Action, PolicyError>;
+}
+
+/// A policy could not produce an action (its network failed, or its weights do not fit).
+#[derive(Debug, thiserror::Error)]
+#[error("policy: {0}")]
+pub struct PolicyError(pub String);
+
+impl PolicyError {
+    pub fn new(e: impl std::fmt::Display) -> Self {
+        PolicyError(e.to_string())
+    }
 }
 
 /// What one finished episode looked like.
@@ -50,6 +66,15 @@ pub struct EpisodeSummary {
     pub discounted_return: f64,
 }
 
+/// Why an episode stopped early.
+#[derive(Debug, thiserror::Error)]
+pub enum EpisodeError<E: std::error::Error + 'static> {
+    #[error("environment: {0}")]
+    Env(#[source] E),
+    #[error(transparent)]
+    Policy(#[from] PolicyError),
+}
+
 /// Runs one episode of at most `max_steps` steps, calling `on_step` after every transition.
 pub fn run_episode<E: Env, P: Policy>(
     env: &mut E,
@@ -59,13 +84,13 @@ pub fn run_episode<E: Env, P: Policy>(
     gamma: f64,
     greedy: bool,
     mut on_step: impl FnMut(&Observation, Action, &Step),
-) -> Result<EpisodeSummary, E::Error> {
-    let mut obs = env.reset(seed)?;
+) -> Result<EpisodeSummary, EpisodeError<E::Error>> {
+    let mut obs = env.reset(seed).map_err(EpisodeError::Env)?;
     let mut discounted_return = 0.0;
     let mut discount = 1.0;
     for t in 1..=max_steps {
-        let action = policy.act(&obs, greedy);
-        let step = env.step(action)?;
+        let action = policy.act(&obs, greedy)?;
+        let step = env.step(action).map_err(EpisodeError::Env)?;
         discounted_return += discount * f64::from(step.reward);
         discount *= gamma;
         on_step(&obs, action, &step);
@@ -83,6 +108,24 @@ pub fn run_episode<E: Env, P: Policy>(
         success: false,
         discounted_return,
     })
+}
+
+static STOP: AtomicBool = AtomicBool::new(false);
+
+extern "C" fn request_stop(_signal: libc::c_int) {
+    STOP.store(true, Ordering::SeqCst);
+}
+
+/// Installs SIGINT and SIGTERM handlers that ask the process's loops to stop cleanly (Ctrl-C
+/// in `run-sim.sh` stops every process this way), and returns the flag they set.
+pub fn stop_on_signals() -> &'static AtomicBool {
+    for sig in [libc::SIGINT, libc::SIGTERM] {
+        // SAFETY: the handler only stores to an atomic, which is async-signal-safe.
+        unsafe {
+            libc::signal(sig, request_stop as *const () as libc::sighandler_t);
+        }
+    }
+    &STOP
 }
 
 #[cfg(test)]
@@ -118,8 +161,8 @@ mod tests {
 
     struct Constant(Action);
     impl Policy for Constant {
-        fn act(&mut self, _: &Observation, _: bool) -> Action {
-            self.0
+        fn act(&mut self, _: &Observation, _: bool) -> Result<Action, PolicyError> {
+            Ok(self.0)
         }
     }
 

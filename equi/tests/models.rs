@@ -13,6 +13,13 @@ use tch::{Device, Kind, Tensor};
 
 const EXACT: f64 = 1e-4;
 
+/// Tests share torch's global generator: holding this lock keeps each test's seeded draws
+/// its own, so its weights and inputs are the same in every run.
+fn rng_lock() -> std::sync::MutexGuard<'static, ()> {
+    static RNG: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    RNG.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 fn rel_err(a: &Tensor, b: &Tensor) -> f64 {
     let scale = b.abs().max().double_value(&[]).max(1e-12);
     (a - b).abs().max().double_value(&[]) / scale
@@ -83,36 +90,43 @@ fn check_models(group: Group, dtheta_sign: bool) {
 
 #[test]
 fn c4_models_are_equivariant() {
+    let _rng = rng_lock();
     check_models(Group::Cyclic(4), false);
 }
 
 #[test]
 fn d4_models_are_equivariant() {
+    let _rng = rng_lock();
     check_models(Group::Dihedral(4), false);
 }
 
 #[test]
 fn c8_models_are_equivariant_for_90_degree_turns() {
+    let _rng = rng_lock();
     check_models(Group::Cyclic(8), false);
 }
 
 #[test]
 fn d8_models_are_equivariant_for_90_degree_turns_and_flips() {
+    let _rng = rng_lock();
     check_models(Group::Dihedral(8), false);
 }
 
 #[test]
 fn so2_models_are_equivariant_for_90_degree_turns() {
+    let _rng = rng_lock();
     check_models(Group::So2 { max_freq: 3 }, false);
 }
 
 #[test]
 fn o2_models_are_equivariant_for_90_degree_turns_and_flips() {
+    let _rng = rng_lock();
     check_models(Group::O2 { max_freq: 3 }, true);
 }
 
 #[test]
 fn d4_with_dtheta_as_the_sign_rep_negates_it_under_flips() {
+    let _rng = rng_lock();
     check_models(Group::Dihedral(4), true);
     // The flip negates dθ in the sign-rep action and keeps it in the reference's.
     let a = Tensor::from_slice(&[0.1f32, 0.2, 0.3, 0.4, 0.5]).reshape([1, 5]);
@@ -131,6 +145,7 @@ fn d4_with_dtheta_as_the_sign_rep_negates_it_under_flips() {
 
 #[test]
 fn sampling_is_squashed_and_its_log_prob_is_corrected() {
+    let _rng = rng_lock();
     tch::manual_seed(11);
     let vs = VarStore::new(Device::Cpu);
     let cfg = NetConfig {
@@ -170,6 +185,7 @@ fn sampling_is_squashed_and_its_log_prob_is_corrected() {
 
 #[test]
 fn inference_mode_gives_the_same_actions() {
+    let _rng = rng_lock();
     let vs = VarStore::new(Device::Cpu);
     let actor = EquiActor::new(&(vs.root() / "actor"), Group::Dihedral(4), 8, false).unwrap();
     let s = obs(1);
@@ -183,6 +199,7 @@ fn inference_mode_gives_the_same_actions() {
 
 #[test]
 fn parameters_round_trip_through_safetensors_and_the_flat_vector() {
+    let _rng = rng_lock();
     tch::manual_seed(5);
     let cfg = NetConfig {
         arch: Architecture::Equivariant(Group::Dihedral(4)),
@@ -251,6 +268,7 @@ fn parameters_round_trip_through_safetensors_and_the_flat_vector() {
 
 #[test]
 fn soft_update_moves_the_target_by_tau() {
+    let _rng = rng_lock();
     let cfg = NetConfig {
         arch: Architecture::Equivariant(Group::Cyclic(4)),
         n_hidden: 8,
@@ -274,6 +292,7 @@ fn soft_update_moves_the_target_by_tau() {
 
 #[test]
 fn baselines_have_the_reference_shapes() {
+    let _rng = rng_lock();
     let vs = VarStore::new(Device::Cpu);
     let s = obs(2);
     let a = Tensor::zeros([2, 5], tch::kind::FLOAT_CPU);
@@ -309,6 +328,7 @@ fn baselines_have_the_reference_shapes() {
 
 #[test]
 fn ferm_actor_shares_the_critic_convs_but_not_their_gradient() {
+    let _rng = rng_lock();
     let vs = VarStore::new(Device::Cpu);
     let critic = equi::models::FermCritic::new(&(vs.root() / "critic")).unwrap();
     let actor = equi::models::FermActor::tied_to(&(vs.root() / "actor"), &critic);
@@ -334,6 +354,7 @@ fn ferm_actor_shares_the_critic_convs_but_not_their_gradient() {
 
 #[test]
 fn bad_inputs_are_clear_errors() {
+    let _rng = rng_lock();
     let vs = VarStore::new(Device::Cpu);
     let actor = EquiActor::new(&(vs.root() / "actor"), Group::Cyclic(4), 8, false).unwrap();
     let err = actor
@@ -348,6 +369,7 @@ fn bad_inputs_are_clear_errors() {
 /// The paper reports about 1.1M parameters for the D4, n_hidden 64 networks.
 #[test]
 fn d4_parameter_counts_next_to_the_paper() {
+    let _rng = rng_lock();
     let vs = VarStore::new(Device::Cpu);
     let _a = EquiActor::new(&(vs.root() / "actor"), Group::Dihedral(4), 64, false).unwrap();
     let vc = VarStore::new(Device::Cpu);
@@ -360,6 +382,7 @@ fn d4_parameter_counts_next_to_the_paper() {
 
 #[test]
 fn bf16_and_channels_last_match_fp32_and_still_train() {
+    let _rng = rng_lock();
     use equi::nn::Compute;
     tch::manual_seed(9);
     let vs = VarStore::new(Device::Cpu);
@@ -403,6 +426,7 @@ fn bf16_and_channels_last_match_fp32_and_still_train() {
 /// rounding is pointwise (measured 1e-7).
 #[test]
 fn default_bf16_models_are_equivariant_to_bf16_precision() {
+    let _rng = rng_lock();
     tch::manual_seed(13);
     let cfg = NetConfig {
         arch: Architecture::Equivariant(Group::Dihedral(4)),

@@ -52,9 +52,22 @@ fn io_err(path: &Path) -> impl FnOnce(io::Error) -> CheckpointError + '_ {
     }
 }
 
-/// Writes `payload` to `path` atomically: readers see the old file or the new one, never a
-/// mix, even if the process dies halfway.
+/// Writes `payload` to `path` atomically with the checksummed header: readers see the old
+/// file or the new one, never a mix, even if the process dies halfway.
 pub fn write_atomic(path: &Path, payload: &[u8]) -> Result<(), CheckpointError> {
+    let mut header = [0u8; HEADER];
+    header[..8].copy_from_slice(MAGIC);
+    header[8..16].copy_from_slice(&(payload.len() as u64).to_le_bytes());
+    header[16..20].copy_from_slice(&crc32fast::hash(payload).to_le_bytes());
+    replace_with(path, &[&header, payload])
+}
+
+/// Replaces `path` with `bytes` atomically (a plain file: configs, summaries).
+pub fn replace_file(path: &Path, bytes: &[u8]) -> Result<(), CheckpointError> {
+    replace_with(path, &[bytes])
+}
+
+fn replace_with(path: &Path, parts: &[&[u8]]) -> Result<(), CheckpointError> {
     let tmp = path.with_extension(format!(
         "{}tmp",
         path.extension()
@@ -62,12 +75,9 @@ pub fn write_atomic(path: &Path, payload: &[u8]) -> Result<(), CheckpointError> 
             .unwrap_or_default()
     ));
     let mut file = File::create(&tmp).map_err(io_err(&tmp))?;
-    let mut header = [0u8; HEADER];
-    header[..8].copy_from_slice(MAGIC);
-    header[8..16].copy_from_slice(&(payload.len() as u64).to_le_bytes());
-    header[16..20].copy_from_slice(&crc32fast::hash(payload).to_le_bytes());
-    file.write_all(&header).map_err(io_err(&tmp))?;
-    file.write_all(payload).map_err(io_err(&tmp))?;
+    for part in parts {
+        file.write_all(part).map_err(io_err(&tmp))?;
+    }
     file.sync_all().map_err(io_err(&tmp))?;
     drop(file);
     fs::rename(&tmp, path).map_err(io_err(path))?;

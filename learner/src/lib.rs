@@ -5,14 +5,15 @@
 //!
 //! Must not know: environments (it sees only transitions from the bus).
 //!
-//! State of this crate: the replay buffer with its SO(2) augmentation ([`buffer`]), the rate
-//! limiter ([`rate`]) and the compute set-up exist; the SAC update and the bus loop land with
-//! the learner issue.
+//! Parts: the replay buffer with its SO(2) augmentation ([`buffer`], [`augment`]), the rate
+//! limiter ([`rate`]), the SAC update ([`sac`]), the process loop over the bus ([`run`]) and
+//! checksummed run files ([`checkpoint`]).
 
 pub mod augment;
 pub mod buffer;
 pub mod checkpoint;
 pub mod rate;
+pub mod run;
 pub mod sac;
 
 use equi::device::{Device, DeviceError, DeviceRequest};

@@ -1,15 +1,27 @@
 //! `learner`: owns the networks and the replay buffer of a run, runs SGD, publishes weights.
 
+use std::path::PathBuf;
+
 use anyhow::Context;
 use clap::Parser;
+use schemas::RunConfig;
 
-/// The equiloop learner.
+/// The equiloop learner: Equivariant SAC over the shared-memory bus.
 #[derive(Parser, Debug)]
 #[command(version, about)]
 struct Args {
-    /// Run name: the bus namespace and the run folder.
-    #[arg(long, default_value = "sim")]
-    run: String,
+    /// Run configuration (TOML); the paper's settings when absent.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Override one config key, `section.key=value` (repeatable), e.g. `--set env.task=block_pushing`.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    sets: Vec<String>,
+    /// Write the effective config (file + overrides) to this path and exit.
+    #[arg(long)]
+    write_config: Option<PathBuf>,
+    /// Folder for the run's files (effective config, weights, summary).
+    #[arg(long, default_value = "runs/latest")]
+    run_dir: PathBuf,
     /// Compute device: auto, cpu or cuda.
     #[arg(long, default_value = "auto")]
     device: String,
@@ -20,16 +32,45 @@ struct Args {
 
 fn main() -> anyhow::Result<()> {
     tracing_subscriber::fmt()
-        .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+        )
         .init();
     let args = Args::parse();
+    let cfg = RunConfig::with_overrides(args.config.as_deref(), &args.sets)?;
+    if let Some(path) = &args.write_config {
+        learner::checkpoint::replace_file(path, cfg.to_toml().as_bytes())
+            .context("writing the effective config")?;
+        return Ok(());
+    }
     let request = args.device.parse().context("--device")?;
     let compute = learner::Compute::new(request, args.threads).context("choosing the device")?;
+    let net = actor::worker::net_config(&cfg)?;
+    std::fs::create_dir_all(&args.run_dir)
+        .with_context(|| format!("creating {}", args.run_dir.display()))?;
+    learner::checkpoint::replace_file(&args.run_dir.join("config.toml"), cfg.to_toml().as_bytes())
+        .context("writing the effective config")?;
     println!(
-        "learner for run '{}': device {:?}, {} threads",
-        args.run,
+        "learner for run '{}': {} {} n_hidden {}, device {:?}, {} threads, {} SGD steps",
+        cfg.run.name,
+        cfg.network.model,
+        cfg.network.group,
+        cfg.network.n_hidden,
         compute.device.tch(),
-        compute.threads
+        compute.threads,
+        cfg.run.max_train_steps
     );
-    anyhow::bail!("SAC training is not part of this build yet (learner issue): nothing to learn")
+    let stop = actor::stop_on_signals();
+    let summary = learner::run::run(&cfg, net, compute.device.tch(), &args.run_dir, stop)
+        .context("learner")?;
+    println!(
+        "learner done: {} SGD steps, {} transitions stored ({} agent steps), {} rejected, weights v{}",
+        summary.sgd_steps,
+        summary.stored,
+        summary.agent_steps,
+        summary.rejected,
+        summary.weights_version
+    );
+    Ok(())
 }

@@ -2,7 +2,7 @@
 //! CoRL 2022; `../shared/spec/REFERENCE-IMPLEMENTATION.md` §2), over any actor and twin-Q
 //! critic — the equivariant networks of `equi` or the CNN baseline.
 //!
-//! One update, top to bottom:
+//! The networks are `equi`'s [`SacActor`] and [`SacCritic`]. One update, top to bottom:
 //! 1. critic: L = MSE(Q1, y) + MSE(Q2, y) with
 //!    y = r + (1 − done)·γ·(min Q_target(s′, a′) − α log π(a′|s′)), a′ ~ π(·|s′);
 //! 2. actor: L = mean(α log π(a|s) − min(Q1, Q2)(s, a)), a ~ π(·|s) reparameterised, with the
@@ -10,23 +10,11 @@
 //! 3. temperature: L = −mean(log α · (log π + H_target)), detached log π;
 //! 4. target: θ′ ← (1 − τ) θ′ + τ θ after every update.
 
+use equi::models::{SacActor, SacCritic};
 use tch::nn::{self, OptimizerConfig};
 use tch::{Device, Kind, Tensor};
 
 use crate::buffer::Batch;
-
-/// A stochastic policy over normalised actions `[p, dx, dy, dz, dθ]`.
-pub trait Actor {
-    /// Reparameterised sample a = tanh(u) and its log-probability (with the tanh
-    /// correction), shapes `[B, 5]` and `[B, 1]`. `obs` is `[B, 2, S, S]`.
-    fn sample(&self, obs: &Tensor) -> (Tensor, Tensor);
-}
-
-/// A twin-Q critic.
-pub trait Critic {
-    /// Q1 and Q2, each `[B, 1]`.
-    fn q(&self, obs: &Tensor, action: &Tensor) -> (Tensor, Tensor);
-}
 
 /// SAC's hyperparameters; the defaults are the paper's (spec §2.1).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -99,13 +87,13 @@ impl BatchTensors {
 }
 
 /// The learner's networks, target, temperature and optimisers.
-pub struct Sac<A, C> {
+pub struct Sac<A: ?Sized, C: ?Sized> {
     pub hyper: SacHyper,
-    pub actor: A,
+    pub actor: Box<A>,
     pub actor_vs: nn::VarStore,
-    pub critic: C,
+    pub critic: Box<C>,
     pub critic_vs: nn::VarStore,
-    pub target: C,
+    pub target: Box<C>,
     pub target_vs: nn::VarStore,
     pub log_alpha: Tensor,
     pub alpha_vs: nn::VarStore,
@@ -114,21 +102,30 @@ pub struct Sac<A, C> {
     alpha_opt: nn::Optimizer,
 }
 
-impl<A: Actor, C: Critic> Sac<A, C> {
+/// Why SAC could not be built or updated.
+#[derive(Debug, thiserror::Error)]
+pub enum SacError {
+    #[error("building or running the networks: {0}")]
+    Network(#[from] equi::EquiError),
+    #[error("libtorch: {0}")]
+    Torch(#[from] tch::TchError),
+}
+
+impl<A: SacActor + ?Sized, C: SacCritic + ?Sized> Sac<A, C> {
     /// Builds the networks with `make_actor` / `make_critic` (the critic twice: once for the
     /// target, which starts as an exact copy).
     pub fn new(
         device: Device,
         hyper: SacHyper,
-        make_actor: impl FnOnce(&nn::Path) -> A,
-        make_critic: impl Fn(&nn::Path) -> C,
-    ) -> Result<Self, tch::TchError> {
+        make_actor: impl FnOnce(&nn::Path) -> equi::Result<Box<A>>,
+        make_critic: impl Fn(&nn::Path) -> equi::Result<Box<C>>,
+    ) -> Result<Self, SacError> {
         let actor_vs = nn::VarStore::new(device);
-        let actor = make_actor(&actor_vs.root());
+        let actor = make_actor(&actor_vs.root())?;
         let critic_vs = nn::VarStore::new(device);
-        let critic = make_critic(&critic_vs.root());
+        let critic = make_critic(&critic_vs.root())?;
         let mut target_vs = nn::VarStore::new(device);
-        let target = make_critic(&target_vs.root());
+        let target = make_critic(&target_vs.root())?;
         target_vs.copy(&critic_vs)?;
         target_vs.freeze();
         let alpha_vs = nn::VarStore::new(device);
@@ -156,18 +153,18 @@ impl<A: Actor, C: Critic> Sac<A, C> {
     }
 
     /// One SAC update on `b`.
-    pub fn update(&mut self, b: &BatchTensors) -> UpdateStats {
+    pub fn update(&mut self, b: &BatchTensors) -> Result<UpdateStats, SacError> {
         let h = self.hyper;
         let alpha = self.log_alpha.exp().detach();
 
         // 1. critic
-        let y = tch::no_grad(|| {
-            let (a2, logp2) = self.actor.sample(&b.next_obs);
-            let (q1t, q2t) = self.target.q(&b.next_obs, &a2);
-            let v = q1t.minimum(&q2t) - &alpha * logp2;
-            &b.reward + (1.0 - &b.done) * h.gamma * v
-        });
-        let (q1, q2) = self.critic.q(&b.obs, &b.action);
+        let y = tch::no_grad(|| -> Result<Tensor, SacError> {
+            let next = self.actor.sample(&b.next_obs)?;
+            let (q1t, q2t) = self.target.forward(&b.next_obs, &next.action)?;
+            let v = q1t.minimum(&q2t) - &alpha * next.log_prob;
+            Ok(&b.reward + (1.0 - &b.done) * h.gamma * v)
+        })?;
+        let (q1, q2) = self.critic.forward(&b.obs, &b.action)?;
         let critic_loss =
             q1.mse_loss(&y, tch::Reduction::Mean) + q2.mse_loss(&y, tch::Reduction::Mean);
         self.critic_opt.zero_grad();
@@ -175,8 +172,9 @@ impl<A: Actor, C: Critic> Sac<A, C> {
         self.critic_opt.step();
 
         // 2. actor (gradients that reach the critic here are cleared by its next zero_grad)
-        let (a, logp) = self.actor.sample(&b.obs);
-        let (q1, q2) = self.critic.q(&b.obs, &a);
+        let sample = self.actor.sample(&b.obs)?;
+        let (a, logp) = (sample.action, sample.log_prob);
+        let (q1, q2) = self.critic.forward(&b.obs, &a)?;
         let actor_loss = (&alpha * &logp - q1.minimum(&q2)).mean(Kind::Float);
         self.actor_opt.zero_grad();
         actor_loss.backward();
@@ -192,13 +190,13 @@ impl<A: Actor, C: Critic> Sac<A, C> {
         // 4. target
         self.soft_update_target();
 
-        UpdateStats {
+        Ok(UpdateStats {
             critic_loss: critic_loss.double_value(&[]),
             actor_loss: actor_loss.double_value(&[]),
             alpha_loss: alpha_loss.double_value(&[]),
             alpha: self.alpha(),
             entropy: -logp.mean(Kind::Float).double_value(&[]),
-        }
+        })
     }
 
     /// θ′ ← (1 − τ) θ′ + τ θ, variable by variable (matched by name).
@@ -221,38 +219,31 @@ mod tests {
     use super::*;
 
     /// Tanh-Gaussian MLP policy on the flattened observation.
+    #[derive(Debug)]
     struct MlpActor {
         body: nn::Sequential,
     }
 
-    impl Actor for MlpActor {
-        fn sample(&self, obs: &Tensor) -> (Tensor, Tensor) {
+    impl SacActor for MlpActor {
+        fn forward(&self, obs: &Tensor) -> equi::Result<(Tensor, Tensor)> {
             use tch::nn::Module;
             let out = self.body.forward(&obs.flatten(1, -1));
             let mean = out.narrow(1, 0, 5);
             let log_std = out.narrow(1, 5, 5).clamp(-20.0, 2.0);
-            let std = log_std.exp();
-            let u = &mean + &std * mean.randn_like();
-            let a = u.tanh();
-            let log_normal = -((&u - &mean) / &std).square() / 2.0
-                - &log_std
-                - 0.5 * (2.0 * std::f64::consts::PI).ln();
-            let squash = (a.square().neg() + 1.0 + 1e-6).log();
-            let logp = (log_normal - squash).sum_dim_intlist([1i64].as_slice(), true, Kind::Float);
-            (a, logp)
+            Ok((mean, log_std))
         }
     }
-
+    #[derive(Debug)]
     struct MlpCritic {
         q1: nn::Sequential,
         q2: nn::Sequential,
     }
 
-    impl Critic for MlpCritic {
-        fn q(&self, obs: &Tensor, action: &Tensor) -> (Tensor, Tensor) {
+    impl SacCritic for MlpCritic {
+        fn forward(&self, obs: &Tensor, action: &Tensor) -> equi::Result<(Tensor, Tensor)> {
             use tch::nn::Module;
             let x = Tensor::cat(&[obs.flatten(1, -1), action.shallow_clone()], 1);
-            (self.q1.forward(&x), self.q2.forward(&x))
+            Ok((self.q1.forward(&x), self.q2.forward(&x)))
         }
     }
 
@@ -270,12 +261,16 @@ mod tests {
         Sac::new(
             Device::Cpu,
             SacHyper::default(),
-            |p| MlpActor {
-                body: mlp(&(p / "actor"), IN, 10),
+            |p| {
+                Ok(Box::new(MlpActor {
+                    body: mlp(&(p / "actor"), IN, 10),
+                }))
             },
-            |p| MlpCritic {
-                q1: mlp(&(p / "q1"), IN + 5, 1),
-                q2: mlp(&(p / "q2"), IN + 5, 1),
+            |p| {
+                Ok(Box::new(MlpCritic {
+                    q1: mlp(&(p / "q1"), IN + 5, 1),
+                    q2: mlp(&(p / "q2"), IN + 5, 1),
+                }))
             },
         )
         .unwrap()
@@ -298,10 +293,10 @@ mod tests {
     fn updates_lower_the_critic_loss_and_move_alpha_toward_the_target_entropy() {
         let mut sac = sac();
         let batch = bandit_batch();
-        let first = sac.update(&batch);
+        let first = sac.update(&batch).unwrap();
         let mut last = first;
         for _ in 0..300 {
-            last = sac.update(&batch);
+            last = sac.update(&batch).unwrap();
         }
         assert!(
             last.critic_loss < 0.2 * first.critic_loss,
@@ -325,9 +320,9 @@ mod tests {
         let mut sac = sac();
         let batch = bandit_batch();
         for _ in 0..400 {
-            sac.update(&batch);
+            sac.update(&batch).unwrap();
         }
-        let (a, _) = sac.actor.sample(&batch.obs);
+        let a = sac.actor.sample(&batch.obs).unwrap().action;
         let mean_dx = a.narrow(1, 1, 1).mean(Kind::Float).double_value(&[]);
         assert!(mean_dx > 0.5, "mean dx {mean_dx}");
     }

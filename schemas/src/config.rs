@@ -370,6 +370,68 @@ impl RunConfig {
         Ok(cfg)
     }
 
+    /// Reads `path` (or the defaults when `None`), then applies `sets`, each `section.key=value`
+    /// with a TOML value (`env.task=block_pushing`, `run.workers=2`, `sac.actor_lr=3e-4`);
+    /// a value that is not valid TOML is taken as a string. Errors name the key.
+    pub fn with_overrides(path: Option<&Path>, sets: &[String]) -> Result<Self, ConfigError> {
+        let origin = path.map_or_else(|| PathBuf::from("<defaults>"), Path::to_owned);
+        let text = match path {
+            Some(p) => std::fs::read_to_string(p).map_err(|source| ConfigError::Read {
+                path: p.to_owned(),
+                source,
+            })?,
+            None => String::new(),
+        };
+        let mut table: toml::Table =
+            text.parse()
+                .map_err(|e: toml::de::Error| ConfigError::Parse {
+                    path: origin.clone(),
+                    key: key_at(&text, &e),
+                    message: e.message().to_owned(),
+                })?;
+        for set in sets {
+            let bad = |message: &str| ConfigError::Parse {
+                path: origin.clone(),
+                key: set.clone(),
+                message: message.to_owned(),
+            };
+            let (key, value) = set
+                .split_once('=')
+                .ok_or_else(|| bad("an override is written section.key=value"))?;
+            let (section, field) = key
+                .trim()
+                .split_once('.')
+                .ok_or_else(|| bad("an override names section.key, e.g. env.task"))?;
+            let value = value.trim();
+            let value: toml::Value = format!("v = {value}")
+                .parse::<toml::Table>()
+                .ok()
+                .and_then(|mut t| t.remove("v"))
+                .unwrap_or_else(|| toml::Value::String(value.to_owned()));
+            table
+                .entry(section.to_owned())
+                .or_insert_with(|| toml::Value::Table(toml::Table::new()))
+                .as_table_mut()
+                .ok_or_else(|| bad("that section is not a table"))?
+                .insert(field.to_owned(), value);
+        }
+        let merged = toml::to_string(&table).map_err(|e| ConfigError::Parse {
+            path: origin.clone(),
+            key: String::new(),
+            message: e.to_string(),
+        })?;
+        let shown = if sets.is_empty() {
+            origin
+        } else {
+            PathBuf::from(format!(
+                "{} with --set {}",
+                origin.display(),
+                sets.join(" ")
+            ))
+        };
+        Self::from_toml_str(&merged, shown)
+    }
+
     /// The configuration as TOML, e.g. to write the effective config into the run folder.
     pub fn to_toml(&self) -> String {
         // INVARIANT: every field is a plain number, string, enum or array: always serialisable.
@@ -493,6 +555,26 @@ fn key_at(text: &str, err: &toml::de::Error) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn overrides_apply_on_top_of_the_file_and_bad_ones_name_the_key() {
+        let cfg = RunConfig::with_overrides(
+            None,
+            &[
+                "env.task=block_pushing".into(),
+                "run.workers = 3".into(),
+                "sac.actor_lr=3e-4".into(),
+            ],
+        )
+        .unwrap();
+        assert_eq!(cfg.env.task, Task::BlockPushing);
+        assert_eq!(cfg.run.workers, 3);
+        assert_eq!(cfg.sac.actor_lr, 3e-4);
+        let err = RunConfig::with_overrides(None, &["sac.lrr=1".into()]).unwrap_err();
+        assert!(err.to_string().contains("lrr"), "{err}");
+        let err = RunConfig::with_overrides(None, &["workers=1".into()]).unwrap_err();
+        assert!(err.to_string().contains("section.key"), "{err}");
+    }
 
     #[test]
     fn an_empty_file_gives_the_papers_settings() {

@@ -17,18 +17,39 @@ use sim_worker::{Renderer, SimConfig, SimEnv};
 struct Args {
     #[command(subcommand)]
     command: Option<Command>,
-    /// Run name: the bus namespace to join.
-    #[arg(long, default_value = "sim")]
-    run: String,
+    /// Run configuration (TOML); the paper's settings when absent.
+    #[arg(long, global = true)]
+    config: Option<PathBuf>,
+    /// Run name (overrides [run] name): the bus namespace to join.
+    #[arg(long)]
+    run: Option<String>,
     /// Worker index, unique within the run.
     #[arg(long, default_value_t = 0)]
     worker: u32,
+    /// Seconds to wait for the learner before giving up.
+    #[arg(long, default_value_t = 120)]
+    learner_timeout_s: u64,
 }
 
 #[derive(Subcommand, Debug)]
 enum Command {
     /// Write PNGs of a task after reset and along its expert's episode: the observation, the
     /// observation from the two-camera renderer, and a top view of the tray.
+    /// Greedy evaluation of saved actor weights: E episodes with tanh(mean) actions.
+    Eval {
+        /// Actor weights written by the learner (`<run dir>/actor.safetensors`).
+        #[arg(long)]
+        weights: PathBuf,
+        /// Number of episodes.
+        #[arg(long, default_value_t = 50)]
+        episodes: u32,
+        /// First episode seed (evaluation seeds are disjoint from training's).
+        #[arg(long, default_value_t = 1_000_000)]
+        seed: u64,
+        /// Write the result as JSON here.
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
     Render {
         /// Task: block_picking, clutter_grasping, block_pushing or block_in_bowl.
         #[arg(long)]
@@ -53,24 +74,139 @@ fn main() -> anyhow::Result<()> {
         .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
         .init();
     let args = Args::parse();
-    match args.command {
+    match &args.command {
         Some(Command::Render {
             task,
             seed,
             out,
             expert_steps,
             scale,
-        }) => render(task, seed, &out, expert_steps, scale.max(1)),
-        None => {
-            tracing::info!(run = %args.run, worker = args.worker, "sim-worker starting");
-            anyhow::bail!(
-                "sim-worker {} for run '{}': acting for the learner over the bus is not part \
-                 of this build yet (bus/learner issues); `sim-worker render` works",
-                args.worker,
-                args.run
-            )
-        }
+        }) => render(*task, *seed, out, *expert_steps, (*scale).max(1)),
+        Some(Command::Eval {
+            weights,
+            episodes,
+            seed,
+            out,
+        }) => eval(
+            &load_config(&args)?,
+            weights,
+            *episodes,
+            *seed,
+            out.as_deref(),
+        ),
+        None => act(&args),
     }
+}
+
+fn load_config(args: &Args) -> anyhow::Result<schemas::RunConfig> {
+    let mut cfg = match &args.config {
+        Some(path) => schemas::RunConfig::from_file(path)?,
+        None => schemas::RunConfig::default(),
+    };
+    if let Some(run) = &args.run {
+        cfg.run.name = run.clone();
+    }
+    Ok(cfg)
+}
+
+fn sim_config(cfg: &schemas::RunConfig) -> SimConfig {
+    SimConfig {
+        side: cfg.env.heightmap_size as usize,
+        ..SimConfig::new(cfg.env.task)
+    }
+}
+
+/// Acts for the learner of the run over the bus until it finishes.
+fn act(args: &Args) -> anyhow::Result<()> {
+    let cfg = load_config(args)?;
+    // One libtorch thread: the learner gets the other cores.
+    tch::set_num_threads(1);
+    let workers = cfg.run.workers.max(1);
+    let share = |n: u32| n / workers + u32::from(args.worker < n % workers);
+    let worker_cfg = actor::worker::WorkerConfig {
+        run: cfg.run.name.clone(),
+        worker_id: args.worker,
+        workers,
+        expert_episodes: share(cfg.env.expert_episodes),
+        max_episode_steps: cfg.env.max_episode_steps,
+        gamma: cfg.sac.gamma,
+        seed: cfg
+            .run
+            .seed
+            .wrapping_mul(7919)
+            .wrapping_add(u64::from(args.worker)),
+        net: actor::worker::net_config(&cfg)?,
+        device: tch::Device::Cpu,
+        update_to_data: cfg.sac.update_to_data,
+        max_lead: 1,
+        max_train_steps: cfg.run.max_train_steps,
+        learner_timeout: std::time::Duration::from_secs(args.learner_timeout_s),
+    };
+    println!(
+        "sim-worker {} for run '{}': task {}, {} demonstrations",
+        args.worker, cfg.run.name, cfg.env.task, worker_cfg.expert_episodes
+    );
+    let mut env = SimEnv::new(sim_config(&cfg));
+    let stop = actor::stop_on_signals();
+    let summary = actor::worker::run_worker(&mut env, &worker_cfg, stop)
+        .with_context(|| format!("sim-worker {}", args.worker))?;
+    println!(
+        "sim-worker {} done: {} transitions sent, {} demonstrations, {} episodes ({} successes), weights v{} ({} swaps)",
+        args.worker,
+        summary.transitions_sent,
+        summary.expert_episodes,
+        summary.episodes,
+        summary.successes,
+        summary.last_weights_version,
+        summary.weights_swaps
+    );
+    Ok(())
+}
+
+/// Greedy evaluation: the success rate and mean discounted return over `episodes`.
+fn eval(
+    cfg: &schemas::RunConfig,
+    weights: &Path,
+    episodes: u32,
+    seed: u64,
+    out: Option<&Path>,
+) -> anyhow::Result<()> {
+    let mut policy =
+        actor::worker::NetPolicy::new(&actor::worker::net_config(cfg)?, tch::Device::Cpu)?;
+    policy
+        .load_file(weights)
+        .with_context(|| format!("loading {}", weights.display()))?;
+    let mut env = SimEnv::new(sim_config(cfg));
+    let (mut successes, mut ret) = (0u32, 0.0f64);
+    for e in 0..episodes {
+        let s = actor::run_episode(
+            &mut env,
+            &mut policy,
+            seed + u64::from(e),
+            cfg.env.max_episode_steps,
+            cfg.sac.gamma,
+            true,
+            |_, _, _| {},
+        )
+        .with_context(|| format!("evaluation episode {e}"))?;
+        successes += u32::from(s.success);
+        ret += s.discounted_return;
+    }
+    let rate = f64::from(successes) / f64::from(episodes.max(1));
+    let mean_return = ret / f64::from(episodes.max(1));
+    println!(
+        "evaluation of {}: {successes}/{episodes} successes ({:.1} %), mean discounted return {mean_return:.3}",
+        weights.display(),
+        100.0 * rate
+    );
+    if let Some(out) = out {
+        let json = format!(
+            "{{\"task\": \"{}\", \"episodes\": {episodes}, \"successes\": {successes}, \"success_rate\": {rate}, \"mean_discounted_return\": {mean_return}}}\n",
+            cfg.env.task
+        );
+        std::fs::write(out, json).with_context(|| format!("writing {}", out.display()))?;
+    }
+    Ok(())
 }
 
 fn render(
