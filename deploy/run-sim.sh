@@ -51,7 +51,8 @@ tmpcfg=$(mktemp)
   --set "run.seed=$seed" --write-config "$tmpcfg"
 task=$(sed -n 's/^task = "\(.*\)"/\1/p' "$tmpcfg")
 group=$(sed -n 's/^group = "\(.*\)"/\1/p' "$tmpcfg")
-name="${task}__sac-equi-${group}__${seed}__$(date +%Y%m%d-%H%M%S)"
+# The pid keeps two runs started in the same second apart (their bus services too).
+name="${task}__sac-equi-${group}__${seed}__$(date +%Y%m%d-%H%M%S)-$$"
 dir="$runs/$name"
 mkdir -p "$dir"
 "$bin/learner" --config "$tmpcfg" --set "run.name=\"$name\"" --write-config "$dir/config.toml"
@@ -93,5 +94,8 @@ tail -1 "$dir/learner.log"
 step "greedy evaluation: $eval_episodes episodes"
 "$bin/sim-worker" --config "$dir/config.toml" eval --weights "$dir/actor.safetensors" \
   --episodes "$eval_episodes" --out "$dir/eval.json"
-[ -s "$dir/metrics.jsonl" ] && "$bin/monitor" plot "$dir/metrics.jsonl" --out "$dir" >/dev/null
+if [ -s "$dir/metrics.jsonl" ]; then
+  "$bin/monitor" plot "$dir/metrics.jsonl" --out "$dir" >/dev/null \
+    || echo "run-sim.sh: warning: could not plot $dir/metrics.jsonl (the run itself is complete)" >&2
+fi
 step "done: $dir ($(ls "$dir" | tr '\n' ' '))"

@@ -17,7 +17,7 @@ use schemas::{
     WeightsHeader,
 };
 
-use crate::buffer::{Batch, BufferError, ReplayBuffer, TransitionIn};
+use crate::buffer::{Batch, ReplayBuffer, TransitionIn};
 use crate::rate::RateLimiter;
 use crate::sac::{BatchTensors, Sac, SacError, SacHyper, UpdateStats};
 
@@ -82,13 +82,63 @@ struct Incoming {
     reward: f32,
 }
 
-/// What the SGD thread reports after each update (or after storing, while idle).
-struct Progress {
+/// The SGD thread's tallies.
+#[derive(Clone, Copy, Debug, Default)]
+struct Counts {
     sgd_steps: u64,
     stored: u64,
     agent_steps: u64,
     rejected: u64,
     buffer_len: u64,
+}
+
+impl Counts {
+    /// Stores `t` (or counts its rejection: NaN, out-of-range action, wrong size).
+    fn store(&mut self, buffer: &mut ReplayBuffer, t: &Incoming, rng: &mut ChaCha8Rng) {
+        let expert = t.flags.contains(TransitionFlags::EXPERT);
+        match buffer.push(
+            &TransitionIn {
+                obs: &t.obs,
+                holding: t.flags.contains(TransitionFlags::HOLDING),
+                action: t.action,
+                reward: t.reward,
+                done: t.flags.contains(TransitionFlags::DONE),
+                next_obs: &t.next_obs,
+                next_holding: t.flags.contains(TransitionFlags::NEXT_HOLDING),
+                is_expert: expert,
+            },
+            rng,
+        ) {
+            Ok(()) => {
+                self.stored += 1;
+                self.agent_steps += u64::from(!expert);
+            }
+            Err(e) => {
+                self.rejected += 1;
+                tracing::warn!(error = %e, "rejected a transition");
+            }
+        }
+        self.buffer_len = buffer.len() as u64;
+    }
+
+    fn progress(
+        &self,
+        stats: Option<UpdateStats>,
+        weights: Option<(u64, Vec<f32>)>,
+        done: bool,
+    ) -> Progress {
+        Progress {
+            counts: *self,
+            stats,
+            weights,
+            done,
+        }
+    }
+}
+
+/// What the SGD thread reports after each update (or after storing, while idle).
+struct Progress {
+    counts: Counts,
     stats: Option<UpdateStats>,
     /// New weights to publish (version, flat parameters).
     weights: Option<(u64, Vec<f32>)>,
@@ -169,11 +219,11 @@ pub fn run(
             loop {
                 match from_sgd.try_recv() {
                     Ok(p) => {
-                        summary.sgd_steps = p.sgd_steps;
-                        summary.stored = p.stored;
-                        summary.agent_steps = p.agent_steps;
-                        summary.rejected = p.rejected;
-                        buffer_len = p.buffer_len;
+                        summary.sgd_steps = p.counts.sgd_steps;
+                        summary.stored = p.counts.stored;
+                        summary.agent_steps = p.counts.agent_steps;
+                        summary.rejected = p.counts.rejected;
+                        buffer_len = p.counts.buffer_len;
                         if let Some(s) = p.stats {
                             last_stats = Some(s);
                             summary.last = Some(s.into());
@@ -182,7 +232,7 @@ pub fn run(
                             weights.publish(
                                 WeightsHeader {
                                     version,
-                                    sgd_step: p.sgd_steps,
+                                    sgd_step: p.counts.sgd_steps,
                                     group: cfg.network.group as u32,
                                     model: cfg.network.model as u32,
                                     n_hidden: cfg.network.n_hidden,
@@ -285,22 +335,6 @@ pub fn run(
     })
 }
 
-fn store(buffer: &mut ReplayBuffer, t: &Incoming, rng: &mut ChaCha8Rng) -> Result<(), BufferError> {
-    buffer.push(
-        &TransitionIn {
-            obs: &t.obs,
-            holding: t.flags.contains(TransitionFlags::HOLDING),
-            action: t.action,
-            reward: t.reward,
-            done: t.flags.contains(TransitionFlags::DONE),
-            next_obs: &t.next_obs,
-            next_holding: t.flags.contains(TransitionFlags::NEXT_HOLDING),
-            is_expert: t.flags.contains(TransitionFlags::EXPERT),
-        },
-        rng,
-    )
-}
-
 #[allow(clippy::too_many_arguments)]
 fn sgd_thread(
     cfg: &RunConfig,
@@ -344,47 +378,29 @@ fn sgd_thread(
         ratio: cfg.sac.update_to_data,
         max_lead: 1,
     };
-    let (mut stored, mut agent_steps, mut rejected, mut sgd_steps) = (0u64, 0u64, 0u64, 0u64);
+    let mut counts = Counts::default();
     let mut batch = Batch::default();
     // The initial policy, so the workers can act once their demonstrations are in.
-    send(Progress {
-        sgd_steps,
-        stored,
-        agent_steps,
-        rejected,
-        buffer_len: 0,
-        stats: None,
-        weights: Some((version, flat)),
-        done: false,
-    })?;
-    while sgd_steps < cfg.run.max_train_steps && !stop.load(Ordering::Relaxed) {
+    send(counts.progress(None, Some((version, flat)), false))?;
+    while counts.sgd_steps < cfg.run.max_train_steps && !stop.load(Ordering::Relaxed) {
         let mut got = 0;
         for t in incoming.try_iter() {
             got += 1;
-            let expert = t.flags.contains(TransitionFlags::EXPERT);
-            match store(&mut buffer, &t, &mut rng) {
-                Ok(()) => {
-                    stored += 1;
-                    agent_steps += u64::from(!expert);
-                }
-                Err(e) => {
-                    rejected += 1;
-                    tracing::warn!(error = %e, "rejected a transition");
-                }
-            }
+            counts.store(&mut buffer, &t, &mut rng);
         }
         let ready = buffer.len() as u64 >= cfg.sac.training_offset.max(1);
-        if ready && limiter.learner_may_update(agent_steps, sgd_steps) {
+        if ready && limiter.learner_may_update(counts.agent_steps, counts.sgd_steps) {
             buffer.sample_into(cfg.sac.batch_size as usize, &mut rng, &mut batch);
             let stats = sac.update(&BatchTensors::from_batch(&batch, device))?;
-            sgd_steps += 1;
-            let publish = sgd_steps % cfg.run.weights_every.max(1) == 0
-                || sgd_steps == cfg.run.max_train_steps;
+            counts.sgd_steps += 1;
+            let step = counts.sgd_steps;
+            let publish =
+                step % cfg.run.weights_every.max(1) == 0 || step == cfg.run.max_train_steps;
             let weights = if publish {
                 let flat = equi::params::to_flat(&sac.actor_vs)?;
                 if !flat.iter().all(|v| v.is_finite()) {
                     return Err(LearnerError::NonFinite {
-                        step: sgd_steps,
+                        step,
                         critic_loss: stats.critic_loss,
                     });
                 }
@@ -393,63 +409,20 @@ fn sgd_thread(
             } else {
                 None
             };
-            send(Progress {
-                sgd_steps,
-                stored,
-                agent_steps,
-                rejected,
-                buffer_len: buffer.len() as u64,
-                stats: Some(stats),
-                weights,
-                done: false,
-            })?;
+            send(counts.progress(Some(stats), weights, false))?;
         } else if got > 0 {
-            send(Progress {
-                sgd_steps,
-                stored,
-                agent_steps,
-                rejected,
-                buffer_len: buffer.len() as u64,
-                stats: None,
-                weights: None,
-                done: false,
-            })?;
+            send(counts.progress(None, None, false))?;
         } else {
             std::thread::sleep(Duration::from_millis(1));
         }
     }
     // Training is over, but workers may still be finishing a step: store everything until
     // the bus thread closes the channel, so that nothing a worker sent is lost.
-    send(Progress {
-        sgd_steps,
-        stored,
-        agent_steps,
-        rejected,
-        buffer_len: buffer.len() as u64,
-        stats: None,
-        weights: None,
-        done: true,
-    })?;
+    send(counts.progress(None, None, true))?;
     for t in incoming.iter() {
-        let expert = t.flags.contains(TransitionFlags::EXPERT);
-        match store(&mut buffer, &t, &mut rng) {
-            Ok(()) => {
-                stored += 1;
-                agent_steps += u64::from(!expert);
-            }
-            Err(_) => rejected += 1,
-        }
+        counts.store(&mut buffer, &t, &mut rng);
     }
-    send(Progress {
-        sgd_steps,
-        stored,
-        agent_steps,
-        rejected,
-        buffer_len: buffer.len() as u64,
-        stats: None,
-        weights: None,
-        done: true,
-    })?;
+    send(counts.progress(None, None, true))?;
     let path = run_dir.join("actor.safetensors");
     let tmp = run_dir.join("actor.tmp.safetensors");
     equi::params::save_safetensors(&sac.actor_vs, &tmp)?;

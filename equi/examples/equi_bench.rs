@@ -5,7 +5,7 @@
 //! backward at batch 64 on 2×128×128, and greedy actor inference at batch 1 with cached
 //! filters; then checks each mode still trains (a short critic regression).
 //!
-//! `cargo run -p equi --example bench -- --threads 2` (the dev profile builds dependencies at
+//! `cargo run -p equi --example equi_bench -- --threads 2` (the dev profile builds dependencies at
 //! opt-level 3 and this crate at 1: its code only assembles tensors).
 
 use std::time::Instant;

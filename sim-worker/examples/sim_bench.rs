@@ -1,7 +1,7 @@
 //! Speed of the simulated tasks on one core: env steps/s with random and with expert actions,
 //! reset time, and the time of one observation from each renderer.
 //!
-//! `cargo run --release -p sim-worker --example bench`
+//! `cargo run --release -p sim-worker --example sim_bench`
 
 use std::time::Instant;
 
