@@ -14,7 +14,10 @@ use std::time::{Duration, Instant};
 
 use bus::{Bus, BusError, Role};
 use equi::models::{NetConfig, SacActor};
-use schemas::{Action, EpisodeStats, Observation, RunId, TransitionFlags, TransitionHeader};
+use schemas::{
+    Action, EpisodeStats, Observation, RunId, TransitionFlags, TransitionHeader, WorkerKind,
+    WorkerState, WorkerStatus,
+};
 use tch::nn::VarStore;
 use tch::{Kind, Tensor};
 
@@ -25,6 +28,8 @@ use crate::{Env, Policy, PolicyError, Step};
 pub struct WorkerConfig {
     pub run: String,
     pub worker_id: u32,
+    /// Simulated or the real robot (shown by the monitor).
+    pub kind: WorkerKind,
     /// How many workers share the run (for the rate limit and the expert split).
     pub workers: u32,
     /// Successful expert episodes this worker contributes.
@@ -168,6 +173,10 @@ impl Policy for NetPolicy {
 struct Streamer {
     tx: bus::TransitionPublisher,
     episodes: bus::Publisher<EpisodeStats>,
+    status: bus::Publisher<WorkerStatus>,
+    last_status: Option<Instant>,
+    kind: WorkerKind,
+    episodes_done: u64,
     run_id: RunId,
     worker_id: u32,
     seq: u64,
@@ -179,6 +188,31 @@ struct Streamer {
 }
 
 impl Streamer {
+    /// Tells the monitor this worker is alive and what it does, at most every 500 ms unless
+    /// the state changes the caller wants shown now (`force`).
+    fn heartbeat(&mut self, state: WorkerState, force: bool) -> Result<(), WorkerError> {
+        if !force
+            && self
+                .last_status
+                .is_some_and(|t| t.elapsed() < Duration::from_millis(500))
+        {
+            return Ok(());
+        }
+        self.status.send(WorkerStatus {
+            worker_id: self.worker_id,
+            kind: self.kind as u32,
+            state: state as u32,
+            pid: std::process::id(),
+            env_steps: self.env_steps,
+            episodes: self.episodes_done,
+            next_seq: self.seq,
+            weights_version: self.weights_version,
+            ..Default::default()
+        })?;
+        self.last_status = Some(Instant::now());
+        Ok(())
+    }
+
     fn send(
         &mut self,
         episode: u64,
@@ -220,6 +254,7 @@ impl Streamer {
         expert: bool,
     ) -> Result<(), WorkerError> {
         let weights_version = self.weights_version;
+        self.episodes_done += 1;
         self.episodes.send(EpisodeStats {
             stamp: schemas::Stamp::now(self.run_id),
             worker_id: self.worker_id,
@@ -286,6 +321,10 @@ pub fn run_worker<E: Env>(
     let mut streamer = Streamer {
         tx: bus.transition_publisher()?,
         episodes: bus.publisher::<EpisodeStats>()?,
+        status: bus.publisher::<WorkerStatus>()?,
+        last_status: None,
+        kind: cfg.kind,
+        episodes_done: 0,
         run_id: bus.run_id(),
         worker_id: cfg.worker_id,
         seq: 0,
@@ -302,6 +341,7 @@ pub fn run_worker<E: Env>(
     // Wait until the learner listens, so the demonstrations are not sent into the void.
     let start = Instant::now();
     while !streamer.tx.learner_known() {
+        streamer.heartbeat(WorkerState::Starting, false)?;
         if stop.load(Ordering::Relaxed) {
             return Ok(summary);
         }
@@ -317,6 +357,7 @@ pub fn run_worker<E: Env>(
 
     // Expert phase: only successful episodes reach the learner.
     while summary.expert_episodes < u64::from(cfg.expert_episodes) {
+        streamer.heartbeat(WorkerState::Expert, false)?;
         if stop.load(Ordering::Relaxed) {
             return Ok(summary);
         }
@@ -362,6 +403,7 @@ pub fn run_worker<E: Env>(
         for t in 1..=cfg.max_episode_steps {
             // Between steps: newest weights, the learner's progress, the rate limit.
             loop {
+                streamer.heartbeat(WorkerState::Training, false)?;
                 if stop.load(Ordering::Relaxed) {
                     break 'episodes;
                 }
@@ -419,6 +461,7 @@ pub fn run_worker<E: Env>(
         summary.successes += u64::from(rec.success);
         episode += 1;
     }
+    streamer.heartbeat(WorkerState::Stopped, true)?;
     summary.transitions_sent = streamer.seq;
     summary.last_weights_version = policy.version();
     Ok(summary)

@@ -126,6 +126,7 @@ fn act(args: &Args) -> anyhow::Result<()> {
     let worker_cfg = actor::worker::WorkerConfig {
         run: cfg.run.name.clone(),
         worker_id: args.worker,
+        kind: schemas::WorkerKind::Sim,
         workers,
         expert_episodes: share(cfg.env.expert_episodes),
         max_episode_steps: cfg.env.max_episode_steps,
