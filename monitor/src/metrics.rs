@@ -89,7 +89,12 @@ impl MetricsWriter {
         })
     }
 
+    /// Appends `r`. A non-finite value (a loss before the learner's first update) is not a
+    /// measurement and JSON cannot hold it: such records are skipped.
     pub fn write(&mut self, r: &Record) -> Result<(), MetricsError> {
+        if !r.value.is_finite() {
+            return Ok(());
+        }
         let io = |source| MetricsError::Io {
             path: self.path.clone(),
             source,
@@ -154,6 +159,32 @@ mod tests {
             w.flush().unwrap();
         }
         assert_eq!(read(&path).unwrap(), vec![r.clone(), r]);
+    }
+
+    #[test]
+    fn non_finite_values_are_skipped_so_the_file_stays_readable() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("m.jsonl");
+        let mut w = MetricsWriter::append(&path).unwrap();
+        let good = Record {
+            name: "losses/critic".into(),
+            value: 0.5,
+            env_step: 10,
+            sgd_step: 3,
+            wall_s: 1.0,
+            worker: None,
+            expert: false,
+        };
+        w.write(&Record {
+            value: f64::NAN,
+            ..good.clone()
+        })
+        .unwrap();
+        w.write(&good).unwrap();
+        w.flush().unwrap();
+        let back = read(&path).unwrap();
+        assert_eq!(back.len(), 1);
+        assert_eq!(back[0].value, 0.5);
     }
 
     #[test]
