@@ -71,3 +71,29 @@ pub enum BusError {
         detail: String,
     },
 }
+
+impl BusError {
+    /// A mapper for a failed port creation on `service`, for `map_err`.
+    pub(crate) fn port<'a, E: std::fmt::Debug>(
+        service: &'a str,
+        port: &'static str,
+    ) -> impl FnOnce(E) -> BusError + 'a {
+        move |e| BusError::Port {
+            service: service.to_owned(),
+            port,
+            detail: format!("{e:?}"),
+        }
+    }
+
+    /// A mapper for a failed send or receive on `service`, for `map_err`.
+    pub(crate) fn transfer<'a, E: std::fmt::Debug>(
+        service: &'a str,
+        what: &'static str,
+    ) -> impl FnOnce(E) -> BusError + 'a {
+        move |e| BusError::Transfer {
+            service: service.to_owned(),
+            what,
+            detail: format!("{e:?}"),
+        }
+    }
+}

@@ -131,11 +131,10 @@ impl Shared {
                 schemas::WorkerStatus::settings(),
             )
             .and_then(|f| {
-                let port = f.publisher_builder().create().map_err(|e| BusError::Port {
-                    service: service.clone(),
-                    port: "publisher",
-                    detail: format!("{e:?}"),
-                })?;
+                let port = f
+                    .publisher_builder()
+                    .create()
+                    .map_err(BusError::port(&service, "publisher"))?;
                 Ok(StatusPort { port, _factory: f })
             });
             match opened {

@@ -308,11 +308,7 @@ where
         self.shared.maybe_cleanup();
         self.port
             .send_copy(Wire(msg))
-            .map_err(|e| BusError::Transfer {
-                service: self.service.clone(),
-                what: "send",
-                detail: format!("{e:?}"),
-            })
+            .map_err(BusError::transfer(&self.service, "send"))
     }
 
     /// Call often from an idle publisher's loop: at most every
@@ -332,11 +328,7 @@ where
         use iceoryx2::port::update_connections::UpdateConnections;
         self.port
             .update_connections()
-            .map_err(|e| BusError::Transfer {
-                service: self.service.clone(),
-                what: "update_connections",
-                detail: format!("{e:?}"),
-            })
+            .map_err(BusError::transfer(&self.service, "update_connections"))
     }
 }
 
@@ -360,11 +352,10 @@ where
     /// The next message, if one is waiting.
     pub fn try_recv(&mut self) -> Result<Option<M>, BusError> {
         loop {
-            let sample = self.port.receive().map_err(|e| BusError::Transfer {
-                service: self.service.clone(),
-                what: "receive",
-                detail: format!("{e:?}"),
-            })?;
+            let sample = self
+                .port
+                .receive()
+                .map_err(BusError::transfer(&self.service, "receive"))?;
             let Some(sample) = sample else {
                 return Ok(None);
             };
@@ -430,11 +421,7 @@ impl Bus {
         let port = factory
             .publisher_builder()
             .create()
-            .map_err(|e| BusError::Port {
-                service: service.clone(),
-                port: "publisher",
-                detail: format!("{e:?}"),
-            })?;
+            .map_err(BusError::port(&service, "publisher"))?;
         Ok(Publisher {
             shared: self.shared.clone(),
             service,
@@ -457,11 +444,7 @@ impl Bus {
             .subscriber_builder()
             .buffer_size(settings.buffer)
             .create()
-            .map_err(|e| BusError::Port {
-                service: service.clone(),
-                port: "subscriber",
-                detail: format!("{e:?}"),
-            })?;
+            .map_err(BusError::port(&service, "subscriber"))?;
         Ok(Subscriber {
             shared: self.shared.clone(),
             service,

@@ -119,11 +119,7 @@ impl Bus {
                 }
             })
             .create()
-            .map_err(|e| BusError::Port {
-                service: service.clone(),
-                port: "publisher",
-                detail: format!("{e:?}"),
-            })?;
+            .map_err(BusError::port(&service, "publisher"))?;
         let mut p = TransitionPublisher {
             counter,
             shared: self.shared.clone(),
@@ -159,11 +155,7 @@ impl Bus {
             .subscriber_builder()
             .buffer_size(TRANSITION_BUFFER)
             .create()
-            .map_err(|e| BusError::Port {
-                service: service.clone(),
-                port: "subscriber",
-                detail: format!("{e:?}"),
-            })?;
+            .map_err(BusError::port(&service, "subscriber"))?;
         Ok(TransitionSubscriber {
             shared: self.shared.clone(),
             port,
@@ -318,11 +310,10 @@ impl TransitionSubscriber {
     /// a malformed slice, are dropped and counted in [`TransitionSubscriber::rejected`].
     pub fn try_recv(&mut self) -> Result<Option<TransitionSample>, BusError> {
         loop {
-            let sample = self.port.receive().map_err(|e| BusError::Transfer {
-                service: self.service.clone(),
-                what: "receive",
-                detail: format!("{e:?}"),
-            })?;
+            let sample = self
+                .port
+                .receive()
+                .map_err(BusError::transfer(&self.service, "receive"))?;
             let Some(sample) = sample else {
                 return Ok(None);
             };

@@ -56,11 +56,7 @@ impl Bus {
             .allocation_strategy(AllocationStrategy::PowerOfTwo)
             .max_loaned_samples(1)
             .create()
-            .map_err(|e| BusError::Port {
-                service: service.clone(),
-                port: "publisher",
-                detail: format!("{e:?}"),
-            })?;
+            .map_err(BusError::port(&service, "publisher"))?;
         Ok(WeightsPublisher {
             shared: self.shared.clone(),
             port,
@@ -79,11 +75,7 @@ impl Bus {
             .subscriber_builder()
             .buffer_size(1)
             .create()
-            .map_err(|e| BusError::Port {
-                service: service.clone(),
-                port: "subscriber",
-                detail: format!("{e:?}"),
-            })?;
+            .map_err(BusError::port(&service, "subscriber"))?;
         Ok(WeightsSubscriber {
             shared: self.shared.clone(),
             port,
@@ -137,11 +129,7 @@ impl WeightsPublisher {
             self.shared.maybe_cleanup();
             self.port
                 .update_connections()
-                .map_err(|e| BusError::Transfer {
-                    service: self.service.clone(),
-                    what: "update_connections",
-                    detail: format!("{e:?}"),
-                })?;
+                .map_err(BusError::transfer(&self.service, "update_connections"))?;
         }
         Ok(())
     }
@@ -181,11 +169,10 @@ impl WeightsSubscriber {
     pub fn newest(&mut self) -> Result<Option<WeightsSample>, BusError> {
         let mut found = None;
         loop {
-            let sample = self.port.receive().map_err(|e| BusError::Transfer {
-                service: self.service.clone(),
-                what: "receive",
-                detail: format!("{e:?}"),
-            })?;
+            let sample = self
+                .port
+                .receive()
+                .map_err(BusError::transfer(&self.service, "receive"))?;
             let Some(sample) = sample else { break };
             let s = WeightsSample { sample };
             let ok = check_stamp(&s.header().stamp, &self.shared)
