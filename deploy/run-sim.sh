@@ -73,8 +73,29 @@ trap stop_all INT TERM
 learner=$!; pids+=("$learner")
 "$bin/monitor" --run "$name" --out "$dir" --plot-every 30 &
 monitor=$!; pids+=("$monitor")
+# A worker that crashes is restarted (up to 5 times) while the learner runs: the learner
+# discards its unfinished episode and the new process continues its sequence numbers.
+supervise() {
+  local i=$1 restarts=0 child rc
+  trap 'kill -INT "$child" 2>/dev/null; wait "$child"; exit 0' INT TERM
+  while :; do
+    "$bin/sim-worker" --config "$dir/config.toml" --worker "$i" >>"$dir/worker-$i.log" 2>&1 &
+    child=$!
+    rc=0; wait "$child" || rc=$?
+    [ "$rc" = 0 ] && return 0
+    kill -0 "$learner" 2>/dev/null || return "$rc"
+    restarts=$((restarts + 1))
+    if [ "$restarts" -gt 5 ]; then
+      echo "run-sim.sh: worker $i died $restarts times; not restarting it again" | tee -a "$dir/worker-$i.log" >&2
+      return "$rc"
+    fi
+    echo "run-sim.sh: worker $i exited with status $rc; restarting it ($restarts/5)" | tee -a "$dir/worker-$i.log" >&2
+    sleep 1
+  done
+}
 for ((i = 0; i < workers; i++)); do
-  "$bin/sim-worker" --config "$dir/config.toml" --worker "$i" >"$dir/worker-$i.log" 2>&1 &
+  : >"$dir/worker-$i.log"
+  supervise "$i" &
   pids+=($!)
 done
 

@@ -7,15 +7,23 @@
 //! - **Acting**: stochastic actions from the newest actor weights. Weights are swapped only
 //!   between steps, never in the middle of one.
 //! - **Rate limit** (simulation): the worker waits while it is ahead of the learner's SGD
-//!   steps by more than its share of the update-to-data ratio allows. The robot never waits.
+//!   steps by more than its share of the update-to-data ratio allows. The robot never waits
+//!   for SGD.
+//! - **Nothing lost** (DESIGN §6): every transition is numbered and kept in a bounded outbox
+//!   until the learner's acknowledgement says a checkpoint holds it. When the learner's
+//!   counter goes stale the worker holds still; when a restarted learner appears (a new
+//!   incarnation) it waits for its weights, re-sends what the learner lacks, then goes on.
+//!   The last transition of each episode is flagged, so the learner stores episodes whole.
+//!   A restarted worker continues at the sequence number the learner expects.
 
+use std::collections::VecDeque;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use bus::{Bus, BusError, Role};
 use equi::models::{NetConfig, SacActor};
 use schemas::{
-    Action, EpisodeStats, Observation, RunId, TransitionFlags, TransitionHeader, WorkerKind,
+    Ack, Action, EpisodeStats, Observation, RunId, TransitionFlags, TransitionHeader, WorkerKind,
     WorkerState, WorkerStatus,
 };
 use tch::nn::VarStore;
@@ -48,6 +56,8 @@ pub struct WorkerConfig {
     pub max_train_steps: u64,
     /// How long to wait for the learner's first weights or for a vanished learner.
     pub learner_timeout: Duration,
+    /// Transitions kept until the learner acknowledges them (`[run] outbox_capacity`).
+    pub outbox_capacity: usize,
 }
 
 /// What one worker did.
@@ -82,6 +92,24 @@ pub enum WorkerError {
     LearnerSilent {
         run: String,
         what: &'static str,
+        secs: u64,
+    },
+    /// The outbox stayed full: the learner acknowledges too rarely for its size.
+    #[error(
+        "run '{run}': {capacity} transitions await acknowledgement and none came for {secs} s: raise [run] outbox_capacity or lower [run] checkpoint_every"
+    )]
+    OutboxFull {
+        run: String,
+        capacity: usize,
+        secs: u64,
+    },
+    /// The run ended but the learner never confirmed the last transitions as durable.
+    #[error(
+        "run '{run}': {count} transitions were never acknowledged within {secs} s of the end; the learner stopped without its final checkpoint, so they may be lost"
+    )]
+    Unacknowledged {
+        run: String,
+        count: usize,
         secs: u64,
     },
 }
@@ -170,10 +198,18 @@ impl Policy for NetPolicy {
     }
 }
 
+/// A transition sent but not yet durable at the learner, kept to be re-sent.
+struct Pending {
+    header: TransitionHeader,
+    obs: Vec<f32>,
+    next_obs: Vec<f32>,
+}
+
 struct Streamer {
     tx: bus::TransitionPublisher,
     episodes: bus::Publisher<EpisodeStats>,
     status: bus::Publisher<WorkerStatus>,
+    acks: bus::Subscriber<Ack>,
     last_status: Option<Instant>,
     kind: WorkerKind,
     episodes_done: u64,
@@ -185,6 +221,13 @@ struct Streamer {
     agent_steps: u64,
     /// Version of the weights acting now (0 for demonstrations).
     weights_version: u64,
+    /// Unacknowledged transitions, oldest first, in sequence order.
+    outbox: VecDeque<Pending>,
+    outbox_capacity: usize,
+    /// The newest acknowledgement.
+    ack: Option<Ack>,
+    learner_timeout: Duration,
+    run: String,
 }
 
 impl Streamer {
@@ -206,6 +249,7 @@ impl Streamer {
             env_steps: self.env_steps,
             episodes: self.episodes_done,
             next_seq: self.seq,
+            unacked: self.outbox.len() as u64,
             weights_version: self.weights_version,
             ..Default::default()
         })?;
@@ -213,6 +257,52 @@ impl Streamer {
         Ok(())
     }
 
+    /// Reads the newest acknowledgement and drops what it makes durable from the outbox.
+    fn sync_acks(&mut self) -> Result<(), WorkerError> {
+        if let Some(ack) = self.acks.latest()? {
+            self.ack = Some(ack);
+        }
+        if let Some(durable) = self.ack.and_then(|a| a.for_worker(self.worker_id)) {
+            while self.outbox.front().is_some_and(|p| p.header.seq <= durable) {
+                self.outbox.pop_front();
+            }
+        }
+        Ok(())
+    }
+
+    /// Re-sends, in order, every kept transition from `next_seq` on (what a restarted
+    /// learner, resumed from its checkpoint, has not got).
+    fn resend_from(&mut self, next_seq: u64) -> Result<usize, WorkerError> {
+        let mut n = 0;
+        for p in self.outbox.iter().filter(|p| p.header.seq >= next_seq) {
+            self.tx.send(p.header, &p.obs, &p.next_obs)?;
+            n += 1;
+        }
+        Ok(n)
+    }
+
+    /// Waits (heartbeating, holding still) until the outbox has room.
+    fn wait_for_room(&mut self, stop: &AtomicBool) -> Result<(), WorkerError> {
+        let start = Instant::now();
+        while self.outbox.len() >= self.outbox_capacity {
+            self.sync_acks()?;
+            self.heartbeat(WorkerState::Paused, false)?;
+            if stop.load(Ordering::Relaxed) {
+                return Ok(());
+            }
+            if start.elapsed() > self.learner_timeout {
+                return Err(WorkerError::OutboxFull {
+                    run: self.run.clone(),
+                    capacity: self.outbox_capacity,
+                    secs: self.learner_timeout.as_secs(),
+                });
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        Ok(())
+    }
+
+    #[allow(clippy::too_many_arguments)]
     fn send(
         &mut self,
         episode: u64,
@@ -221,6 +311,7 @@ impl Streamer {
         action: Action,
         step: &Step,
         expert: bool,
+        last: bool,
     ) -> Result<(), WorkerError> {
         let weights_version = self.weights_version;
         let mut flags = TransitionFlags::default();
@@ -229,6 +320,7 @@ impl Streamer {
         flags.set(TransitionFlags::EXPERT, expert);
         flags.set(TransitionFlags::HOLDING, obs.holding);
         flags.set(TransitionFlags::NEXT_HOLDING, step.obs.holding);
+        flags.set(TransitionFlags::LAST, last);
         let header = TransitionHeader {
             worker_id: self.worker_id,
             seq: self.seq,
@@ -240,6 +332,12 @@ impl Streamer {
             weights_version,
             ..Default::default()
         };
+        // Kept first, so that a learner that dies during the send still gets it later.
+        self.outbox.push_back(Pending {
+            header,
+            obs: obs.depth().to_vec(),
+            next_obs: step.obs.depth().to_vec(),
+        });
         self.tx.send(header, obs.depth(), step.obs.depth())?;
         self.seq += 1;
         self.env_steps += 1;
@@ -269,6 +367,107 @@ impl Streamer {
             ..Default::default()
         })?;
         Ok(())
+    }
+}
+
+/// How long the learner's counter may go unrefreshed before the worker assumes the learner
+/// is gone and holds still (the learner refreshes it every 250 ms).
+const LEARNER_SILENT: Duration = Duration::from_secs(2);
+
+/// What the worker follows of the learner between steps: its liveness (the counter's age),
+/// restarts (a new incarnation), its weights, and the re-send a restarted learner needs.
+struct Follower {
+    counter: bus::CounterWatch,
+    weights: bus::WeightsSubscriber,
+    policy: NetPolicy,
+    /// The learner process the worker follows (0: none seen yet).
+    incarnation: u64,
+    /// Which learner the weights in use came from.
+    policy_incarnation: u64,
+    /// Waiting for the first weights of that learner.
+    need_weights: bool,
+    /// Waiting for its first acknowledgement, to re-send what it lacks.
+    need_resend: bool,
+    sgd_steps: u64,
+    /// The counter was refreshed within [`LEARNER_SILENT`].
+    fresh: bool,
+    last_heard: Instant,
+}
+
+impl Follower {
+    /// Reads the learner's state once; loads newer weights; re-sends after a restart.
+    fn poll(
+        &mut self,
+        streamer: &mut Streamer,
+        summary: &mut WorkerSummary,
+    ) -> Result<(), WorkerError> {
+        streamer.sync_acks()?;
+        self.fresh = false;
+        if let Some(c) = self.counter.get() {
+            let age_ns = schemas::unix_ns_now().saturating_sub(c.stamp.sent_unix_ns);
+            self.fresh = Duration::from_nanos(age_ns) < LEARNER_SILENT;
+            if c.incarnation != self.incarnation && c.incarnation != 0 {
+                if self.incarnation != 0 {
+                    tracing::warn!(
+                        worker = streamer.worker_id,
+                        "the learner restarted: holding still until it has caught up"
+                    );
+                }
+                self.incarnation = c.incarnation;
+                self.need_weights = self.policy_incarnation != c.incarnation;
+                self.need_resend = true;
+            }
+            self.sgd_steps = c.sgd_steps;
+            if self.fresh {
+                self.last_heard = Instant::now();
+            }
+        }
+        if let Some(w) = self.weights.newest()? {
+            let h = *w.header();
+            if h.incarnation != self.policy_incarnation || h.version > self.policy.version() {
+                self.policy.load(h.version, w.params())?;
+                self.policy_incarnation = h.incarnation;
+                streamer.weights_version = self.policy.version();
+                summary.weights_swaps += 1;
+                if h.incarnation == self.incarnation {
+                    self.need_weights = false;
+                }
+            }
+        }
+        if self.need_resend
+            && let Some(ack) = streamer.ack
+            && ack.incarnation == self.incarnation
+        {
+            let from = ack.next_seq[streamer.worker_id as usize % schemas::MAX_WORKERS];
+            let n = streamer.resend_from(from)?;
+            if n > 0 {
+                tracing::warn!(
+                    worker = streamer.worker_id,
+                    from,
+                    n,
+                    "re-sent unacknowledged transitions"
+                );
+            }
+            self.need_resend = false;
+        }
+        Ok(())
+    }
+
+    /// Whether the worker must hold still: the learner is gone or not caught up.
+    fn paused(&self) -> bool {
+        !self.fresh || self.need_weights || self.need_resend
+    }
+
+    fn silent_for(&self, cfg: &WorkerConfig) -> Option<WorkerError> {
+        (self.last_heard.elapsed() > cfg.learner_timeout).then(|| WorkerError::LearnerSilent {
+            run: cfg.run.clone(),
+            what: if self.policy.version() == 0 {
+                "weights"
+            } else {
+                "SGD progress"
+            },
+            secs: cfg.learner_timeout.as_secs(),
+        })
     }
 }
 
@@ -322,6 +521,7 @@ pub fn run_worker<E: Env>(
         tx: bus.transition_publisher()?,
         episodes: bus.publisher::<EpisodeStats>()?,
         status: bus.publisher::<WorkerStatus>()?,
+        acks: bus.subscriber::<Ack>()?,
         last_status: None,
         kind: cfg.kind,
         episodes_done: 0,
@@ -331,16 +531,20 @@ pub fn run_worker<E: Env>(
         env_steps: 0,
         agent_steps: 0,
         weights_version: 0,
+        outbox: VecDeque::new(),
+        outbox_capacity: cfg.outbox_capacity.max(1),
+        ack: None,
+        learner_timeout: cfg.learner_timeout,
+        run: cfg.run.clone(),
     };
-    let mut weights = bus.weights_subscriber()?;
-    let mut counter = bus.counter_watch()?;
     let mut summary = WorkerSummary::default();
-    let mut episode = 0u64;
     let seed = |episode: u64| cfg.seed.wrapping_mul(1_000_003).wrapping_add(episode);
 
-    // Wait until the learner listens, so the demonstrations are not sent into the void.
+    // Wait until the learner listens and says where this worker's numbers continue, so the
+    // demonstrations are not sent into the void and a restarted worker reuses no number.
     let start = Instant::now();
-    while !streamer.tx.learner_known() {
+    while !streamer.tx.learner_known() || streamer.ack.is_none() {
+        streamer.sync_acks()?;
         streamer.heartbeat(WorkerState::Starting, false)?;
         if stop.load(Ordering::Relaxed) {
             return Ok(summary);
@@ -348,15 +552,29 @@ pub fn run_worker<E: Env>(
         if start.elapsed() > cfg.learner_timeout {
             return Err(WorkerError::LearnerSilent {
                 run: cfg.run.clone(),
-                what: "transition subscriber",
+                what: "transition subscriber and acknowledgement",
                 secs: cfg.learner_timeout.as_secs(),
             });
         }
         std::thread::sleep(Duration::from_millis(20));
     }
+    let restarted_at = streamer.ack.map_or(0, |a| {
+        a.next_seq[cfg.worker_id as usize % schemas::MAX_WORKERS]
+    });
+    streamer.seq = restarted_at;
+    // A restarted worker's demonstrations are in already; its episodes continue past the
+    // numbers of its previous life (each episode used at least one sequence number).
+    let mut episode = restarted_at;
+    if restarted_at > 0 {
+        tracing::warn!(
+            worker = cfg.worker_id,
+            next_seq = restarted_at,
+            "rejoining the run: skipping the expert phase"
+        );
+    }
 
     // Expert phase: only successful episodes reach the learner.
-    while summary.expert_episodes < u64::from(cfg.expert_episodes) {
+    while restarted_at == 0 && summary.expert_episodes < u64::from(cfg.expert_episodes) {
         streamer.heartbeat(WorkerState::Expert, false)?;
         if stop.load(Ordering::Relaxed) {
             return Ok(summary);
@@ -372,8 +590,11 @@ pub fn run_worker<E: Env>(
             },
         )?;
         if rec.success {
+            let n = rec.steps.len();
             for (i, (obs, action, step)) in rec.steps.iter().enumerate() {
-                streamer.send(episode, i as u32 + 1, obs, *action, step, true)?;
+                streamer.wait_for_room(stop)?;
+                streamer.sync_acks()?;
+                streamer.send(episode, i as u32 + 1, obs, *action, step, true, i + 1 == n)?;
             }
             streamer.episode_done(episode, &rec, true)?;
             summary.expert_episodes += 1;
@@ -387,9 +608,18 @@ pub fn run_worker<E: Env>(
     );
 
     // Acting with the newest weights.
-    let mut policy = NetPolicy::new(&cfg.net, cfg.device)?;
-    let mut last_heard = Instant::now();
-    let mut sgd_steps = 0u64;
+    let mut f = Follower {
+        counter: bus.counter_watch()?,
+        weights: bus.weights_subscriber()?,
+        policy: NetPolicy::new(&cfg.net, cfg.device)?,
+        incarnation: 0,
+        policy_incarnation: 0,
+        need_weights: true,
+        need_resend: true,
+        sgd_steps: 0,
+        fresh: false,
+        last_heard: Instant::now(),
+    };
     'episodes: loop {
         let mut obs = env
             .reset(seed(episode))
@@ -401,54 +631,43 @@ pub fn run_worker<E: Env>(
         };
         let mut discount = 1.0;
         for t in 1..=cfg.max_episode_steps {
-            // Between steps: newest weights, the learner's progress, the rate limit.
+            // Between steps: the learner's state, newest weights, the rate limit. The worker
+            // holds still while the learner is gone and until a restarted one is caught up.
             loop {
-                streamer.heartbeat(WorkerState::Training, false)?;
                 if stop.load(Ordering::Relaxed) {
                     break 'episodes;
                 }
-                if let Some(c) = counter.get() {
-                    if c.sgd_steps != sgd_steps || c.env_steps_stored > 0 {
-                        last_heard = Instant::now();
-                    }
-                    sgd_steps = c.sgd_steps;
-                }
-                if let Some(w) = weights.newest()?
-                    && w.header().version > policy.version()
-                {
-                    policy.load(w.header().version, w.params())?;
-                    streamer.weights_version = policy.version();
-                    summary.weights_swaps += 1;
-                    last_heard = Instant::now();
-                }
-                if sgd_steps >= cfg.max_train_steps {
+                f.poll(&mut streamer, &mut summary)?;
+                let state = if f.paused() {
+                    WorkerState::Paused
+                } else {
+                    WorkerState::Training
+                };
+                streamer.heartbeat(state, false)?;
+                if f.sgd_steps >= cfg.max_train_steps {
                     break 'episodes;
                 }
-                if policy.version() > 0 && may_step(cfg, streamer.agent_steps, sgd_steps) {
+                if !f.paused()
+                    && f.policy.version() > 0
+                    && streamer.outbox.len() < streamer.outbox_capacity
+                    && may_step(cfg, streamer.agent_steps, f.sgd_steps)
+                {
                     break;
                 }
-                if last_heard.elapsed() > cfg.learner_timeout {
-                    return Err(WorkerError::LearnerSilent {
-                        run: cfg.run.clone(),
-                        what: if policy.version() == 0 {
-                            "weights"
-                        } else {
-                            "SGD progress"
-                        },
-                        secs: cfg.learner_timeout.as_secs(),
-                    });
+                if let Some(e) = f.silent_for(cfg) {
+                    return Err(e);
                 }
                 std::thread::sleep(Duration::from_millis(1));
             }
-            let action = policy.act(&obs, false)?;
+            let action = f.policy.act(&obs, false)?;
             let step = env
                 .step(action)
                 .map_err(|e| WorkerError::Env(Box::new(e)))?;
             rec.discounted_return += discount * f64::from(step.reward);
             discount *= cfg.gamma;
             rec.success = step.success;
-            streamer.send(episode, t, &obs, action, &step, false)?;
             let done = step.done || t == cfg.max_episode_steps;
+            streamer.send(episode, t, &obs, action, &step, false, done)?;
             let next = step.obs.clone();
             rec.steps.push((obs, action, step));
             if done {
@@ -461,9 +680,32 @@ pub fn run_worker<E: Env>(
         summary.successes += u64::from(rec.success);
         episode += 1;
     }
+    // Done acting. Until a checkpoint holds everything this worker sent, keep it (and keep
+    // following the learner, which may restart and need it again): nothing is lost at the end.
+    let started = Instant::now();
+    let mut last_stopped = None::<Instant>;
+    loop {
+        f.poll(&mut streamer, &mut summary)?;
+        if streamer.outbox.is_empty() {
+            break;
+        }
+        // "Stopped, and next_seq is all I sent": the learner finishes once it has it all.
+        if last_stopped.is_none_or(|t| t.elapsed() > Duration::from_millis(250)) {
+            streamer.heartbeat(WorkerState::Stopped, true)?;
+            last_stopped = Some(Instant::now());
+        }
+        if started.elapsed() > cfg.learner_timeout {
+            return Err(WorkerError::Unacknowledged {
+                run: cfg.run.clone(),
+                count: streamer.outbox.len(),
+                secs: cfg.learner_timeout.as_secs(),
+            });
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
     streamer.heartbeat(WorkerState::Stopped, true)?;
-    summary.transitions_sent = streamer.seq;
-    summary.last_weights_version = policy.version();
+    summary.transitions_sent = streamer.seq - restarted_at;
+    summary.last_weights_version = f.policy.version();
     Ok(summary)
 }
 

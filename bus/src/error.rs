@@ -37,6 +37,12 @@ pub enum BusError {
         ours: String,
         theirs: String,
     },
+    /// Another live learner already owns this run: there is one learner per run. Stop it, or
+    /// use another run name.
+    #[error(
+        "run '{run}' already has a learner (pid {pid}); stop it first or choose another run name"
+    )]
+    LearnerRunning { run: String, pid: u32 },
     /// The service could not be opened or created for another reason: retry once; if it
     /// persists, the run's shared memory is damaged (restart the run under a new name).
     #[error("bus({service}): cannot open service: {detail}")]

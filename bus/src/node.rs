@@ -246,6 +246,19 @@ impl Bus {
         if !bus.reaped_at_start.is_empty() {
             tracing::warn!(run, dead = ?bus.reaped_at_start, "bus: removed stale nodes of crashed processes");
         }
+        if role == Role::Learner {
+            let me = std::process::id();
+            if let Some(other) = bus
+                .participants()?
+                .into_iter()
+                .find(|p| p.alive && p.name == "learner" && p.pid != me)
+            {
+                return Err(BusError::LearnerRunning {
+                    run: run.to_owned(),
+                    pid: other.pid,
+                });
+            }
+        }
         Ok(bus)
     }
 

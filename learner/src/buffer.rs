@@ -73,7 +73,9 @@ pub struct Batch {
     pub angle: Vec<f32>,
 }
 
-/// FIFO ring of compact transitions with their augmentation angles.
+/// FIFO ring of compact transitions with their augmentation angles. It archives with rkyv
+/// as it is (the compact storage is the checkpoint format; see `crate::state`).
+#[derive(rkyv::Archive, rkyv::Serialize, rkyv::Deserialize)]
 pub struct ReplayBuffer {
     side: usize,
     copies: usize,
@@ -86,6 +88,7 @@ pub struct ReplayBuffer {
     action: Vec<[f32; 5]>,
     reward: Vec<f32>,
     angles: Vec<f32>,
+    #[rkyv(with = rkyv::with::Skip)]
     scratch: Vec<f32>,
 }
 
@@ -113,6 +116,33 @@ impl ReplayBuffer {
             angles: Vec::new(),
             scratch: vec![0.0; side * side],
         }
+    }
+
+    /// Checks a buffer read back from a checkpoint: every array as long as `len` slots need,
+    /// and the scratch space that is not archived.
+    pub fn validated(mut self) -> Result<Self, String> {
+        let n = self.side * self.side;
+        let filled = self.flags.len();
+        let ok = self.slots > 0
+            && self.len <= self.slots
+            && self.next < self.slots
+            && filled >= self.len
+            && self.depth.len() == filled * n
+            && self.next_depth.len() == filled * n
+            && self.action.len() == filled
+            && self.reward.len() == filled
+            && self.angles.len() == filled * self.copies;
+        if !ok {
+            return Err(format!(
+                "replay buffer arrays are inconsistent (len {}, slots {}, {} flags, {} depths)",
+                self.len,
+                self.slots,
+                filled,
+                self.depth.len()
+            ));
+        }
+        self.scratch = vec![0.0; n];
+        Ok(self)
     }
 
     /// Stored real transitions.

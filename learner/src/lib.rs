@@ -5,16 +5,19 @@
 //!
 //! Must not know: environments (it sees only transitions from the bus).
 //!
-//! Parts: the replay buffer with its SO(2) augmentation ([`buffer`], [`augment`]), the rate
+//! Parts: a checkpointable Adam ([`adam`]), the replay buffer with its SO(2) augmentation ([`buffer`], [`augment`]), the rate
 //! limiter ([`rate`]), the SAC update ([`sac`]), the process loop over the bus ([`run`]) and
 //! checksummed run files ([`checkpoint`]).
 
+pub mod adam;
 pub mod augment;
 pub mod buffer;
 pub mod checkpoint;
+pub mod intake;
 pub mod rate;
 pub mod run;
 pub mod sac;
+pub mod state;
 
 use equi::device::{Device, DeviceError, DeviceRequest};
 

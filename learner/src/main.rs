@@ -19,9 +19,13 @@ struct Args {
     /// Write the effective config (file + overrides) to this path and exit.
     #[arg(long)]
     write_config: Option<PathBuf>,
-    /// Folder for the run's files (effective config, weights, summary).
+    /// Folder for the run's files (effective config, checkpoint, weights).
     #[arg(long, default_value = "runs/latest")]
     run_dir: PathBuf,
+    /// Continue the run in this folder from its checkpoint (its config.toml unless --config
+    /// is given; `--set run.max_train_steps=N` may extend it).
+    #[arg(long, value_name = "RUN_DIR", conflicts_with = "run_dir")]
+    resume: Option<PathBuf>,
     /// Compute device: auto, cpu or cuda.
     #[arg(long, default_value = "auto")]
     device: String,
@@ -38,7 +42,13 @@ fn main() -> anyhow::Result<()> {
         )
         .init();
     let args = Args::parse();
-    let cfg = RunConfig::with_overrides(args.config.as_deref(), &args.sets)?;
+    let run_dir = args.resume.clone().unwrap_or_else(|| args.run_dir.clone());
+    let config = match (&args.config, &args.resume) {
+        (Some(c), _) => Some(c.clone()),
+        (None, Some(dir)) => Some(dir.join("config.toml")),
+        (None, None) => None,
+    };
+    let cfg = RunConfig::with_overrides(config.as_deref(), &args.sets)?;
     if let Some(path) = &args.write_config {
         learner::checkpoint::replace_file(path, cfg.to_toml().as_bytes())
             .context("writing the effective config")?;
@@ -47,9 +57,8 @@ fn main() -> anyhow::Result<()> {
     let request = args.device.parse().context("--device")?;
     let compute = learner::Compute::new(request, args.threads).context("choosing the device")?;
     let net = actor::worker::net_config(&cfg)?;
-    std::fs::create_dir_all(&args.run_dir)
-        .with_context(|| format!("creating {}", args.run_dir.display()))?;
-    learner::checkpoint::replace_file(&args.run_dir.join("config.toml"), cfg.to_toml().as_bytes())
+    std::fs::create_dir_all(&run_dir).with_context(|| format!("creating {}", run_dir.display()))?;
+    learner::checkpoint::replace_file(&run_dir.join("config.toml"), cfg.to_toml().as_bytes())
         .context("writing the effective config")?;
     println!(
         "learner for run '{}': {} {} n_hidden {}, device {:?}, {} threads, {} SGD steps",
@@ -62,14 +71,17 @@ fn main() -> anyhow::Result<()> {
         cfg.run.max_train_steps
     );
     let stop = actor::stop_on_signals();
-    let summary = learner::run::run(&cfg, net, compute.device.tch(), &args.run_dir, stop)
+    let resume = args.resume.is_some();
+    let summary = learner::run::run(&cfg, net, compute.device.tch(), &run_dir, resume, stop)
         .context("learner")?;
     println!(
-        "learner done: {} SGD steps, {} transitions stored ({} agent steps), {} rejected, weights v{}",
+        "learner done: {} SGD steps, {} transitions stored ({} agent steps), {} rejected, {} duplicates dropped, {} discarded, weights v{}",
         summary.sgd_steps,
         summary.stored,
         summary.agent_steps,
         summary.rejected,
+        summary.duplicates,
+        summary.discarded,
         summary.weights_version
     );
     Ok(())

@@ -1,7 +1,8 @@
-//! The learner process's loop (DESIGN §1): the bus thread drains transitions, acknowledges
-//! them and publishes counters, stats and weights; the SGD thread owns the networks and the
-//! replay buffer and runs updates as fast as the update-to-data ratio allows, so SGD never
-//! stops transitions from arriving.
+//! The learner process's loop (DESIGN §1, §6): the bus thread drains transitions and
+//! publishes counters, acknowledgements, stats and weights; the SGD thread owns the networks,
+//! the intake ([`crate::intake`]) and the replay buffer, runs updates as fast as the
+//! update-to-data ratio allows — so SGD never stops transitions from arriving — and writes
+//! the checkpoints that make acknowledged transitions durable.
 
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -14,12 +15,16 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use schemas::{
     Ack, BufferAugmentation, LearnerStats, MAX_WORKERS, RateCounter, RunConfig, TransitionFlags,
-    WeightsHeader,
+    WeightsHeader, WorkerState, WorkerStatus,
 };
 
 use crate::buffer::{Batch, ReplayBuffer, TransitionIn};
+use crate::intake::{Incoming, Intake};
 use crate::rate::RateLimiter;
 use crate::sac::{BatchTensors, Sac, SacError, SacHyper, UpdateStats};
+use crate::state::{
+    CHECKPOINT_FILE, LearnerState, RngState, STATE_FORMAT, Sequencing, StateError, Tally,
+};
 
 /// Why the learner stopped.
 #[derive(Debug, thiserror::Error)]
@@ -35,6 +40,8 @@ pub enum LearnerError {
         "SGD step {step} produced non-finite weights (critic loss {critic_loss}): stopping without publishing them; lower the learning rate or check the rewards"
     )]
     NonFinite { step: u64, critic_loss: f64 },
+    #[error(transparent)]
+    State(#[from] StateError),
     #[error("the SGD thread stopped unexpectedly")]
     SgdThread,
     #[error("writing {path}: {detail}")]
@@ -49,6 +56,10 @@ pub struct LearnerSummary {
     pub stored: u64,
     pub agent_steps: u64,
     pub rejected: u64,
+    /// Re-sent transitions dropped because they were already stored.
+    pub duplicates: u64,
+    /// Transitions of unfinished episodes of dead workers, discarded.
+    pub discarded: u64,
     pub weights_version: u64,
     pub last: Option<UpdateStatsRow>,
 }
@@ -73,72 +84,22 @@ impl From<UpdateStats> for UpdateStatsRow {
     }
 }
 
-/// An owned transition on its way from the bus thread to the SGD thread.
-struct Incoming {
-    obs: Vec<f32>,
-    next_obs: Vec<f32>,
-    flags: TransitionFlags,
-    action: [f32; 5],
-    reward: f32,
-}
-
-/// The SGD thread's tallies.
-#[derive(Clone, Copy, Debug, Default)]
-struct Counts {
-    sgd_steps: u64,
-    stored: u64,
-    agent_steps: u64,
-    rejected: u64,
-    buffer_len: u64,
-}
-
-impl Counts {
-    /// Stores `t` (or counts its rejection: NaN, out-of-range action, wrong size).
-    fn store(&mut self, buffer: &mut ReplayBuffer, t: &Incoming, rng: &mut ChaCha8Rng) {
-        let expert = t.flags.contains(TransitionFlags::EXPERT);
-        match buffer.push(
-            &TransitionIn {
-                obs: &t.obs,
-                holding: t.flags.contains(TransitionFlags::HOLDING),
-                action: t.action,
-                reward: t.reward,
-                done: t.flags.contains(TransitionFlags::DONE),
-                next_obs: &t.next_obs,
-                next_holding: t.flags.contains(TransitionFlags::NEXT_HOLDING),
-                is_expert: expert,
-            },
-            rng,
-        ) {
-            Ok(()) => {
-                self.stored += 1;
-                self.agent_steps += u64::from(!expert);
-            }
-            Err(e) => {
-                self.rejected += 1;
-                tracing::warn!(error = %e, "rejected a transition");
-            }
-        }
-        self.buffer_len = buffer.len() as u64;
-    }
-
-    fn progress(
-        &self,
-        stats: Option<UpdateStats>,
-        weights: Option<(u64, Vec<f32>)>,
-        done: bool,
-    ) -> Progress {
-        Progress {
-            counts: *self,
-            stats,
-            weights,
-            done,
-        }
-    }
+/// What the bus thread hands the SGD thread.
+enum ToSgd {
+    Transition(Incoming),
+    /// The bus found this worker's process dead: its unfinished episode is discarded.
+    WorkerDied(u32),
 }
 
 /// What the SGD thread reports after each update (or after storing, while idle).
 struct Progress {
-    counts: Counts,
+    tally: Tally,
+    buffer_len: u64,
+    /// Policy steps the workers spent, stored or staged (the rate limiter's count).
+    agent_steps_taken: u64,
+    received_next: [u64; MAX_WORKERS],
+    /// Next sequence number after what is durable, per worker.
+    durable_next: [u64; MAX_WORKERS],
     stats: Option<UpdateStats>,
     /// New weights to publish (version, flat parameters).
     weights: Option<(u64, Vec<f32>)>,
@@ -146,84 +107,160 @@ struct Progress {
     done: bool,
 }
 
+/// A worker's newest heartbeat, as the learner's bus thread saw it.
+#[derive(Clone, Copy)]
+struct SeenWorker {
+    state: WorkerState,
+    pid: u32,
+    /// The next sequence number it will send: all below were sent.
+    next_seq: u64,
+}
+
+/// A random identity for this learner process (never 0): workers notice a restart by it.
+fn new_incarnation() -> u64 {
+    let t = schemas::unix_ns_now();
+    (t ^ (u64::from(std::process::id()) << 40)).rotate_left(17) | 1
+}
+
 /// Runs the learner of `cfg.run.name` until `cfg.run.max_train_steps` SGD steps or `stop`.
-/// Writes `actor.safetensors` into `run_dir` at the end.
+/// With `resume`, continues from the checkpoint in `run_dir` (refusing a corrupt or
+/// mismatched one). Checkpoints every `cfg.run.checkpoint_every` updates and on a clean stop,
+/// and acknowledges what the last checkpoint holds;
+/// writes `actor.safetensors` into `run_dir` at the end.
 pub fn run(
     cfg: &RunConfig,
     net: NetConfig,
     device: tch::Device,
     run_dir: &Path,
+    resume: bool,
     stop: &AtomicBool,
 ) -> Result<LearnerSummary, LearnerError> {
     let bus = Bus::open(&cfg.run.name, Role::Learner)?;
+    let incarnation = new_incarnation();
     let mut counter = bus.counter_writer()?;
     let mut transitions = bus.learner_transition_subscriber(&mut counter)?;
     let mut acks = bus.publisher::<Ack>()?;
     let mut stats_pub = bus.publisher::<LearnerStats>()?;
+    let mut statuses = bus.subscriber::<WorkerStatus>()?;
 
-    let (to_sgd, from_bus) = channel::unbounded::<Incoming>();
+    let (to_sgd, from_bus) = channel::unbounded::<ToSgd>();
     let mut to_sgd = Some(to_sgd);
     let (to_bus, from_sgd) = channel::unbounded::<Progress>();
-    let (param_tx, param_rx) = channel::bounded::<usize>(1);
+    let (param_tx, param_rx) = channel::bounded::<Result<usize, String>>(1);
     let sgd_stop = AtomicBool::new(false);
 
     std::thread::scope(|scope| -> Result<LearnerSummary, LearnerError> {
         let sgd = scope.spawn(|| {
-            sgd_thread(
-                cfg, net, device, run_dir, from_bus, to_bus, param_tx, &sgd_stop,
-            )
+            let ctx = SgdContext {
+                cfg,
+                net,
+                device,
+                run_dir,
+                resume,
+                stop: &sgd_stop,
+            };
+            let r = sgd_thread(&ctx, from_bus, to_bus, &param_tx);
+            if let Err(e) = &r {
+                let _ = param_tx.try_send(Err(e.to_string()));
+            }
+            r
         });
-        let param_count = param_rx
-            .recv_timeout(Duration::from_secs(300))
-            .map_err(|_| LearnerError::SgdThread)?;
+        let param_count = match param_rx.recv_timeout(Duration::from_secs(600)) {
+            Ok(Ok(n)) => n,
+            // The SGD thread failed to start (e.g. a bad checkpoint): report its error.
+            Ok(Err(_)) | Err(_) => {
+                return match sgd.join() {
+                    Ok(Err(e)) => Err(e),
+                    _ => Err(LearnerError::SgdThread),
+                };
+            }
+        };
         let mut weights = bus.weights_publisher(param_count)?;
         let mut ack = Ack::none(bus.run_id());
+        ack.incarnation = incarnation;
         let mut summary = LearnerSummary::default();
         let mut last_report = Instant::now();
         let mut last_steps = (0u64, Instant::now());
         let mut last_stats: Option<UpdateStats> = None;
         let mut buffer_len = 0u64;
+        let mut agent_steps_taken = 0u64;
         let mut dirty = true;
         let mut finished = false;
         let mut training_done = false;
         let mut last_arrival = Instant::now();
+        let mut workers_seen: [Option<SeenWorker>; MAX_WORKERS] = [None; MAX_WORKERS];
+        let run_id = bus.run_id();
+        // Stamped here: workers judge the learner's liveness by the counter's age.
+        let rate_counter = |s: &LearnerSummary, taken: u64| RateCounter {
+            stamp: schemas::Stamp::now(run_id),
+            sgd_steps: s.sgd_steps,
+            env_steps_stored: taken,
+            weights_version: s.weights_version,
+            incarnation,
+        };
         loop {
             // 1. Drain: copy out of shared memory, hand to the SGD thread.
-            let mut highest = ack.highest_stored_seq;
             let n = transitions.drain(1024, |t| {
                 let h = t.header;
-                let w = h.worker_id as usize;
-                if w < MAX_WORKERS {
-                    highest[w] = if highest[w] == schemas::NO_SEQ {
-                        h.seq
-                    } else {
-                        highest[w].max(h.seq)
-                    };
-                }
                 if let Some(to_sgd) = &to_sgd {
                     // A send fails only when the SGD thread died; joining it reports why.
-                    let _ = to_sgd.send(Incoming {
+                    let _ = to_sgd.send(ToSgd::Transition(Incoming {
+                        worker_id: h.worker_id,
+                        seq: h.seq,
+                        episode: h.episode,
+                        step: h.step,
                         obs: t.obs.to_vec(),
                         next_obs: t.next_obs.to_vec(),
                         flags: h.flags,
                         action: h.action.to_array(),
                         reward: h.reward,
-                    });
+                    }));
                 }
             })?;
             if n > 0 {
                 last_arrival = Instant::now();
             }
-            ack.highest_stored_seq = highest;
+            while let Some(status) = statuses.try_recv()? {
+                let w = status.worker_id as usize;
+                let (Some(state), true) = (status.state(), w < MAX_WORKERS) else {
+                    continue;
+                };
+                // A death report of an earlier process of a worker that restarted since is
+                // old news: its episode was discarded when the new process began one.
+                let current = workers_seen[w].is_none_or(|s| s.pid == status.pid);
+                if state == WorkerState::Dead
+                    && current
+                    && let Some(to_sgd) = &to_sgd
+                {
+                    tracing::warn!(worker = w, pid = status.pid, "worker died");
+                    let _ = to_sgd.send(ToSgd::WorkerDied(status.worker_id));
+                }
+                if current || state != WorkerState::Dead {
+                    workers_seen[w] = Some(SeenWorker {
+                        state,
+                        pid: status.pid,
+                        next_seq: status.next_seq,
+                    });
+                }
+            }
             // 2. Progress from the SGD thread.
             loop {
                 match from_sgd.try_recv() {
                     Ok(p) => {
-                        summary.sgd_steps = p.counts.sgd_steps;
-                        summary.stored = p.counts.stored;
-                        summary.agent_steps = p.counts.agent_steps;
-                        summary.rejected = p.counts.rejected;
-                        buffer_len = p.counts.buffer_len;
+                        summary.sgd_steps = p.tally.sgd_steps;
+                        summary.stored = p.tally.stored;
+                        summary.agent_steps = p.tally.agent_steps;
+                        summary.rejected = p.tally.rejected;
+                        summary.duplicates = p.tally.duplicates;
+                        summary.discarded = p.tally.discarded;
+                        buffer_len = p.buffer_len;
+                        agent_steps_taken = p.agent_steps_taken;
+                        for w in 0..MAX_WORKERS {
+                            ack.next_seq[w] = p.received_next[w];
+                            ack.highest_stored_seq[w] =
+                                p.durable_next[w].checked_sub(1).unwrap_or(schemas::NO_SEQ);
+                        }
+                        ack.sgd_step = p.tally.sgd_steps;
                         if let Some(s) = p.stats {
                             last_stats = Some(s);
                             summary.last = Some(s.into());
@@ -232,10 +269,11 @@ pub fn run(
                             weights.publish(
                                 WeightsHeader {
                                     version,
-                                    sgd_step: p.counts.sgd_steps,
+                                    sgd_step: p.tally.sgd_steps,
                                     group: cfg.network.group as u32,
                                     model: cfg.network.model as u32,
                                     n_hidden: cfg.network.n_hidden,
+                                    incarnation,
                                     ..Default::default()
                                 },
                                 &params,
@@ -246,12 +284,7 @@ pub fn run(
                         if p.done && !training_done {
                             training_done = true;
                             // The final counter tells the workers the run is over.
-                            counter.set(RateCounter {
-                                sgd_steps: summary.sgd_steps,
-                                env_steps_stored: summary.agent_steps,
-                                weights_version: summary.weights_version,
-                                ..Default::default()
-                            })?;
+                            counter.set(rate_counter(&summary, agent_steps_taken))?;
                             last_arrival = Instant::now();
                         }
                     }
@@ -263,13 +296,8 @@ pub fn run(
                 }
             }
             // 3. Counters, acks, stats.
-            if dirty || n > 0 {
-                counter.set(RateCounter {
-                    sgd_steps: summary.sgd_steps,
-                    env_steps_stored: summary.agent_steps,
-                    weights_version: summary.weights_version,
-                    ..Default::default()
-                })?;
+            if dirty || n > 0 || last_report.elapsed() >= Duration::from_millis(250) {
+                counter.set(rate_counter(&summary, agent_steps_taken))?;
                 acks.send(ack)?;
                 dirty = false;
             }
@@ -293,7 +321,7 @@ pub fn run(
                     buffer_len,
                     weights_version: summary.weights_version,
                     sgd_steps_per_s: sgd_rate,
-                    update_to_data: summary.sgd_steps as f32 / (summary.agent_steps.max(1)) as f32,
+                    update_to_data: summary.sgd_steps as f32 / (agent_steps_taken.max(1)) as f32,
                     critic_loss: s.critic_loss as f32,
                     actor_loss: s.actor_loss as f32,
                     alpha_loss: s.alpha_loss as f32,
@@ -312,12 +340,24 @@ pub fn run(
                 );
                 last_report = Instant::now();
             }
-            // Once the workers have been quiet for a while after the end, close the channel:
-            // the SGD thread stores what is left, saves and finishes.
-            if training_done && last_arrival.elapsed() > Duration::from_millis(500) {
+            // After the end, once every worker has stopped and everything it sent is in (or
+            // after a long silence), close the channel: the SGD thread stores what is left,
+            // checkpoints — which acknowledges it all — saves and finishes.
+            let caught_up = workers_seen.iter().enumerate().all(|(w, s)| match s {
+                None => true,
+                Some(s) if s.state == WorkerState::Dead => true,
+                Some(s) if s.state == WorkerState::Stopped => ack.next_seq[w] >= s.next_seq,
+                Some(_) => false,
+            });
+            let quiet = last_arrival.elapsed();
+            if training_done
+                && ((caught_up && quiet > Duration::from_millis(500))
+                    || quiet > Duration::from_secs(30))
+            {
                 to_sgd = None;
             }
             if finished {
+                counter.set(rate_counter(&summary, agent_steps_taken))?;
                 acks.send(ack)?;
                 return match sgd.join() {
                     Ok(Ok(())) => Ok(summary),
@@ -335,18 +375,186 @@ pub fn run(
     })
 }
 
-#[allow(clippy::too_many_arguments)]
-fn sgd_thread(
-    cfg: &RunConfig,
+struct SgdContext<'a> {
+    cfg: &'a RunConfig,
     net: NetConfig,
     device: tch::Device,
-    run_dir: &Path,
-    incoming: Receiver<Incoming>,
-    progress: Sender<Progress>,
-    param_count: Sender<usize>,
-    stop: &AtomicBool,
-) -> Result<(), LearnerError> {
-    tch::manual_seed(cfg.run.seed as i64);
+    run_dir: &'a Path,
+    resume: bool,
+    stop: &'a AtomicBool,
+}
+
+/// The SGD thread's state between updates.
+struct Learning {
+    sac: Sac<dyn equi::models::SacActor, dyn equi::models::SacCritic>,
+    buffer: ReplayBuffer,
+    rng: ChaCha8Rng,
+    tally: Tally,
+    intake: Intake,
+    durable_next: [u64; MAX_WORKERS],
+}
+
+impl Learning {
+    fn fresh(ctx: &SgdContext<'_>) -> Result<Self, LearnerError> {
+        let cfg = ctx.cfg;
+        tch::manual_seed(cfg.run.seed as i64);
+        let copies = match cfg.buffer.augmentation {
+            BufferAugmentation::None => 0,
+            BufferAugmentation::So2 => cfg.buffer.aug_n as usize,
+        };
+        let side = cfg.env.heightmap_size as usize;
+        let sequencing = Sequencing::new();
+        Ok(Learning {
+            sac: build_sac(ctx)?,
+            buffer: ReplayBuffer::new(cfg.buffer.capacity as usize, copies, side),
+            rng: ChaCha8Rng::seed_from_u64(cfg.run.seed),
+            tally: Tally::default(),
+            intake: Intake::new(&sequencing),
+            durable_next: [0; MAX_WORKERS],
+        })
+    }
+
+    fn resumed(ctx: &SgdContext<'_>, path: &Path) -> Result<Self, LearnerError> {
+        let state = LearnerState::load(path)?;
+        check_same_run(path, &state.config_toml, &ctx.cfg.to_toml())?;
+        let mut sac = build_sac(ctx)?;
+        let mismatch = |what: &str, e: String| {
+            LearnerError::State(StateError::Mismatch {
+                path: path.to_owned(),
+                detail: format!("{what}: {e}"),
+            })
+        };
+        for (what, vs, flat) in [
+            ("actor", &mut sac.actor_vs, &state.actor),
+            ("critic", &mut sac.critic_vs, &state.critic),
+            ("target", &mut sac.target_vs, &state.target),
+            ("alpha", &mut sac.alpha_vs, &state.log_alpha),
+        ] {
+            equi::params::load_flat(vs, flat).map_err(|e| mismatch(what, e.to_string()))?;
+        }
+        for (what, opt, st) in [
+            ("actor optimiser", &mut sac.actor_opt, &state.actor_opt),
+            ("critic optimiser", &mut sac.critic_opt, &state.critic_opt),
+            ("alpha optimiser", &mut sac.alpha_opt, &state.alpha_opt),
+        ] {
+            opt.restore(st).map_err(|e| mismatch(what, e.to_string()))?;
+        }
+        // torch's generator is not archived (see crate::state): reseed it deterministically.
+        tch::manual_seed((ctx.cfg.run.seed ^ state.tally.sgd_steps.rotate_left(32)) as i64);
+        let mut durable_next = [0; MAX_WORKERS];
+        durable_next.copy_from_slice(&state.sequencing.next_seq);
+        tracing::info!(
+            path = %path.display(),
+            sgd_steps = state.tally.sgd_steps,
+            stored = state.tally.stored,
+            buffer = state.buffer.len(),
+            "resumed from checkpoint"
+        );
+        Ok(Learning {
+            sac,
+            intake: Intake::new(&state.sequencing),
+            rng: state.rng.rng(),
+            tally: state.tally,
+            buffer: state.buffer,
+            durable_next,
+        })
+    }
+
+    /// Writes the checkpoint; afterwards everything committed so far is durable.
+    fn checkpoint(&mut self, cfg: &RunConfig, path: &Path) -> Result<(), LearnerError> {
+        let started = Instant::now();
+        let sequencing = self.intake.sequencing();
+        let flat = |vs: &tch::nn::VarStore| equi::params::to_flat(vs);
+        let placeholder = ReplayBuffer::new(1, 0, 1);
+        let state = LearnerState {
+            format: STATE_FORMAT,
+            config_toml: cfg.to_toml(),
+            tally: self.tally,
+            sequencing: sequencing.clone(),
+            actor: flat(&self.sac.actor_vs)?,
+            critic: flat(&self.sac.critic_vs)?,
+            target: flat(&self.sac.target_vs)?,
+            log_alpha: flat(&self.sac.alpha_vs)?,
+            actor_opt: self.sac.actor_opt.state().map_err(SacError::from)?,
+            critic_opt: self.sac.critic_opt.state().map_err(SacError::from)?,
+            alpha_opt: self.sac.alpha_opt.state().map_err(SacError::from)?,
+            rng: RngState::of(&self.rng),
+            // Moved in and back out: the buffer is archived without a copy.
+            buffer: std::mem::replace(&mut self.buffer, placeholder),
+        };
+        let saved = state.save(path);
+        self.buffer = state.buffer;
+        saved?;
+        self.durable_next.copy_from_slice(&sequencing.next_seq);
+        tracing::info!(
+            sgd_steps = self.tally.sgd_steps,
+            transitions = self.buffer.len(),
+            secs = started.elapsed().as_secs_f64(),
+            "checkpoint written"
+        );
+        Ok(())
+    }
+
+    fn take(&mut self, msg: ToSgd) {
+        let Learning {
+            buffer,
+            rng,
+            tally,
+            intake,
+            ..
+        } = self;
+        match msg {
+            ToSgd::Transition(t) => {
+                intake.offer(t, tally, |t| store(buffer, t, rng));
+            }
+            ToSgd::WorkerDied(w) => intake.worker_died(w, tally),
+        }
+    }
+
+    fn progress(
+        &self,
+        stats: Option<UpdateStats>,
+        weights: Option<(u64, Vec<f32>)>,
+        done: bool,
+    ) -> Progress {
+        Progress {
+            tally: self.tally,
+            buffer_len: self.buffer.entries() as u64,
+            agent_steps_taken: self.tally.agent_steps + self.intake.staged_agent_steps(),
+            received_next: self.intake.received_next(),
+            durable_next: self.durable_next,
+            stats,
+            weights,
+            done,
+        }
+    }
+}
+
+/// Stores one transition; false when it is malformed (NaN, out-of-range action, wrong size).
+fn store(buffer: &mut ReplayBuffer, t: &Incoming, rng: &mut ChaCha8Rng) -> bool {
+    let r = buffer.push(
+        &TransitionIn {
+            obs: &t.obs,
+            holding: t.flags.contains(TransitionFlags::HOLDING),
+            action: t.action,
+            reward: t.reward,
+            done: t.flags.contains(TransitionFlags::DONE),
+            next_obs: &t.next_obs,
+            next_holding: t.flags.contains(TransitionFlags::NEXT_HOLDING),
+            is_expert: t.expert(),
+        },
+        rng,
+    );
+    if let Err(e) = &r {
+        tracing::warn!(error = %e, worker = t.worker_id, seq = t.seq, "rejected a transition");
+    }
+    r.is_ok()
+}
+
+fn build_sac(
+    ctx: &SgdContext<'_>,
+) -> Result<Sac<dyn equi::models::SacActor, dyn equi::models::SacCritic>, LearnerError> {
+    let cfg = ctx.cfg;
     let hyper = SacHyper {
         lr_actor: cfg.sac.actor_lr,
         lr_critic: cfg.sac.critic_lr,
@@ -356,48 +564,102 @@ fn sgd_thread(
         gamma: cfg.sac.gamma,
         tau: cfg.sac.tau,
     };
-    let mut sac = Sac::new(
-        device,
+    Ok(Sac::new(
+        ctx.device,
         hyper,
-        |p| equi::models::actor(p, &net),
-        |p| equi::models::critic(p, &net),
-    )?;
-    let flat = equi::params::to_flat(&sac.actor_vs)?;
-    let _ = param_count.send(flat.len());
-    let mut version = 1u64;
+        |p| equi::models::actor(p, &ctx.net),
+        |p| equi::models::critic(p, &ctx.net),
+    )?)
+}
+
+/// Refuses to resume a checkpoint of another configuration; only `run.max_train_steps` may
+/// change (to extend a run).
+fn check_same_run(path: &Path, saved: &str, now: &str) -> Result<(), LearnerError> {
+    fn keys(toml: &str) -> std::collections::BTreeMap<String, String> {
+        let mut section = String::new();
+        let mut out = std::collections::BTreeMap::new();
+        for line in toml.lines().map(str::trim).filter(|l| !l.is_empty()) {
+            if let Some(name) = line.strip_prefix('[').and_then(|l| l.strip_suffix(']')) {
+                section = name.to_owned();
+            } else if let Some((k, v)) = line.split_once('=') {
+                out.insert(format!("{section}.{}", k.trim()), v.trim().to_owned());
+            }
+        }
+        out
+    }
+    let (a, b) = (keys(saved), keys(now));
+    let differing: Vec<String> = a
+        .keys()
+        .chain(b.keys())
+        .filter(|k| k.as_str() != "run.max_train_steps" && a.get(*k) != b.get(*k))
+        .map(|k| {
+            format!(
+                "{k} = {} in the checkpoint, {} now",
+                a.get(k).map_or("(absent)", String::as_str),
+                b.get(k).map_or("(absent)", String::as_str)
+            )
+        })
+        .collect::<std::collections::BTreeSet<_>>()
+        .into_iter()
+        .collect();
+    if differing.is_empty() {
+        return Ok(());
+    }
+    Err(LearnerError::State(StateError::Mismatch {
+        path: path.to_owned(),
+        detail: format!(
+            "written for another configuration ({}); resume with the run's own config.toml",
+            differing.join("; ")
+        ),
+    }))
+}
+
+fn sgd_thread(
+    ctx: &SgdContext<'_>,
+    incoming: Receiver<ToSgd>,
+    progress: Sender<Progress>,
+    param_count: &Sender<Result<usize, String>>,
+) -> Result<(), LearnerError> {
+    let cfg = ctx.cfg;
+    let ckpt_path = ctx.run_dir.join(CHECKPOINT_FILE);
+    let mut l = if ctx.resume {
+        Learning::resumed(ctx, &ckpt_path)?
+    } else {
+        Learning::fresh(ctx)?
+    };
+    let flat = equi::params::to_flat(&l.sac.actor_vs)?;
+    let _ = param_count.send(Ok(flat.len()));
+    let mut version = l.tally.weights_version + 1;
+    l.tally.weights_version = version;
     let send = |p: Progress| progress.send(p).map_err(|_| LearnerError::SgdThread);
 
-    let side = cfg.env.heightmap_size as usize;
-    let copies = match cfg.buffer.augmentation {
-        BufferAugmentation::None => 0,
-        BufferAugmentation::So2 => cfg.buffer.aug_n as usize,
-    };
-    let mut buffer = ReplayBuffer::new(cfg.buffer.capacity as usize, copies, side);
-    let mut rng = ChaCha8Rng::seed_from_u64(cfg.run.seed);
     let limiter = RateLimiter {
         ratio: cfg.sac.update_to_data,
         max_lead: 1,
     };
-    let mut counts = Counts::default();
     let mut batch = Batch::default();
-    // The initial policy, so the workers can act once their demonstrations are in.
-    send(counts.progress(None, Some((version, flat)), false))?;
-    while counts.sgd_steps < cfg.run.max_train_steps && !stop.load(Ordering::Relaxed) {
+    // The initial (or resumed) policy, so the workers can act once their demonstrations are in.
+    send(l.progress(None, Some((version, flat)), false))?;
+    while l.tally.sgd_steps < cfg.run.max_train_steps && !ctx.stop.load(Ordering::Relaxed) {
         let mut got = 0;
-        for t in incoming.try_iter() {
+        for msg in incoming.try_iter() {
             got += 1;
-            counts.store(&mut buffer, &t, &mut rng);
+            l.take(msg);
         }
-        let ready = buffer.len() as u64 >= cfg.sac.training_offset.max(1);
-        if ready && limiter.learner_may_update(counts.agent_steps, counts.sgd_steps) {
-            buffer.sample_into(cfg.sac.batch_size as usize, &mut rng, &mut batch);
-            let stats = sac.update(&BatchTensors::from_batch(&batch, device))?;
-            counts.sgd_steps += 1;
-            let step = counts.sgd_steps;
+        let taken = l.tally.agent_steps + l.intake.staged_agent_steps();
+        let ready = l.buffer.len() as u64 >= cfg.sac.training_offset.max(1);
+        if ready && limiter.learner_may_update(taken, l.tally.sgd_steps) {
+            l.buffer
+                .sample_into(cfg.sac.batch_size as usize, &mut l.rng, &mut batch);
+            let stats = l
+                .sac
+                .update(&BatchTensors::from_batch(&batch, ctx.device))?;
+            l.tally.sgd_steps += 1;
+            let step = l.tally.sgd_steps;
             let publish =
                 step % cfg.run.weights_every.max(1) == 0 || step == cfg.run.max_train_steps;
             let weights = if publish {
-                let flat = equi::params::to_flat(&sac.actor_vs)?;
+                let flat = equi::params::to_flat(&l.sac.actor_vs)?;
                 if !flat.iter().all(|v| v.is_finite()) {
                     return Err(LearnerError::NonFinite {
                         step,
@@ -405,30 +667,202 @@ fn sgd_thread(
                     });
                 }
                 version += 1;
+                l.tally.weights_version = version;
                 Some((version, flat))
             } else {
                 None
             };
-            send(counts.progress(Some(stats), weights, false))?;
+            if step % cfg.run.checkpoint_every == 0 {
+                l.checkpoint(cfg, &ckpt_path)?;
+            }
+            send(l.progress(Some(stats), weights, false))?;
         } else if got > 0 {
-            send(counts.progress(None, None, false))?;
+            send(l.progress(None, None, false))?;
         } else {
             std::thread::sleep(Duration::from_millis(1));
         }
     }
-    // Training is over, but workers may still be finishing a step: store everything until
-    // the bus thread closes the channel, so that nothing a worker sent is lost.
-    send(counts.progress(None, None, true))?;
-    for t in incoming.iter() {
-        counts.store(&mut buffer, &t, &mut rng);
+    // Training is over, but workers may still be finishing a step: take everything until
+    // the bus thread closes the channel, so that nothing a worker sent is lost; the episodes
+    // the workers stopped in are stored as they are.
+    send(l.progress(None, None, true))?;
+    for msg in incoming.iter() {
+        l.take(msg);
+        // The bus thread waits for every stopped worker to be caught up: keep it informed.
+        send(l.progress(None, None, true))?;
     }
-    send(counts.progress(None, None, true))?;
-    let path = run_dir.join("actor.safetensors");
-    let tmp = run_dir.join("actor.tmp.safetensors");
-    equi::params::save_safetensors(&sac.actor_vs, &tmp)?;
+    {
+        let Learning {
+            buffer,
+            rng,
+            tally,
+            intake,
+            ..
+        } = &mut l;
+        intake.commit_all(tally, |t| store(buffer, t, rng));
+    }
+    l.checkpoint(cfg, &ckpt_path)?;
+    send(l.progress(None, None, true))?;
+    let path = ctx.run_dir.join("actor.safetensors");
+    let tmp = ctx.run_dir.join("actor.tmp.safetensors");
+    equi::params::save_safetensors(&l.sac.actor_vs, &tmp)?;
     std::fs::rename(&tmp, &path).map_err(|e| LearnerError::Output {
         path: path.clone(),
         detail: e.to_string(),
     })?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tch::Tensor;
+
+    fn config() -> RunConfig {
+        let mut cfg = RunConfig::default();
+        cfg.network.n_hidden = 8;
+        cfg.buffer.capacity = 100;
+        cfg.sac.batch_size = 4;
+        cfg
+    }
+
+    fn transition(worker: u32, seq: u64, last: bool) -> ToSgd {
+        let mut flags = TransitionFlags::default();
+        flags.set(TransitionFlags::LAST, last);
+        flags.set(TransitionFlags::DONE, last);
+        let side = 128 * 128;
+        ToSgd::Transition(Incoming {
+            worker_id: worker,
+            seq,
+            episode: 0,
+            step: seq as u32 + 1,
+            obs: (0..side)
+                .map(|i| (i % 97) as f32 * 0.003 + seq as f32 * 0.01)
+                .collect(),
+            next_obs: (0..side).map(|i| (i % 89) as f32 * 0.003).collect(),
+            flags,
+            action: [0.1, -0.2 * seq as f32 / 6.0, 0.3, 0.0, 0.5],
+            reward: f32::from(u8::from(last)),
+        })
+    }
+
+    fn update(l: &mut Learning) -> UpdateStats {
+        let mut batch = Batch::default();
+        l.buffer.sample_into(4, &mut l.rng, &mut batch);
+        tch::manual_seed(11);
+        let stats = l
+            .sac
+            .update(&BatchTensors::from_batch(&batch, tch::Device::Cpu))
+            .unwrap();
+        l.tally.sgd_steps += 1;
+        stats
+    }
+
+    #[test]
+    fn a_checkpoint_round_trip_gives_identical_networks_optimisers_and_buffer() {
+        let dir = tempfile::tempdir().unwrap();
+        let cfg = config();
+        let stop = AtomicBool::new(false);
+        let mut ctx = SgdContext {
+            cfg: &cfg,
+            net: actor::worker::net_config(&cfg).unwrap(),
+            device: tch::Device::Cpu,
+            run_dir: dir.path(),
+            resume: false,
+            stop: &stop,
+        };
+        let mut a = Learning::fresh(&ctx).unwrap();
+        for seq in 0..6 {
+            a.take(transition(0, seq, seq == 5));
+        }
+        a.take(transition(1, 0, false)); // staged, not in the checkpoint
+        update(&mut a);
+        update(&mut a);
+        let path = dir.path().join(CHECKPOINT_FILE);
+        a.checkpoint(&cfg, &path).unwrap();
+        assert_eq!(a.durable_next[..2], [6, 0]);
+
+        ctx.resume = true;
+        let mut b = Learning::resumed(&ctx, &path).unwrap();
+        assert_eq!(a.tally, b.tally);
+        assert_eq!(
+            b.intake.received_next()[..2],
+            [6, 0],
+            "the staged one is re-sent"
+        );
+        let obs = Tensor::rand([2, 2, 128, 128], tch::kind::FLOAT_CPU) * 0.3;
+        let act = Tensor::rand([2, 5], tch::kind::FLOAT_CPU) * 2.0 - 1.0;
+        let (ma, sa) = a.sac.actor.forward(&obs).unwrap();
+        let (mb, sb) = b.sac.actor.forward(&obs).unwrap();
+        assert!(ma.equal(&mb) && sa.equal(&sb), "actor outputs differ");
+        for (ca, cb) in [
+            (&a.sac.critic, &b.sac.critic),
+            (&a.sac.target, &b.sac.target),
+        ] {
+            let (qa, _) = ca.forward(&obs, &act).unwrap();
+            let (qb, _) = cb.forward(&obs, &act).unwrap();
+            assert!(qa.equal(&qb), "critic/target outputs differ");
+        }
+        assert_eq!(a.sac.alpha(), b.sac.alpha());
+        // Same buffer contents and sampling stream, same optimiser moments: the next update
+        // is the same update.
+        let (mut ba, mut bb) = (Batch::default(), Batch::default());
+        let mut ra = a.rng.clone();
+        let mut rb = b.rng.clone();
+        a.buffer.sample_into(16, &mut ra, &mut ba);
+        b.buffer.sample_into(16, &mut rb, &mut bb);
+        assert_eq!(ba, bb, "the buffers differ");
+        assert_eq!(update(&mut a), update(&mut b));
+    }
+
+    #[test]
+    fn corrupt_or_foreign_checkpoints_are_refused_naming_the_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let cfg = config();
+        let stop = AtomicBool::new(false);
+        let ctx = SgdContext {
+            cfg: &cfg,
+            net: actor::worker::net_config(&cfg).unwrap(),
+            device: tch::Device::Cpu,
+            run_dir: dir.path(),
+            resume: true,
+            stop: &stop,
+        };
+        let path = dir.path().join(CHECKPOINT_FILE);
+        let mut l = Learning::fresh(&ctx).unwrap();
+        l.checkpoint(&cfg, &path).unwrap();
+
+        let mut other = config();
+        other.network.n_hidden = 16;
+        let other_ctx = SgdContext { cfg: &other, ..ctx };
+        let err = Learning::resumed(&other_ctx, &path)
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(
+            err.contains(CHECKPOINT_FILE)
+                && err.contains("network.n_hidden = 8 in the checkpoint, 16 now"),
+            "{err}"
+        );
+        let mut longer = config();
+        longer.run.max_train_steps += 500;
+        let longer_ctx = SgdContext {
+            cfg: &longer,
+            ..ctx
+        };
+        assert!(
+            Learning::resumed(&longer_ctx, &path).is_ok(),
+            "extending a run is allowed"
+        );
+
+        let mut bytes = std::fs::read(&path).unwrap();
+        let mid = bytes.len() / 2;
+        bytes[mid] ^= 0x40;
+        std::fs::write(&path, bytes).unwrap();
+        let err = Learning::resumed(&ctx, &path).err().unwrap().to_string();
+        assert!(
+            err.contains(CHECKPOINT_FILE) && err.contains("checksum"),
+            "{err}"
+        );
+    }
 }

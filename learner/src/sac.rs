@@ -11,9 +11,10 @@
 //! 4. target: θ′ ← (1 − τ) θ′ + τ θ after every update.
 
 use equi::models::{SacActor, SacCritic};
-use tch::nn::{self, OptimizerConfig};
+use tch::nn;
 use tch::{Device, Kind, Tensor};
 
+use crate::adam::Adam;
 use crate::buffer::Batch;
 
 /// SAC's hyperparameters; the defaults are the paper's (spec §2.1).
@@ -97,9 +98,9 @@ pub struct Sac<A: ?Sized, C: ?Sized> {
     pub target_vs: nn::VarStore,
     pub log_alpha: Tensor,
     pub alpha_vs: nn::VarStore,
-    actor_opt: nn::Optimizer,
-    critic_opt: nn::Optimizer,
-    alpha_opt: nn::Optimizer,
+    pub actor_opt: Adam,
+    pub critic_opt: Adam,
+    pub alpha_opt: Adam,
 }
 
 /// Why SAC could not be built or updated.
@@ -133,9 +134,9 @@ impl<A: SacActor + ?Sized, C: SacCritic + ?Sized> Sac<A, C> {
             .root()
             .var("log_alpha", &[1], nn::Init::Const(hyper.alpha0.ln()));
         Ok(Sac {
-            actor_opt: nn::Adam::default().build(&actor_vs, hyper.lr_actor)?,
-            critic_opt: nn::Adam::default().build(&critic_vs, hyper.lr_critic)?,
-            alpha_opt: nn::Adam::default().build(&alpha_vs, hyper.lr_alpha)?,
+            actor_opt: Adam::new(&actor_vs, hyper.lr_actor),
+            critic_opt: Adam::new(&critic_vs, hyper.lr_critic),
+            alpha_opt: Adam::new(&alpha_vs, hyper.lr_alpha),
             hyper,
             actor,
             actor_vs,

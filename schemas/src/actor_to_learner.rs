@@ -23,6 +23,10 @@ impl TransitionFlags {
     pub const HOLDING: u32 = 1 << 3;
     /// The gripper held an object in `next_obs`.
     pub const NEXT_HOLDING: u32 = 1 << 4;
+    /// The worker's last transition of this episode (it ended, or the worker stopped
+    /// cleanly): the learner stores an episode's transitions only once this one arrives, so
+    /// a worker that dies mid-episode leaves nothing half-stored.
+    pub const LAST: u32 = 1 << 5;
 
     pub fn contains(self, bit: u32) -> bool {
         self.0 & bit == bit
@@ -52,8 +56,9 @@ pub struct TransitionHeader {
     pub worker_id: u32,
     /// Image side in pixels (128, or 142 for the crop baselines); both images share it.
     pub side: u32,
-    /// Per-worker sequence number, from 0, +1 per transition, never reused within a run
-    /// (the learner acknowledges the highest one it stored, see [`crate::Ack`]).
+    /// Per-worker sequence number, from 0, +1 per transition, never reused within a run: a
+    /// restarted worker continues at the learner's [`crate::Ack::next_seq`]. The learner
+    /// stores each number once, in order, and acknowledges what is durable.
     pub seq: u64,
     /// Per-worker episode index, from 0.
     pub episode: u64,

@@ -149,8 +149,13 @@ pub struct RunSection {
     pub max_train_steps: u64,
     /// The learner publishes actor weights every this many SGD updates.
     pub weights_every: u64,
-    /// The learner checkpoints every this many SGD updates.
+    /// The learner checkpoints every this many SGD updates (and on a clean stop); a
+    /// transition is acknowledged once a checkpoint holds it.
     pub checkpoint_every: u64,
+    /// Transitions each worker keeps until acknowledged, to re-send after a learner restart
+    /// (~128 KB each): at least `checkpoint_every` / `workers`, with a margin; on the robot
+    /// an hour of steps.
+    pub outbox_capacity: u64,
 }
 
 impl Default for RunSection {
@@ -162,6 +167,7 @@ impl Default for RunSection {
             max_train_steps: 10_000,
             weights_every: 1,
             checkpoint_every: 1_000,
+            outbox_capacity: 2_048,
         }
     }
 }
@@ -471,6 +477,7 @@ impl RunConfig {
         }
         at_least_1("run.weights_every", self.run.weights_every)?;
         at_least_1("run.checkpoint_every", self.run.checkpoint_every)?;
+        at_least_1("run.outbox_capacity", self.run.outbox_capacity)?;
         at_least_1("env.max_episode_steps", self.env.max_episode_steps.into())?;
         positive("env.dpos_m", self.env.dpos_m.into())?;
         positive("env.drot_rad", self.env.drot_rad.into())?;

@@ -28,6 +28,8 @@ pub struct WeightsHeader {
     pub param_count: u64,
     /// [`params_checksum`] of the parameters: a receiver verifies it before loading them.
     pub checksum: u64,
+    /// The publishing learner process ([`RateCounter::incarnation`]).
+    pub incarnation: u64,
 }
 
 impl WeightsHeader {
@@ -106,17 +108,22 @@ pub fn params_checksum(params: &[f32]) -> u64 {
 /// No transition of that worker stored yet (in [`Ack::highest_stored_seq`]).
 pub const NO_SEQ: u64 = u64::MAX;
 
-/// The learner's acknowledgement of what it has stored: for each worker, the highest
-/// sequence number whose transition is in the replay buffer (and therefore in the next
-/// checkpoint). A worker drops everything up to it from its outbox.
+/// The learner's acknowledgement, per worker: what is durable (a worker drops it from its
+/// outbox) and which sequence number it expects next (a worker re-sends from there when
+/// the learner stops advancing, e.g. after a restart from a checkpoint).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[repr(C)]
 pub struct Ack {
     pub stamp: Stamp,
     /// The learner's SGD step count when it sent this.
     pub sgd_step: u64,
-    /// Highest stored sequence number per worker id, [`NO_SEQ`] when none.
+    /// Highest durable sequence number per worker id, [`NO_SEQ`] when none: stored in (or
+    /// accounted for by) the last checkpoint, or simply stored when checkpoints are off.
     pub highest_stored_seq: [u64; MAX_WORKERS],
+    /// The sequence number the learner expects next from each worker (0 when none yet).
+    pub next_seq: [u64; MAX_WORKERS],
+    /// The acknowledging learner process ([`RateCounter::incarnation`]).
+    pub incarnation: u64,
 }
 
 impl Ack {
@@ -126,6 +133,8 @@ impl Ack {
             stamp: Stamp::now(run_id),
             sgd_step: 0,
             highest_stored_seq: [NO_SEQ; MAX_WORKERS],
+            next_seq: [0; MAX_WORKERS],
+            incarnation: 0,
         }
     }
 
@@ -151,6 +160,9 @@ pub struct RateCounter {
     pub env_steps_stored: u64,
     /// Newest weights version published.
     pub weights_version: u64,
+    /// Identifies the learner process (random per start, never 0): when it changes, the
+    /// learner restarted, and workers hold still until its first weights arrive.
+    pub incarnation: u64,
 }
 
 /// What the learner reports for the monitor, about once a second.

@@ -71,7 +71,10 @@ enum Command {
 
 fn main() -> anyhow::Result<()> {
     tracing_subscriber::fmt()
-        .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info")),
+        )
         .init();
     let args = Args::parse();
     match &args.command {
@@ -142,6 +145,7 @@ fn act(args: &Args) -> anyhow::Result<()> {
         max_lead: 1,
         max_train_steps: cfg.run.max_train_steps,
         learner_timeout: std::time::Duration::from_secs(args.learner_timeout_s),
+        outbox_capacity: usize::try_from(cfg.run.outbox_capacity).unwrap_or(usize::MAX),
     };
     println!(
         "sim-worker {} for run '{}': task {}, {} demonstrations",

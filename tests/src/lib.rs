@@ -130,6 +130,24 @@ impl Proc {
         }
     }
 
+    /// Waits up to `timeout` for a stdout line containing `needle` (log lines start with a
+    /// timestamp); returns the whole line.
+    pub fn wait_for_containing(&mut self, needle: &str, timeout: Duration) -> Option<String> {
+        let deadline = Instant::now() + timeout;
+        loop {
+            let left = deadline.saturating_duration_since(Instant::now());
+            match self.lines.recv_timeout(left) {
+                Ok(line) => {
+                    self.seen.push(line.clone());
+                    if line.contains(needle) {
+                        return Some(line);
+                    }
+                }
+                Err(RecvTimeoutError::Timeout | RecvTimeoutError::Disconnected) => return None,
+            }
+        }
+    }
+
     /// Like [`Proc::wait_for`] but panics with the child's output when nothing came.
     pub fn expect(&mut self, prefix: &str, timeout: Duration) -> String {
         match self.wait_for(prefix, timeout) {

@@ -1,0 +1,176 @@
+//! The learner's checkpoint: everything a restarted learner needs to continue where it
+//! stopped (DESIGN §6) — the networks, the target, α, the three Adam states, the counters,
+//! the per-worker sequence numbers, the sampling RNG, the replay buffer in its compact
+//! storage, and the effective config. One rkyv archive inside an atomic, CRC-checked file
+//! ([`crate::checkpoint`]).
+//!
+//! torch's global generator (the policy's sampling noise in SGD) is not archived — libtorch
+//! does not expose it through tch; a resumed learner reseeds it from the run seed and the SGD
+//! step, so a resume is deterministic, though not bit-identical to a run never stopped.
+
+use std::path::{Path, PathBuf};
+
+use rand_chacha::ChaCha8Rng;
+use schemas::MAX_WORKERS;
+
+use crate::adam::AdamState;
+use crate::buffer::ReplayBuffer;
+use crate::checkpoint::{self, CheckpointError};
+
+/// The file a run folder's checkpoint lives in.
+pub const CHECKPOINT_FILE: &str = "checkpoint.eqlk";
+
+/// Bumped whenever [`LearnerState`]'s layout changes.
+pub const STATE_FORMAT: u32 = 1;
+
+/// Per-worker intake bookkeeping that must survive a restart.
+#[derive(
+    Clone, Debug, Default, PartialEq, Eq, rkyv::Archive, rkyv::Serialize, rkyv::Deserialize,
+)]
+pub struct Sequencing {
+    /// The sequence number expected next from each worker: everything below it was stored
+    /// or deliberately discarded (a dead worker's unfinished episode).
+    pub next_seq: Vec<u64>,
+}
+
+impl Sequencing {
+    pub fn new() -> Self {
+        Sequencing {
+            next_seq: vec![0; MAX_WORKERS],
+        }
+    }
+}
+
+/// Counters of the run so far.
+#[derive(
+    Clone, Copy, Debug, Default, PartialEq, Eq, rkyv::Archive, rkyv::Serialize, rkyv::Deserialize,
+)]
+pub struct Tally {
+    pub sgd_steps: u64,
+    /// Transitions stored (demonstrations included).
+    pub stored: u64,
+    /// Policy transitions stored (what the update-to-data ratio counts).
+    pub agent_steps: u64,
+    /// Rejected as malformed (NaN, out-of-range action, wrong size).
+    pub rejected: u64,
+    /// Received again after being stored (re-sends after a restart): dropped.
+    pub duplicates: u64,
+    /// Arrived ahead of a missing sequence number: dropped, the worker re-sends in order.
+    pub out_of_order: u64,
+    /// Of unfinished episodes of workers that died: discarded.
+    pub discarded: u64,
+    /// Newest weights version published.
+    pub weights_version: u64,
+}
+
+/// ChaCha8's position, enough to continue its stream exactly.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, rkyv::Archive, rkyv::Serialize, rkyv::Deserialize)]
+pub struct RngState {
+    pub seed: [u8; 32],
+    pub stream: u64,
+    pub word_pos: u128,
+}
+
+impl RngState {
+    pub fn of(rng: &ChaCha8Rng) -> Self {
+        RngState {
+            seed: rng.get_seed(),
+            stream: rng.get_stream(),
+            word_pos: rng.get_word_pos(),
+        }
+    }
+
+    pub fn rng(&self) -> ChaCha8Rng {
+        use rand::SeedableRng;
+        let mut r = ChaCha8Rng::from_seed(self.seed);
+        r.set_stream(self.stream);
+        r.set_word_pos(self.word_pos);
+        r
+    }
+}
+
+/// Everything in a checkpoint.
+#[derive(rkyv::Archive, rkyv::Serialize, rkyv::Deserialize)]
+pub struct LearnerState {
+    pub format: u32,
+    /// The effective run config, as TOML.
+    pub config_toml: String,
+    pub tally: Tally,
+    pub sequencing: Sequencing,
+    /// Flat parameter vectors (`equi::params::to_flat` order).
+    pub actor: Vec<f32>,
+    pub critic: Vec<f32>,
+    pub target: Vec<f32>,
+    pub log_alpha: Vec<f32>,
+    pub actor_opt: AdamState,
+    pub critic_opt: AdamState,
+    pub alpha_opt: AdamState,
+    pub rng: RngState,
+    pub buffer: ReplayBuffer,
+}
+
+/// Why a checkpoint could not be used. Every variant names the file.
+#[derive(Debug, thiserror::Error)]
+pub enum StateError {
+    #[error(transparent)]
+    File(#[from] CheckpointError),
+    #[error(
+        "checkpoint {path}: cannot decode ({detail}); the file is damaged or from another version"
+    )]
+    Decode { path: PathBuf, detail: String },
+    #[error(
+        "checkpoint {path}: format {found}, this learner reads format {STATE_FORMAT}; resume with the version that wrote it"
+    )]
+    Format { path: PathBuf, found: u32 },
+    #[error("checkpoint {path}: {detail}")]
+    Mismatch { path: PathBuf, detail: String },
+}
+
+impl LearnerState {
+    /// Archives and writes atomically to `path`.
+    pub fn save(&self, path: &Path) -> Result<(), StateError> {
+        let bytes =
+            rkyv::to_bytes::<rkyv::rancor::Error>(self).map_err(|e| StateError::Decode {
+                path: path.to_owned(),
+                detail: format!("archiving: {e}"),
+            })?;
+        checkpoint::write_atomic(path, &bytes)?;
+        Ok(())
+    }
+
+    /// Reads, verifies (checksum, archive validity, format) and decodes `path`.
+    pub fn load(path: &Path) -> Result<LearnerState, StateError> {
+        let raw = checkpoint::read_verified(path)?;
+        let mut aligned = rkyv::util::AlignedVec::<16>::with_capacity(raw.len());
+        aligned.extend_from_slice(&raw);
+        drop(raw);
+        let state =
+            rkyv::from_bytes::<LearnerState, rkyv::rancor::Error>(&aligned).map_err(|e| {
+                StateError::Decode {
+                    path: path.to_owned(),
+                    detail: e.to_string(),
+                }
+            })?;
+        if state.format != STATE_FORMAT {
+            return Err(StateError::Format {
+                path: path.to_owned(),
+                found: state.format,
+            });
+        }
+        if state.sequencing.next_seq.len() != MAX_WORKERS {
+            return Err(StateError::Mismatch {
+                path: path.to_owned(),
+                detail: format!(
+                    "{} worker sequence numbers, expected {MAX_WORKERS}",
+                    state.sequencing.next_seq.len()
+                ),
+            });
+        }
+        let LearnerState { buffer, .. } = state;
+        let buffer = buffer.validated().map_err(|detail| StateError::Mismatch {
+            path: path.to_owned(),
+            detail,
+        })?;
+        Ok(LearnerState { buffer, ..state })
+    }
+}
