@@ -1,5 +1,6 @@
-//! Issue 6: `deploy/run-sim.sh` runs the learner with N sim workers over the real bus,
-//! then a greedy evaluation, and every transition the workers sent is stored.
+//! Issue 6: `deploy/run-sim.sh` runs the learner with N sim workers over the real bus for
+//! 100 SGD steps, then a greedy evaluation: every transition the workers sent is stored, the
+//! update-to-data ratio holds within ±5 %, and the workers' weights advance.
 #![allow(clippy::unwrap_used)]
 
 use std::path::{Path, PathBuf};
@@ -24,11 +25,11 @@ fn run_sim_trains_over_the_bus_with_two_workers_and_evaluates() {
     let mut child = Command::new(repo_root().join("deploy/run-sim.sh"))
         .current_dir(repo_root())
         .args([
-            "2", "--preset", "quick", "--steps", "8", "--eval", "2", "--seed", "7",
+            "2", "--preset", "quick", "--steps", "100", "--eval", "2", "--seed", "7",
         ])
         .args([
             "--set",
-            "sac.batch_size=8",
+            "sac.batch_size=4",
             "--set",
             "sac.training_offset=10",
         ])
@@ -107,16 +108,49 @@ fn run_sim_trains_over_the_bus_with_two_workers_and_evaluates() {
             .split_whitespace()
             .last()
             .unwrap()
+            .trim_start_matches('(')
             .parse()
             .unwrap()
     };
-    assert_eq!(number_before(&learner, "SGD steps"), 8);
-    let stored = number_before(&learner, "transitions stored");
-    let sent: u64 = (0..2)
-        .map(|i| {
-            let log = std::fs::read_to_string(dir.join(format!("worker-{i}.log"))).unwrap();
-            number_before(&log, "transitions sent")
-        })
+    // (the summary is the log's last line; tracing lines before it carry ANSI codes)
+    let summary = learner
+        .lines()
+        .rev()
+        .find(|l| l.starts_with("learner done"))
+        .unwrap();
+    assert_eq!(number_before(summary, "SGD steps"), 100);
+    let stored = number_before(summary, "transitions stored");
+    let agent = number_before(summary, "agent steps)");
+    let logs: Vec<String> = (0..2)
+        .map(|i| std::fs::read_to_string(dir.join(format!("worker-{i}.log"))).unwrap())
+        .collect();
+    let sent: u64 = logs
+        .iter()
+        .map(|log| number_before(log, "transitions sent"))
         .sum();
     assert_eq!(stored, sent, "learner stored {stored}, workers sent {sent}");
+    // The update-to-data ratio held: 100 SGD steps for 100 agent steps, within ±5 %.
+    let ratio = 100.0 / agent as f64;
+    assert!(
+        (0.95..=1.05).contains(&ratio),
+        "update-to-data {ratio} ({agent} agent steps)"
+    );
+    // Both workers acted with newer and newer weights (v1 is the initial policy).
+    for (i, log) in logs.iter().enumerate() {
+        let line = log
+            .lines()
+            .find(|l| l.contains("transitions sent"))
+            .unwrap();
+        let v: u64 = line
+            .split("weights v")
+            .nth(1)
+            .unwrap()
+            .split_whitespace()
+            .next()
+            .unwrap()
+            .parse()
+            .unwrap();
+        let swaps = number_before(line, "swaps)");
+        assert!(v > 50 && swaps > 10, "worker {i}: {line}");
+    }
 }
