@@ -30,15 +30,12 @@ pub struct Compute {
 }
 
 impl Compute {
-    /// Resolves `request`; `threads = 0` means every core but one, which stays for the workers.
+    /// Resolves `request`; `threads = 0` means every core: under the update-to-data limit
+    /// the simulated workers wait while SGD runs, so the learner is what needs the cores.
     pub fn new(request: DeviceRequest, threads: usize) -> Result<Self, DeviceError> {
         let device = Device::resolve(request)?;
         let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-        let threads = if threads == 0 {
-            cores.saturating_sub(1).max(1)
-        } else {
-            threads
-        };
+        let threads = if threads == 0 { cores } else { threads };
         tch::set_num_threads(i32::try_from(threads).unwrap_or(i32::MAX));
         Ok(Compute { device, threads })
     }

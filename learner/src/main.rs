@@ -29,7 +29,7 @@ struct Args {
     /// Compute device: auto, cpu or cuda.
     #[arg(long, default_value = "auto")]
     device: String,
-    /// libtorch CPU threads (0: all cores but one).
+    /// libtorch CPU threads (0: all cores).
     #[arg(long, default_value_t = 0)]
     threads: usize,
 }

@@ -530,6 +530,19 @@ impl Learning {
     }
 }
 
+/// The actor's weights if every one is finite; NaN or infinite weights are never published
+/// (the learner stops with a diagnostic instead).
+fn publishable(flat: Vec<f32>, step: u64, stats: &UpdateStats) -> Result<Vec<f32>, LearnerError> {
+    if flat.iter().all(|v| v.is_finite()) {
+        Ok(flat)
+    } else {
+        Err(LearnerError::NonFinite {
+            step,
+            critic_loss: stats.critic_loss,
+        })
+    }
+}
+
 /// Stores one transition; false when it is malformed (NaN, out-of-range action, wrong size).
 fn store(buffer: &mut ReplayBuffer, t: &Incoming, rng: &mut ChaCha8Rng) -> bool {
     let r = buffer.push(
@@ -659,13 +672,7 @@ fn sgd_thread(
             let publish =
                 step % cfg.run.weights_every.max(1) == 0 || step == cfg.run.max_train_steps;
             let weights = if publish {
-                let flat = equi::params::to_flat(&l.sac.actor_vs)?;
-                if !flat.iter().all(|v| v.is_finite()) {
-                    return Err(LearnerError::NonFinite {
-                        step,
-                        critic_loss: stats.critic_loss,
-                    });
-                }
+                let flat = publishable(equi::params::to_flat(&l.sac.actor_vs)?, step, &stats)?;
                 version += 1;
                 l.tally.weights_version = version;
                 Some((version, flat))
@@ -813,6 +820,26 @@ mod tests {
         b.buffer.sample_into(16, &mut rb, &mut bb);
         assert_eq!(ba, bb, "the buffers differ");
         assert_eq!(update(&mut a), update(&mut b));
+    }
+
+    #[test]
+    fn non_finite_weights_are_not_published_and_the_error_says_what_to_do() {
+        let stats = UpdateStats {
+            critic_loss: f64::NAN,
+            actor_loss: 0.0,
+            alpha_loss: 0.0,
+            alpha: 0.01,
+            entropy: 0.0,
+        };
+        assert!(publishable(vec![0.5, -1.0], 3, &stats).is_ok());
+        let err = publishable(vec![0.5, f32::NAN], 3, &stats)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("SGD step 3") && err.contains("without publishing"),
+            "{err}"
+        );
+        assert!(publishable(vec![f32::INFINITY], 4, &stats).is_err());
     }
 
     #[test]
