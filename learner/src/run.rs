@@ -62,6 +62,9 @@ pub struct LearnerSummary {
     pub discarded: u64,
     pub weights_version: u64,
     pub last: Option<UpdateStatsRow>,
+    /// Seconds from the first SGD step of this process to the last, and its SGD steps.
+    pub training_secs: f64,
+    pub steps_this_process: u64,
 }
 
 /// One update's numbers in plain fields (for the summary file).
@@ -189,6 +192,7 @@ pub fn run(
         let mut training_done = false;
         let mut last_arrival = Instant::now();
         let mut workers_seen: [Option<SeenWorker>; MAX_WORKERS] = [None; MAX_WORKERS];
+        let mut first_update: Option<(Instant, u64)> = None;
         let run_id = bus.run_id();
         // Stamped here: workers judge the learner's liveness by the counter's age.
         let rate_counter = |s: &LearnerSummary, taken: u64| RateCounter {
@@ -247,6 +251,12 @@ pub fn run(
             loop {
                 match from_sgd.try_recv() {
                     Ok(p) => {
+                        if p.tally.sgd_steps > summary.sgd_steps {
+                            let (t0, from) = *first_update
+                                .get_or_insert_with(|| (Instant::now(), summary.sgd_steps));
+                            summary.training_secs = t0.elapsed().as_secs_f64();
+                            summary.steps_this_process = p.tally.sgd_steps - from;
+                        }
                         summary.sgd_steps = p.tally.sgd_steps;
                         summary.stored = p.tally.stored;
                         summary.agent_steps = p.tally.agent_steps;

@@ -48,6 +48,19 @@ struct Args {
     bc_steps: u32,
 }
 
+/// Mean |greedy − expert| per action component over the demonstration states: how far the
+/// policy is from the planner on the states the planner visited.
+fn demo_gap(policy: &dyn SacActor, demos: &[(Observation, Action)]) -> anyhow::Result<[f32; 5]> {
+    let mut gap = [0.0f32; 5];
+    for (obs, expert) in demos {
+        let a = Acting(policy).act(obs, true)?.to_array();
+        for (g, (x, e)) in gap.iter_mut().zip(a.iter().zip(expert.to_array())) {
+            *g += (x - e).abs() / demos.len() as f32;
+        }
+    }
+    Ok(gap)
+}
+
 /// Greedy success rate of `policy` over `episodes` fixed evaluation seeds.
 fn evaluate(task: Task, policy: &dyn SacActor, episodes: u32) -> anyhow::Result<u32> {
     let mut env = SimEnv::new(SimConfig::new(task));
@@ -139,6 +152,7 @@ fn main() -> anyhow::Result<()> {
 
     // 1. Demonstrations: the first 20 successful expert episodes.
     let mut demos = 0;
+    let mut demo_states = Vec::new();
     while demos < 20 {
         let mut obs = env.reset(episode_seed)?;
         episode_seed += 1;
@@ -159,6 +173,7 @@ fn main() -> anyhow::Result<()> {
             demos += 1;
             for (o, a, s) in &steps {
                 push(&mut buffer, &mut rng, o, *a, s, true)?;
+                demo_states.push((o.clone(), *a));
             }
         }
     }
@@ -212,10 +227,15 @@ fn main() -> anyhow::Result<()> {
         if step_index % args.eval_every == 0 {
             let greedy_successes = evaluate(args.task, sac.actor.as_ref(), args.eval_episodes)?;
             let s = stats;
+            let gap = demo_gap(sac.actor.as_ref(), &demo_states)?;
             println!(
-                "step {step_index:5}  {:6.0} s  train {successes}/{episodes}  greedy {greedy_successes}/{}  critic {:.4}  actor {:.3}  alpha {:.4}  entropy {:.2}",
+                "step {step_index:5}  {:6.0} s  train {successes}/{episodes}  greedy {greedy_successes}/{}  |greedy-expert| p {:.2} xy {:.2} z {:.2} θ {:.2}  critic {:.4}  actor {:.3}  alpha {:.4}  entropy {:.2}",
                 start.elapsed().as_secs_f64(),
                 args.eval_episodes,
+                gap[0],
+                (gap[1] + gap[2]) / 2.0,
+                gap[3],
+                gap[4],
                 s.critic_loss,
                 s.actor_loss,
                 s.alpha,
