@@ -104,3 +104,31 @@ fn a_quarter_turn_augmentation_keeps_q_and_turns_the_policy() {
         "Q does not depend on the action's direction: {wrong_err}"
     );
 }
+
+#[test]
+fn the_networks_see_and_produce_the_translation() {
+    // An equivariant layer may map the ρ₁ field to zero and stay "equivariant": check that
+    // the critic's Q depends on (dx, dy) alone and that the actor's (dx, dy) mean is not 0.
+    tch::manual_seed(5);
+    let vs = VarStore::new(Device::Cpu);
+    let group = Group::Dihedral(4);
+    let critic = EquiCritic::new(&(vs.root() / "critic"), group, 8, false).unwrap();
+    let actor = EquiActor::new(&(vs.root() / "actor"), group, 8, false).unwrap();
+    let s = state(&depth_image(), 0.0);
+    let a = Tensor::from_slice(&[0.3f32, 0.9, -0.4, 0.1, -0.6]).view([1, 5]);
+    let b = Tensor::from_slice(&[0.3f32, -0.4, 0.9, 0.1, -0.6]).view([1, 5]);
+    let (qa, _) = critic.forward(&s, &a).unwrap();
+    let (qb, _) = critic.forward(&s, &b).unwrap();
+    let dq = rel_err(&qa, &qb);
+    let (mean, _) = actor.forward(&s).unwrap();
+    let xy = mean.narrow(1, 1, 2).abs().max().double_value(&[]);
+    let rest = mean.narrow(1, 3, 2).abs().max().double_value(&[]);
+    println!(
+        "critic: rel. change of Q with (dx, dy) {dq:.3e}; actor |mean xy| {xy:.3e}, |mean z θ| {rest:.3e}"
+    );
+    assert!(dq > 1e-3, "Q hardly depends on (dx, dy): {dq}");
+    assert!(
+        xy > 1e-3 * rest.max(1e-3),
+        "the actor's (dx, dy) mean is ~0: {xy}"
+    );
+}
