@@ -31,6 +31,8 @@ fn run_sim_trains_over_the_bus_with_two_workers_and_evaluates() {
             "--set",
             "sac.batch_size=4",
             "--set",
+            "network.n_hidden=8",
+            "--set",
             "sac.training_offset=10",
         ])
         .args([
