@@ -11,9 +11,12 @@
 //!   episode lasts at most `env.max_steps` (50) steps.
 //! - **Reward**: Block Picking and Clutter Grasping succeed (+1, episode over) when the
 //!   gripper holds an object (`OBJ 2`, read again after the lift) with the TCP above
-//!   `env.pick_success_z`. Block Pushing and Block in Bowl are refused by [`RobotEnv::new`]:
-//!   their checks need the object poses (the goal distance, the bowl's tilt and contact),
-//!   which the fused height map does not give honestly yet.
+//!   `env.pick_success_z`. Block Pushing and Block in Bowl decide from the cameras: each
+//!   step's frames are fused once more into a bin-centred map with the gripper cut out
+//!   ([`crate::reward`]), and the block must rest within 5 cm of the goal (pushing) or
+//!   within 3 cm of the centre of an upright bowl (bowl), not held. Block Pushing's goal is
+//!   drawn at reset in the active bin, at least 9 cm from the block (seeded), and shows in
+//!   the observation as in the sim: a 22-pixel patch 2 cm deeper ([`RobotEnv::goal`]).
 //! - **Reset**: if an object is held (the last episode's successful pick) it is carried to the
 //!   other bin's centre ± `env.place_jitter_m` (seeded) and released there, and that bin becomes
 //!   the active one (open-loop dual-bin env: the bins swap roles, no separate reset phase). The
@@ -21,6 +24,11 @@
 //!   wrist 3 never winds during a reset), opens the fingers and looks. When the active bin is empty (fewer than
 //!   `env.empty_pixels` pixels higher than `floor_z + empty_height_m`, spec §5 `isBinEmpty`),
 //!   the bins swap; if both are empty a human must put the objects back.
+//! - **Experts** ([`actor::Env::expert_action`]): Block Picking and Clutter Grasping go over
+//!   the highest object, turned square with its top face (Block Picking) or to a seeded
+//!   random yaw (Clutter Grasping, redrawn after a protective stop), down with the fingers
+//!   open, close and lift; Block Pushing and Block
+//!   in Bowl follow the reference's waypoints planned on the bin map ([`crate::expert`]).
 //! - **Never waits on SGD**: the `Env` talks only to the robot and the cameras; the learner's
 //!   weights and transitions go through the actor's outbox (the bus), not through here.
 //!
@@ -44,9 +52,13 @@ use heightmap::{Fingers, View};
 use nalgebra::{Rotation3, Vector3};
 use schemas::{Action, Observation, ObservationError, PhysicalAction, Task};
 
-use crate::camera::{CameraError, CameraSource, Crop, FusionError, GripperView, fuse_scene};
+use crate::camera::{
+    CameraError, CameraFrame, CameraSource, Crop, FusionError, GripperView, fuse_scene,
+};
 use crate::config::RobotConfig;
+use crate::expert::{self, Plan, Waypoint};
 use crate::gripper::{GripperError, STROKE_M};
+use crate::reward::{self, BinMap, GripperPose};
 use crate::robot::{Robot, RobotError};
 use crate::safety::WorkspaceBox;
 
@@ -59,6 +71,9 @@ pub const FINGERS: Fingers = Fingers {
 };
 /// The penalty of a protective stop (paper §5).
 pub const PROTECTIVE_STOP_PENALTY: f32 = 0.1;
+/// Block Pushing's goal patch: 22 reference pixels wide, 2 cm deeper (spec §4.3, as the sim).
+const GOAL_PATCH_PX: f32 = 22.0;
+const GOAL_PATCH_DEPTH_M: f32 = 0.02;
 
 /// Why the robot `Env` cannot go on; each wrapped error says what to do.
 #[derive(Debug, thiserror::Error)]
@@ -79,18 +94,15 @@ pub enum EnvError {
     /// The configuration is unusable: fix deploy/robot.toml.
     #[error(transparent)]
     Config(#[from] crate::config::UnsafeSetting),
-    /// This task's success check cannot be decided on the robot yet.
-    #[error(
-        "task {0} is not supported on the robot yet: its success check needs object poses the \
-         fused height map does not give (use block_picking or clutter_grasping)"
-    )]
-    UnsupportedTask(Task),
     /// Both bins look empty: a human must put the objects back into a bin.
     #[error("both bins look empty ({0} and {1}): put the objects back into a bin")]
     BinsEmpty(String, String),
     /// `step` after the episode ended: call `reset`.
     #[error("the episode is over: call reset")]
     EpisodeOver,
+    /// Nothing was observed yet: call `reset`.
+    #[error("no camera frames captured yet: call reset")]
+    NotObserved,
 }
 
 impl From<GripperError> for EnvError {
@@ -123,11 +135,15 @@ pub fn yaw_of(pose: &[f64; 6]) -> f64 {
     r[(1, 0)].atan2(r[(0, 0)])
 }
 
-/// What the last observation saw, for the expert and the emptiness test.
+/// What the last observation saw, for the expert, the emptiness test and the rewards.
 struct Seen {
-    /// Scene depth below `tcp` (fingers not drawn), row-major.
+    /// Scene depth below `tcp` (fingers not drawn, no goal patch), row-major.
     scene: Vec<f32>,
     tcp: [f64; 6],
+    /// The finger drawing's yaw and offset.
+    fingers: (f32, f32),
+    /// The frames it was fused from.
+    frames: Vec<CameraFrame>,
 }
 
 /// The real robot (or the fake UR5) as an `Env`.
@@ -142,6 +158,14 @@ pub struct RobotEnv<C: CameraSource> {
     seen: Option<Seen>,
     /// Where the expert last saw the object: x, y and its top z, metres.
     expert_target: Option<[f64; 3]>,
+    /// The yaw the picking expert grasps with, radians (base +z).
+    expert_yaw: f64,
+    /// The picking expert's random choices (Clutter Grasping's yaw), from the reset seed.
+    expert_rng: SplitMix,
+    /// Block Pushing's goal in this episode, base (x, y), metres.
+    goal: Option<[f32; 2]>,
+    /// Block Pushing's and Block in Bowl's expert plan.
+    plan: Plan,
 }
 
 impl<C: CameraSource> RobotEnv<C> {
@@ -151,15 +175,9 @@ impl<C: CameraSource> RobotEnv<C> {
         Self::new(cfg, robot, cameras)
     }
 
-    /// The `Env` over a connected robot; refuses tasks it cannot check and unsafe settings.
+    /// The `Env` over a connected robot; refuses unsafe settings.
     pub fn new(cfg: RobotConfig, robot: Robot, cameras: C) -> Result<Self, EnvError> {
         cfg.check()?;
-        match cfg.env.task {
-            Task::BlockPicking | Task::ClutterGrasping => {}
-            t @ (Task::BlockPushing | Task::BlockInBowl) => {
-                return Err(EnvError::UnsupportedTask(t));
-            }
-        }
         let view = View::new(cfg.env.task.view_size_m(), SIDE);
         let mut env = RobotEnv {
             cfg,
@@ -171,6 +189,10 @@ impl<C: CameraSource> RobotEnv<C> {
             over: true,
             seen: None,
             expert_target: None,
+            expert_yaw: 0.0,
+            expert_rng: SplitMix(0),
+            goal: None,
+            plan: Plan::Idle,
         };
         env.restrict_to_active_bin();
         Ok(env)
@@ -201,6 +223,119 @@ impl<C: CameraSource> RobotEnv<C> {
         &self.cfg
     }
 
+    /// Block Pushing's goal in this episode, base (x, y), metres; `None` for other tasks.
+    pub fn goal(&self) -> Option<[f32; 2]> {
+        self.goal
+    }
+
+    /// The active bin's height map from the last observation's frames, gripper cut out
+    /// (what the Block Pushing and Block in Bowl rewards read; [`crate::reward`]).
+    pub fn bin_map(&self) -> Result<Option<BinMap>, EnvError> {
+        let Some(seen) = &self.seen else {
+            return Ok(None);
+        };
+        let crop = Crop::of_bin(&self.cfg.bins[self.active_bin], self.cfg.env.floor_z);
+        let p = seen.tcp;
+        let gripper = GripperPose {
+            position: [p[0] as f32, p[1] as f32, p[2] as f32],
+            yaw: yaw_of(&p) as f32,
+        };
+        Ok(Some(BinMap::fuse(&seen.frames, &crop, &gripper)?))
+    }
+
+    /// The task's success test after a step; `holding` is the step's (re-read) grasp signal.
+    fn task_success(&self, holding: bool, tcp_z: f64) -> Result<bool, EnvError> {
+        let e = &self.cfg.env;
+        let (min_h, min_px) = (e.empty_height_m as f32, e.empty_pixels as usize);
+        Ok(match e.task {
+            Task::BlockPicking | Task::ClutterGrasping => holding && tcp_z > e.pick_success_z,
+            Task::BlockPushing => match (self.goal, self.bin_map()?) {
+                (Some(goal), Some(map)) => {
+                    reward::pushing_success(&map, goal, holding, min_h, min_px)
+                }
+                _ => false,
+            },
+            Task::BlockInBowl => self
+                .bin_map()?
+                .is_some_and(|map| reward::bowl_success(&map, holding, min_px)),
+        })
+    }
+
+    /// Block Pushing's expert plan from the last look: the block (the bin map's object) to
+    /// the goal.
+    fn push_plan(&self) -> Option<Vec<Waypoint>> {
+        let goal = self.goal?;
+        let e = &self.cfg.env;
+        let map = self
+            .bin_map()
+            .inspect_err(|err| tracing::warn!("expert: no bin map: {err}"))
+            .ok()??;
+        let (block, _) = reward::object(&map, e.empty_height_m as f32, e.empty_pixels as usize)?;
+        Some(expert::push_plan(block, goal, e.floor_z))
+    }
+
+    /// Block in Bowl's expert plan from the last look: the bowl by its rim, the block as what
+    /// else stands on the floor (with its yaw), or only the carry when `holding`.
+    fn bowl_plan(&self, holding: bool) -> Option<Vec<Waypoint>> {
+        let e = &self.cfg.env;
+        let map = self
+            .bin_map()
+            .inspect_err(|err| tracing::warn!("expert: no bin map: {err}"))
+            .ok()??;
+        let bowl = reward::bowl(&map)?;
+        let clear = reward::BOWL_RIM_RADIUS_M + 0.015;
+        let away = |p: [f32; 2]| (p[0] - bowl.center[0]).hypot(p[1] - bowl.center[1]) > clear;
+        let pixels = map.pixels(|p, h| h > e.empty_height_m as f32 && away(p));
+        if holding {
+            return Some(expert::bowl_plan(
+                [0.0; 2],
+                0.0,
+                0.0,
+                bowl.center,
+                e.floor_z,
+                true,
+            ));
+        }
+        if pixels.len() < e.empty_pixels as usize {
+            return None;
+        }
+        let n = pixels.len() as f32;
+        let c = pixels
+            .iter()
+            .fold([0.0f32; 2], |s, (p, _)| [s[0] + p[0] / n, s[1] + p[1] / n]);
+        let top = pixels.iter().map(|(_, h)| *h).fold(0.0, f32::max);
+        let face: Vec<_> = pixels
+            .into_iter()
+            .filter(|(_, h)| *h > top - 0.01)
+            .collect();
+        let yaw = expert::square_yaw(&face, c);
+        Some(expert::bowl_plan(
+            c,
+            top,
+            yaw,
+            bowl.center,
+            e.floor_z,
+            false,
+        ))
+    }
+
+    /// Draws Block Pushing's goal for this episode in the active bin, away from the block.
+    fn draw_goal(&mut self, rng: &mut SplitMix) -> Result<(), EnvError> {
+        let e = &self.cfg.env;
+        let (min_h, min_px) = (e.empty_height_m as f32, e.empty_pixels as usize);
+        let block = self
+            .bin_map()?
+            .and_then(|m| reward::object(&m, min_h, min_px))
+            .map(|(c, _)| c);
+        let bin = &self.cfg.bins[self.active_bin];
+        let center = [bin.center[0] as f32, bin.center[1] as f32];
+        let half = [bin.size[0] as f32 / 2.0, bin.size[1] as f32 / 2.0];
+        let goal = reward::sample_goal(center, half, block, || rng.signed_unit() as f32);
+        tracing::info!(?goal, ?block, "block pushing: goal drawn");
+        self.goal = Some(goal);
+        Ok(())
+    }
+
     fn bin_box(&self, i: usize) -> WorkspaceBox {
         let b = &self.cfg.bins[i];
         let ws = &self.cfg.workspace;
@@ -229,6 +364,30 @@ impl<C: CameraSource> RobotEnv<C> {
 
     /// Fuses the cameras around the TCP now; `holding` is the flag the observation carries.
     fn observe(&mut self, holding: bool) -> Result<Observation, EnvError> {
+        self.capture()?;
+        self.observation(holding)
+    }
+
+    /// The observation of the last capture: the scene, the goal patch, the fingers.
+    fn observation(&self, holding: bool) -> Result<Observation, EnvError> {
+        let Some(seen) = &self.seen else {
+            return Err(EnvError::NotObserved);
+        };
+        let mut depth = seen.scene.clone();
+        if let Some(goal) = self.goal {
+            let p = seen.tcp;
+            let side =
+                GOAL_PATCH_PX * self.cfg.env.task.view_size_m() / heightmap::REFERENCE_SIDE as f32;
+            let (dx, dy) = (goal[0] - p[0] as f32, goal[1] - p[1] as f32);
+            heightmap::add_goal_patch(&self.view, &mut depth, dx, dy, side, GOAL_PATCH_DEPTH_M);
+        }
+        let (yaw, offset) = seen.fingers;
+        FINGERS.draw(&self.view, &mut depth, yaw, offset);
+        Ok(Observation::new(SIDE, depth, holding)?)
+    }
+
+    /// Takes the frames and fuses the scene around the TCP now.
+    fn capture(&mut self) -> Result<(), EnvError> {
         let state = self.robot.arm().state().map_err(RobotError::from)?;
         let pos = self.robot.gripper().position()?;
         let mut frames = Vec::with_capacity(self.cfg.cameras.len());
@@ -248,10 +407,13 @@ impl<C: CameraSource> RobotEnv<C> {
         // One fusion: the scene is kept for the expert and the emptiness test, the fingers
         // are drawn on a copy (what `fuse_observation` does).
         let scene = fuse_scene(&self.view, gripper.position, &crop, &frames)?;
-        let mut depth = scene.clone();
-        FINGERS.draw(&self.view, &mut depth, gripper.yaw, gripper.finger_offset_m);
-        self.seen = Some(Seen { scene, tcp: p });
-        Ok(Observation::new(SIDE, depth, holding)?)
+        self.seen = Some(Seen {
+            scene,
+            tcp: p,
+            fingers: (gripper.yaw, gripper.finger_offset_m),
+            frames,
+        });
+        Ok(())
     }
 
     /// Pixels of the last scene higher than `floor_z + empty_height_m`.
@@ -315,12 +477,13 @@ impl<C: CameraSource> Env for RobotEnv<C> {
         } else {
             self.robot.gripper().set_open_ratio(1.0)?;
         }
-        let mut obs = None;
+        self.goal = None;
+        let mut found = false;
         for _ in 0..2 {
             self.carry_over(self.active_bin, [0.0, 0.0])?;
-            let o = self.observe(false)?;
+            self.capture()?;
             if !self.bin_is_empty() {
-                obs = Some(o);
+                found = true;
                 break;
             }
             tracing::info!(
@@ -329,16 +492,22 @@ impl<C: CameraSource> Env for RobotEnv<C> {
             );
             self.active_bin = self.other_bin();
         }
-        let Some(obs) = obs else {
+        if !found {
             return Err(EnvError::BinsEmpty(
                 self.cfg.bins[0].name.clone(),
                 self.cfg.bins[1].name.clone(),
             ));
-        };
+        }
+        if self.cfg.env.task == Task::BlockPushing {
+            self.draw_goal(&mut rng)?;
+        }
+        let obs = self.observation(false)?;
         self.restrict_to_active_bin();
         self.steps = 0;
         self.over = false;
         self.expert_target = None;
+        self.expert_rng = SplitMix(seed ^ 0x0e4e_7e47_5eed_0000);
+        self.plan = Plan::Idle;
         Ok(obs)
     }
 
@@ -357,16 +526,22 @@ impl<C: CameraSource> Env for RobotEnv<C> {
         };
         self.steps += 1;
         let mut holding = m.holding;
-        let mut success = false;
-        if holding && m.state.tcp_pose[2] > self.cfg.env.pick_success_z {
+        let picking = matches!(
+            self.cfg.env.task,
+            Task::BlockPicking | Task::ClutterGrasping
+        );
+        if picking && holding && m.state.tcp_pose[2] > self.cfg.env.pick_success_z {
             // Read once more after the lift: a slip turns OBJ 2 into 3.
             holding = self.robot.gripper().is_holding()?;
-            success = holding;
         }
         let obs = self.observe(holding)?;
+        let success = self.task_success(holding, m.state.tcp_pose[2])?;
         let mut reward = if success { 1.0 } else { 0.0 };
         if m.protective_stop {
             reward -= PROTECTIVE_STOP_PENALTY;
+            // The experts pressed on something: look again (and, for clutter, turn).
+            self.expert_target = None;
+            self.plan = Plan::Idle;
         }
         let timeout = !success && self.steps >= self.cfg.env.max_steps;
         let done = success || timeout;
@@ -380,9 +555,29 @@ impl<C: CameraSource> Env for RobotEnv<C> {
         })
     }
 
-    /// Block Picking's scripted expert on the fused map: go over the highest object's centre,
-    /// go down to 2 cm below its top with the fingers open, close, lift.
+    /// The task's scripted expert on what the cameras see. Block Picking and Clutter
+    /// Grasping: go over the highest object's centre turning to the grasp yaw, go down to
+    /// 2 cm below its top with the fingers open, close, lift. Block Pushing and Block in Bowl: [`crate::expert`].
     fn expert_action(&mut self) -> Option<Action> {
+        let task = self.cfg.env.task;
+        if matches!(task, Task::BlockPushing | Task::BlockInBowl) {
+            let tcp = self.seen.as_ref()?.tcp;
+            let ws = *self.robot.workspace();
+            let holding = task == Task::BlockInBowl
+                && self
+                    .robot
+                    .gripper()
+                    .is_holding()
+                    .inspect_err(|e| tracing::warn!("expert: gripper not readable: {e}"))
+                    .ok()?;
+            let mut plan = std::mem::replace(&mut self.plan, Plan::Idle);
+            let a = expert::follow(&mut plan, &tcp, &ws, || match task {
+                Task::BlockPushing => self.push_plan(),
+                _ => self.bowl_plan(holding),
+            });
+            self.plan = plan;
+            return a;
+        }
         let seen = self.seen.as_ref()?;
         let tcp = seen.tcp;
         let holding = self
@@ -401,6 +596,7 @@ impl<C: CameraSource> Env for RobotEnv<C> {
         if holding {
             return Some(lift.encode());
         }
+        let task = self.cfg.env.task;
         let pixels = self.object_pixels();
         // Close above the object the gripper hides it from the cameras: keep the estimate
         // made from higher up.
@@ -418,19 +614,45 @@ impl<C: CameraSource> Env for RobotEnv<C> {
                 sx += f64::from(dx);
                 sy += f64::from(dy);
             }
-            self.expert_target = Some([tcp[0] + sx / n, tcp[1] + sy / n, top]);
+            let (cx, cy) = (tcp[0] + sx / n, tcp[1] + sy / n);
+            self.expert_target = Some([cx, cy, top]);
+            // Block Picking: the fingers square with the block's top face (the reference
+            // uses the block's yaw). Clutter Grasping: a random yaw (the reference's
+            // deliberately noisy expert), drawn again after every protective stop.
+            self.expert_yaw = if task == Task::BlockPicking {
+                let xy: Vec<_> = face
+                    .iter()
+                    .map(|(i, z)| {
+                        let (dx, dy) = self.view.pixel_offset(i / SIDE, i % SIDE);
+                        let p = [
+                            (tcp[0] + f64::from(dx)) as f32,
+                            (tcp[1] + f64::from(dy)) as f32,
+                        ];
+                        (p, *z as f32)
+                    })
+                    .collect();
+                expert::square_yaw(&xy, [cx as f32, cy as f32])
+            } else {
+                self.expert_rng.signed_unit() * std::f64::consts::FRAC_PI_2
+            };
         }
         let [x, y, top] = self.expert_target?;
         let (dx, dy) = (x - tcp[0], y - tcp[1]);
         let grasp_z = (top - 0.02).max(self.cfg.env.floor_z + 0.01);
         let step = |v: f64| v.clamp(-0.05, 0.05) as f32;
+        // Turn while approaching (the shortest way, at most π/4 a step).
+        let mut dyaw = (self.expert_yaw - yaw_of(&tcp)).rem_euclid(std::f64::consts::PI);
+        if dyaw > std::f64::consts::FRAC_PI_2 {
+            dyaw -= std::f64::consts::PI;
+        }
+        let turn = dyaw.clamp(-std::f64::consts::FRAC_PI_4, std::f64::consts::FRAC_PI_4) as f32;
         let a = if dx.hypot(dy) > 0.004 {
             PhysicalAction {
                 open_ratio: 1.0,
                 dx_m: step(dx),
                 dy_m: step(dy),
                 dz_m: 0.0,
-                dtheta_rad: 0.0,
+                dtheta_rad: turn,
             }
         } else if tcp[2] > grasp_z + 0.005 {
             PhysicalAction {
@@ -438,7 +660,7 @@ impl<C: CameraSource> Env for RobotEnv<C> {
                 dx_m: step(dx),
                 dy_m: step(dy),
                 dz_m: step(grasp_z - tcp[2]),
-                dtheta_rad: 0.0,
+                dtheta_rad: turn,
             }
         } else {
             PhysicalAction { dz_m: 0.0, ..lift }

@@ -12,9 +12,11 @@
 //! limit), [`config`] (`deploy/robot.toml`), [`check`] (the start-up checklist), [`robot`]
 //! (one RL step of motion), [`camera`] (the camera bridge's depth frames, the extrinsics
 //! format, fusion into the observation through the `heightmap` crate), [`env`](mod@env) (the robot as
-//! an `actor::Env`: rewards, 50-step episodes, resets between two bins), [`selftest`] (the
-//! `Env` against an in-process fake) and [`fake`] (a fake UR5 with a block and fake depth
-//! cameras on loopback).
+//! an `actor::Env`: rewards, 50-step episodes, resets between two bins), [`reward`] (Block
+//! Pushing's and Block in Bowl's success tests from the cameras), [`expert`] (their scripted
+//! experts), [`selftest`] (the `Env`
+//! against an in-process fake) and [`fake`] (a fake UR5 with fake depth cameras on loopback:
+//! kinematic here, physics-backed through [`fake::physics`] by the `fake-ur5` crate).
 //!
 //! ```
 //! use robot_worker::arm::{Arm, ArmConfig};
@@ -35,9 +37,11 @@ pub mod check;
 pub mod config;
 pub mod dashboard;
 pub mod env;
+pub mod expert;
 pub mod fake;
 pub mod gripper;
 pub mod recovery;
+pub mod reward;
 pub mod robot;
 pub mod rtde;
 pub mod safety;

@@ -30,7 +30,8 @@ enum Command {
     /// this configuration's bins and limits (nothing real moves): an expert pick and the
     /// reset to the other bin.
     SelfTest,
-    /// Run a fake UR5 (RTDE, script port, dashboard, Robotiq socket) on 127.0.0.1.
+    /// Run a kinematic fake UR5 (RTDE, script port, dashboard, Robotiq socket) on 127.0.0.1
+    /// (the physics-backed one is the `fake-ur5` binary of the `fake-ur5` crate).
     FakeUr5(FakeArgs),
 }
 

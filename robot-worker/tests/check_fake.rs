@@ -151,12 +151,19 @@ fn the_dashboard_reports_modes_and_a_hang_as_a_timeout() {
 }
 
 #[test]
-fn the_fake_ur5_binary_serves_loopback_and_stops_by_itself() {
+fn the_fake_ur5_subcommand_serves_loopback_and_stops_by_itself() {
     use std::io::{BufRead, BufReader};
     use std::process::Stdio;
     with_timeout(60, || {
-        let mut child = Command::new(env!("CARGO_BIN_EXE_fake-ur5"))
-            .args(["--ephemeral", "--seconds", "2", "--unlock-delay-ms", "100"])
+        let mut child = Command::new(env!("CARGO_BIN_EXE_robot-worker"))
+            .args([
+                "fake-ur5",
+                "--ephemeral",
+                "--seconds",
+                "2",
+                "--unlock-delay-ms",
+                "100",
+            ])
             .stdout(Stdio::piped())
             .spawn()
             .unwrap();

@@ -1,7 +1,8 @@
 //! The robot `Env` against the fake UR5 with fake cameras: steps move the arm by the clipped
 //! delta, a protective stop costs 0.1 and the episode goes on, the expert's pick is rewarded
 //! and the object moves to the other bin, episodes end at 50 steps, a silent camera is a
-//! clear error, and the fused map matches the scene.
+//! clear error, the fused map matches the scene, and Block Pushing's goal shows in the
+//! observation. (The physics-backed episodes are the `fake-ur5` crate's tests.)
 #![allow(clippy::unwrap_used)]
 
 mod common;
@@ -286,22 +287,65 @@ fn the_fused_map_matches_the_scene_within_5_mm_on_95_percent_of_the_pixels() {
 }
 
 #[test]
-fn tasks_without_an_honest_check_and_empty_bins_are_refused() {
+fn every_task_is_accepted_and_empty_bins_are_refused() {
     with_timeout(60, || {
-        let fake = fake_with(FakeConfig::for_tests());
-        let mut cfg = robot_config(&fake);
-        cfg.env.task = Task::BlockPushing;
-        let robot = Robot::connect(&cfg).unwrap();
-        let err = RobotEnv::new(cfg, robot, FakeCameras::new(fake.scene(), 32))
-            .err()
-            .unwrap();
-        assert!(
-            matches!(err, EnvError::UnsupportedTask(Task::BlockPushing)),
-            "{err}"
-        );
+        for task in Task::ALL {
+            // One fake each: a dropped client's registers stay IN_USE for a moment.
+            let fake = fake_with(FakeConfig::for_tests());
+            let mut cfg = robot_config(&fake);
+            cfg.env.task = task;
+            let robot = Robot::connect(&cfg).unwrap();
+            let env = RobotEnv::new(cfg, robot, FakeCameras::new(fake.scene(), 32));
+            assert!(env.is_ok(), "{task}");
+        }
 
         let (_fake, mut env) = env(None);
         let err = env.reset(9).unwrap_err();
         assert!(matches!(err, EnvError::BinsEmpty(..)), "{err}");
+    });
+}
+
+#[test]
+fn block_pushing_draws_a_goal_away_from_the_block_and_rewards_the_block_on_it() {
+    with_timeout(90, || {
+        let (fake, mut env) = env_with(Some(BLOCK), |c| c.env.task = Task::BlockPushing);
+        let obs = env.reset(12).unwrap();
+        let goal = env.goal().expect("a goal is drawn at reset");
+        let bin = env.config().bins[0].clone();
+        let d = (f64::from(goal[0]) - BLOCK.center[0]).hypot(f64::from(goal[1]) - BLOCK.center[1]);
+        assert!(d >= 0.09 - 1e-6, "goal {goal:?} is {d} m from the block");
+        for a in 0..2 {
+            assert!(
+                (f64::from(goal[a]) - bin.center[a]).abs() <= 0.085 + 1e-6,
+                "{goal:?}"
+            );
+        }
+        // The goal patch: 2 cm deeper than the floor around it.
+        let p = fake.snapshot().pose;
+        let view = heightmap::View::new(Task::BlockPushing.view_size_m(), SIDE);
+        let (r, c) = view
+            .pixel_of(goal[0] - p[0] as f32, goal[1] - p[1] as f32)
+            .unwrap();
+        let floor = (p[2] - env.config().env.floor_z) as f32;
+        assert!(
+            (obs.at(r, c) - (floor + 0.02)).abs() < 0.003,
+            "{}",
+            obs.at(r, c)
+        );
+
+        let still = act([1.0, 0.0, 0.0, 0.0, 0.0]);
+        let s = env.step(still).unwrap();
+        assert!(!s.success && s.reward == 0.0, "the block is 9 cm away");
+        // The block moved onto the goal (by hand): the next step sees it there.
+        fake.set_block(Some(FakeBlock {
+            center: [f64::from(goal[0]) + 0.01, f64::from(goal[1]) - 0.01],
+            size: BLOCK.size,
+        }));
+        let s = env.step(still).unwrap();
+        assert!(
+            s.success && s.done && s.reward == 1.0,
+            "{:?}",
+            (s.reward, s.done)
+        );
     });
 }

@@ -1,4 +1,4 @@
-//! `deploy/run-robot.sh` against the `fake-ur5` binary: it prints the checklist, runs the Env
+//! `deploy/run-robot.sh` against the kinematic fake (`robot-worker fake-ur5`): it prints the checklist, runs the Env
 //! self-test and says training is not available; it refuses to start when the robot is in
 //! local control, not running, or a configuration value is unsafe.
 #![allow(clippy::unwrap_used)]
@@ -9,7 +9,7 @@ use std::process::{Child, Command, Output, Stdio};
 use std::thread;
 use std::time::{Duration, Instant};
 
-/// The fake-ur5 binary, killed when dropped.
+/// `robot-worker fake-ur5`, killed when dropped.
 struct FakeProcess {
     child: Child,
     ports: [u16; 4],
@@ -17,8 +17,15 @@ struct FakeProcess {
 
 impl FakeProcess {
     fn start(extra: &[&str]) -> Self {
-        let mut child = Command::new(env!("CARGO_BIN_EXE_fake-ur5"))
-            .args(["--ephemeral", "--seconds", "90", "--unlock-delay-ms", "300"])
+        let mut child = Command::new(env!("CARGO_BIN_EXE_robot-worker"))
+            .args([
+                "fake-ur5",
+                "--ephemeral",
+                "--seconds",
+                "90",
+                "--unlock-delay-ms",
+                "300",
+            ])
             .args(extra)
             .stdout(Stdio::piped())
             .stderr(Stdio::null())

@@ -135,6 +135,15 @@ fn yaw_of(rot: Rotation) -> f32 {
 impl Scene {
     /// An empty table with the tray, and the gripper open at `(x_c, y_c, 0.2)`, yaw 0.
     pub fn new(workspace: Workspace) -> Scene {
+        Self::build(workspace, true)
+    }
+
+    /// [`Scene::new`] without the tray: a bare table (the fake UR5 lays out its own bins).
+    pub fn without_tray(workspace: Workspace) -> Scene {
+        Self::build(workspace, false)
+    }
+
+    fn build(workspace: Workspace, with_tray: bool) -> Scene {
         let mut world = PhysicsWorld::new();
         world.gravity = Vector::new(0.0, 0.0, -9.81);
         let p = &mut world.integration_parameters;
@@ -154,7 +163,7 @@ impl Scene {
             RigidBodyBuilder::fixed().translation(Vector::new(centre[0], centre[1], 0.0)),
         );
         let run = TRAY_HEIGHT_M / TRAY_WALL_DEG.to_radians().tan();
-        for k in 0..4 {
+        for k in 0..(if with_tray { 4 } else { 0 }) {
             let (pose, shape) = crate::objects::leaning_slab(
                 TRAY_HALF_M,
                 0.0,
@@ -459,6 +468,47 @@ impl Scene {
             }
             self.world.step();
         }
+    }
+
+    /// One physics step with the arm's anchor driven to `position` and `yaw` (the anchor
+    /// moves there during the step; the hand follows through the force-limited arm motors):
+    /// for callers that run their own control loop, such as the fake UR5.
+    pub fn drive_gripper(&mut self, position: [f32; 3], yaw: f32) {
+        let pose = Pose::from_parts(Vector::from_array(position), Rotation::from_rotation_z(yaw));
+        if let Some(anchor) = self.world.bodies.get_mut(self.gripper.anchor) {
+            anchor.set_next_kinematic_position(pose);
+        }
+        self.world.step();
+    }
+
+    /// Puts the arm's anchor where the hand is, so that nothing is pushed any more (a halted
+    /// arm); the fingers keep their command.
+    pub fn hold_gripper(&mut self) {
+        let palm = *self.world.bodies[self.gripper.palm].position();
+        if let Some(anchor) = self.world.bodies.get_mut(self.gripper.anchor) {
+            anchor.set_position(palm, true);
+        }
+    }
+
+    /// Drives both fingers' motors to `offset` from the axis (clamped to the travel) at once;
+    /// for callers that ramp the fingers themselves. [`Scene::actuate_gripper`] is the
+    /// blocking version.
+    pub fn set_finger_target(&mut self, offset: f32) {
+        self.command_fingers(offset.clamp(0.0, FINGER_TRAVEL_M));
+    }
+
+    /// Where the arm's anchor is minus where the hand is, world, metres: times
+    /// [`ARM_STIFFNESS_N_M`] it is the force the arm pushes with (at most [`ARM_MAX_FORCE_N`]).
+    pub fn arm_lag(&self) -> [f32; 3] {
+        let a = self.world.bodies[self.gripper.anchor].translation();
+        let p = self.world.bodies[self.gripper.palm].translation();
+        (a - p).to_array()
+    }
+
+    /// The hand's linear (m/s) and angular (rad/s) velocity, world.
+    pub fn gripper_velocity(&self) -> ([f32; 3], [f32; 3]) {
+        let palm = &self.world.bodies[self.gripper.palm];
+        (palm.linvel().to_array(), palm.angvel().to_array())
     }
 
     fn command_fingers(&mut self, offset: f32) {

@@ -1,7 +1,9 @@
 //! Fake depth cameras for the fake UR5: a [`CameraSource`] that renders each configured
-//! camera's z-depth image of the fake's scene — the floor plane at `floor_z`, the block, and the
-//! gripper as a box above the TCP — from the configured extrinsics, exactly (no noise), on
-//! every call. A camera can be stopped to test the timeout.
+//! camera's z-depth image of the fake's scene from the configured extrinsics, exactly (no
+//! noise), on every call. With the kinematic arm the scene is the floor plane at `floor_z`,
+//! the block, and the gripper as a box above the TCP; with a physical world
+//! ([`super::physics::Physics`]) the world renders itself. A camera can be stopped to test the
+//! timeout.
 //!
 //! ```
 //! use robot_worker::camera::CameraSource;
@@ -100,8 +102,6 @@ impl FakeCameras {
 
     /// The z-depth image `extrinsics` sees now (NaN where nothing is within range).
     pub fn render(&self, extrinsics: &Extrinsics) -> Vec<f32> {
-        let snap = self.scene.snapshot();
-        let floor = self.scene.floor_z();
         let k = self.intrinsics();
         let camera = Camera {
             intrinsics: heightmap::Intrinsics {
@@ -115,6 +115,11 @@ impl FakeCameras {
             rotation: extrinsics.rotation,
             position: extrinsics.position,
         };
+        if let Some(depth) = self.scene.render(&camera) {
+            return depth;
+        }
+        let snap = self.scene.snapshot();
+        let floor = self.scene.floor_z();
         let tcp = snap.pose;
         let gripper = (
             [tcp[0] - GRIPPER_HALF_M, tcp[1] - GRIPPER_HALF_M, tcp[2]],

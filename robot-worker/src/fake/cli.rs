@@ -1,4 +1,5 @@
-//! The command line of the fake, shared by `fake-ur5` and `robot-worker fake-ur5`.
+//! The command line of the fake: `robot-worker fake-ur5` (kinematic), and the controller part
+//! of the physics-backed `fake-ur5` binary (the `fake-ur5` crate).
 
 use std::io;
 use std::time::Duration;

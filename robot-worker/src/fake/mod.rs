@@ -2,13 +2,19 @@
 //! robot: RTDE (30004), the secondary interface for our program (30002), the dashboard
 //! (29999) and the Robotiq URCap socket (63352), all bound to 127.0.0.1.
 //!
-//! The arm is **kinematic** for now: the TCP moves in a straight line at the program's
-//! `TOOL_SPEED` (orientation slerped), wrist 3 follows the yaw, and nothing is in the way
-//! except a floor (going below `floor_z` is a protective stop, as a collision with the table
-//! would be). Physical objects and contact will come from the sim-worker's physics later. The
-//! gripper closes onto one configurable object when the TCP is low enough, or onto a
-//! [`FakeBlock`] lying on the floor when the TCP is between its faces; the block follows the
-//! TCP while held and drops when released. [`cameras`] renders depth frames of the scene.
+//! The controller's `movel` path runs in a straight line at the program's `TOOL_SPEED`
+//! (orientation slerped); wrist 3 follows the yaw. What the path drives is either
+//! - **a kinematic arm** ([`FakeUr5::start`]): the TCP is exactly on the path, and nothing is
+//!   in the way except a floor (going below `floor_z` is a protective stop, as a collision
+//!   with the table would be). The gripper closes onto one configurable object when the TCP
+//!   is low enough, or onto a [`FakeBlock`] lying on the floor when the TCP is between its
+//!   faces; the block follows the TCP while held and drops when released. [`cameras`] renders
+//!   depth frames of this scene. Fast and exact: what the protocol tests use.
+//! - **a physical world** ([`FakeUr5::start_with`] and a [`physics::Physics`]): the arm
+//!   follows the path through a force-limited drive, the fingers and objects are simulated,
+//!   `OBJ` comes from where the fingers stopped, pushing too hard is a protective stop, and
+//!   [`cameras`] asks the world to render. The `fake-ur5` crate backs it with the
+//!   sim-worker's rapier scene; a move is acknowledged once the arm has come to rest.
 //!
 //! The fake does not interpret URScript: it checks that an uploaded program is ours
 //! ([`crate::script::ScriptParams::parse`]) and then emulates that program's protocol with the
@@ -28,6 +34,7 @@ pub mod cameras;
 pub mod cli;
 mod dashboard_server;
 mod gripper_server;
+pub mod physics;
 mod rtde_server;
 mod script_server;
 
@@ -40,6 +47,7 @@ use std::time::{Duration, Instant};
 
 use nalgebra::{Rotation3, Vector3};
 
+use self::physics::{FingerCommand, Physics};
 use crate::gripper::STROKE_M;
 use crate::rtde::ControllerVersion;
 use crate::script::{ScriptParams, ScriptState};
@@ -47,6 +55,9 @@ use crate::status::{RobotMode, RuntimeState, SafetyBits, SafetyStatus};
 
 /// The controller's tick, seconds (CB3: 125 Hz).
 pub const TICK_S: f64 = 0.008;
+/// With a physical world, longest a move waits at its end for the arm to come to rest before
+/// it is acknowledged anyway (as `movel` returns once its path is done), ticks.
+pub const SETTLE_TICKS: u32 = 60;
 
 /// An object the gripper closes on when the TCP is at or below `max_tcp_z`.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -246,6 +257,16 @@ fn rotation(p: &[f64; 6]) -> Rotation3<f64> {
     Rotation3::from_scaled_axis(Vector3::new(p[3], p[4], p[5]))
 }
 
+/// How far wrist 3 turns between two tool orientations: it turns about the tool z axis, so a
+/// world-z yaw turns it by yaw × (tool z · world z).
+fn wrist_turn(before: &Rotation3<f64>, after: &Rotation3<f64>) -> f64 {
+    let yaw = |r: &Rotation3<f64>| r[(1, 0)].atan2(r[(0, 0)]);
+    let dyaw = yaw(after) - yaw(before);
+    let dyaw =
+        (dyaw + std::f64::consts::PI).rem_euclid(2.0 * std::f64::consts::PI) - std::f64::consts::PI;
+    dyaw * after[(2, 2)].signum()
+}
+
 impl Motion {
     fn new(from: [f64; 6], to: [f64; 6], speed: f64, angular_speed: f64) -> Self {
         let dist =
@@ -332,6 +353,12 @@ struct World {
     script_uploads: u32,
     last_script_error: Option<String>,
     dashboard_log: Vec<String>,
+    /// The physical world, if the fake is not kinematic.
+    physics: Option<Box<dyn Physics>>,
+    /// The set-point the arm holds when no path runs (physical world), base frame.
+    hold: [f64; 6],
+    /// Ticks a finished path has waited for the arm to come to rest.
+    settle_ticks: u32,
 }
 
 impl World {
@@ -372,6 +399,12 @@ impl World {
         self.runtime = RuntimeState::Stopped;
         self.popup_open = true;
         self.stopped_at = Some(Instant::now());
+        // The arm halts where it is.
+        if let Some(p) = self.physics.as_mut() {
+            p.halt();
+        }
+        self.hold = self.pose;
+        self.settle_ticks = 0;
         if status != SafetyStatus::ProtectiveStop {
             self.robot_mode = RobotMode::PowerOff;
         }
@@ -398,9 +431,73 @@ impl World {
         self.ticks += 1;
         self.time = self.ticks as f64 * TICK_S;
         self.step_program(cfg);
-        self.step_motion(cfg);
-        self.step_gripper();
-        self.step_block(cfg);
+        if self.physics.is_some() {
+            self.step_physics();
+        } else {
+            self.step_motion(cfg);
+            self.step_gripper();
+            self.step_block(cfg);
+        }
+    }
+
+    /// One tick against the physical world: the path's set-point and the finger command go
+    /// in, the measured state comes out; a finished path is acknowledged once the arm rests.
+    fn step_physics(&mut self) {
+        let mut path_done = false;
+        if let Some(m) = self.motion.as_mut() {
+            m.elapsed += TICK_S;
+            path_done = m.elapsed >= m.duration;
+            self.hold = m.pose_at(m.elapsed / m.duration);
+        }
+        let g = &mut self.gripper;
+        if let Some(t) = g.active_at
+            && self.time >= t
+        {
+            g.sta = 3;
+            g.active_at = None;
+        }
+        let fingers = (g.sta == 3 && g.gto == 1).then_some(FingerCommand {
+            pos: g.pre,
+            speed: g.spe,
+            force: g.force,
+        });
+        let Some(physics) = self.physics.as_mut() else {
+            return;
+        };
+        let s = physics.step(TICK_S, &self.hold, fingers);
+        let before = rotation(&self.pose);
+        let after = rotation(&s.tcp);
+        self.q[5] += wrist_turn(&before, &after);
+        self.pose = s.tcp;
+        self.force = s.tcp_force;
+        let g = &mut self.gripper;
+        g.pos = s.finger_pos.clamp(0.0, 255.0);
+        if fingers.is_some() {
+            g.obj = s.obj;
+            g.holding = s.obj == 2;
+        }
+        if s.overload {
+            tracing::info!(force = ?s.tcp_force, "fake-ur5: excessive force: protective stop");
+            self.safety_stop(SafetyStatus::ProtectiveStop);
+            return;
+        }
+        if !path_done {
+            return;
+        }
+        self.settle_ticks += 1;
+        if !s.at_rest && self.settle_ticks < SETTLE_TICKS {
+            return;
+        }
+        self.settle_ticks = 0;
+        self.motion = None;
+        if let Some(p) = self.program.as_mut()
+            && p.moving
+        {
+            p.moving = false;
+            let regs = p.params.registers;
+            self.out_int[usize::from(regs.ack())] = p.pending_ack;
+            self.out_int[usize::from(regs.state())] = ScriptState::Ready.register();
+        }
     }
 
     /// The object the closing fingers meet now: the configured one, or the block when the
@@ -469,6 +566,9 @@ impl World {
             p.moving = true;
             let speed = p.params.tool_speed_m_s;
             self.out_int[usize::from(regs.state())] = ScriptState::Moving.register();
+            // The path starts where the arm is (a stalled push of the last move is released).
+            self.hold = self.pose;
+            self.settle_ticks = 0;
             self.motion = Some(Motion::new(self.pose, target, speed, cfg.angular_speed));
         }
     }
@@ -482,12 +582,7 @@ impl World {
         let next = m.pose_at(m.elapsed / m.duration);
         let before = rotation(&self.pose);
         let after = rotation(&next);
-        // Wrist 3 turns about the tool z axis; a world-z yaw turns it by yaw × (tool z · world z).
-        let yaw = |r: &Rotation3<f64>| r[(1, 0)].atan2(r[(0, 0)]);
-        let mut dyaw = yaw(&after) - yaw(&before);
-        dyaw = (dyaw + std::f64::consts::PI).rem_euclid(2.0 * std::f64::consts::PI)
-            - std::f64::consts::PI;
-        self.q[5] += dyaw * after[(2, 2)].signum();
+        self.q[5] += wrist_turn(&before, &after);
         self.pose = next;
         if self.pose[2] < cfg.floor_z {
             tracing::info!("fake-ur5: the TCP hit the floor: protective stop");
@@ -627,8 +722,20 @@ struct Conn {
 type Handler = fn(TcpStream, Arc<Shared>, Conn);
 
 impl FakeUr5 {
-    /// Binds the four ports on 127.0.0.1 and starts the controller clock.
+    /// Binds the four ports on 127.0.0.1 and starts the controller clock, with the kinematic
+    /// arm.
     pub fn start(cfg: FakeConfig) -> io::Result<Self> {
+        Self::start_inner(cfg, None)
+    }
+
+    /// [`FakeUr5::start`] with a physical world behind the controller instead of the
+    /// kinematic arm (`cfg.object` and `cfg.block` are ignored: the world has its own
+    /// objects). `physics` must start with the TCP at `cfg.start_pose`.
+    pub fn start_with(cfg: FakeConfig, physics: Box<dyn Physics>) -> io::Result<Self> {
+        Self::start_inner(cfg, Some(physics))
+    }
+
+    fn start_inner(cfg: FakeConfig, physics: Option<Box<dyn Physics>>) -> io::Result<Self> {
         let bind = |port: u16| -> io::Result<TcpListener> {
             let l = TcpListener::bind(FakePorts::addr(port))?;
             l.set_nonblocking(true)?;
@@ -670,8 +777,8 @@ impl FakeUr5 {
             out_int: [0; 48],
             out_double: [0.0; 48],
             gripper: GripperSim::default(),
-            object: cfg.object,
-            block: cfg.block.map(|b| BlockState {
+            object: cfg.object.filter(|_| physics.is_none()),
+            block: cfg.block.filter(|_| physics.is_none()).map(|b| BlockState {
                 bottom_center: [b.center[0], b.center[1], cfg.floor_z],
                 size: b.size,
                 held: false,
@@ -683,6 +790,9 @@ impl FakeUr5 {
             script_uploads: 0,
             last_script_error: None,
             dashboard_log: Vec::new(),
+            hold: cfg.start_pose,
+            settle_ticks: 0,
+            physics,
         };
         let shared = Arc::new(Shared {
             cfg,
@@ -737,7 +847,9 @@ impl FakeUr5 {
             Fault::EmergencyStop => w.safety_stop(SafetyStatus::RobotEmergencyStop),
             Fault::SafetyFault => w.safety_stop(SafetyStatus::Fault),
             Fault::Slip => {
-                if w.gripper.holding {
+                if let Some(p) = w.physics.as_mut() {
+                    p.slip();
+                } else if w.gripper.holding {
                     w.gripper.holding = false;
                     w.gripper.obj = 0;
                     w.object = None;
@@ -754,12 +866,12 @@ impl FakeUr5 {
         w.out_of_range = false;
     }
 
-    /// Places (or removes) the object between the fingers.
+    /// Places (or removes) the object between the fingers (kinematic arm only).
     pub fn set_object(&self, object: Option<FakeObject>) {
         self.shared.world().object = object;
     }
 
-    /// Places (or removes) the block on the floor.
+    /// Places (or removes) the block on the floor (kinematic arm only).
     pub fn set_block(&self, block: Option<FakeBlock>) {
         let floor = self.shared.cfg.floor_z;
         self.shared.world().block = block.map(|b| BlockState {
@@ -767,6 +879,13 @@ impl FakeUr5 {
             size: b.size,
             held: false,
         });
+    }
+
+    /// Runs `f` on the physical world (staging objects in tests), between two controller
+    /// ticks; `None` for the kinematic arm.
+    pub fn with_physics<R>(&self, f: impl FnOnce(&mut dyn Physics) -> R) -> Option<R> {
+        let mut w = self.shared.world();
+        w.physics.as_mut().map(|p| f(p.as_mut()))
     }
 
     /// A handle that reads the fake's state from other threads (the fake cameras).
@@ -830,7 +949,15 @@ fn clock(shared: Arc<Shared>) {
             shared.stop.store(true, Ordering::SeqCst);
             break;
         }
+        let t0 = Instant::now();
         shared.world().tick(&shared.cfg);
+        let took = t0.elapsed();
+        if took > Duration::from_millis(50) {
+            tracing::warn!(
+                ?took,
+                "fake-ur5: one controller tick took longer than 50 ms"
+            );
+        }
         shared.ticked.notify_all();
         let now = Instant::now();
         if next > now {
@@ -980,6 +1107,24 @@ impl FakeScene {
     /// The floor's height (the fake's `floor_z`), metres.
     pub fn floor_z(&self) -> f64 {
         self.0.cfg.floor_z
+    }
+
+    /// What `camera` (base frame) sees of the physical world now; `None` for the kinematic
+    /// arm, whose scene [`cameras::FakeCameras`] renders itself.
+    pub fn render(&self, camera: &heightmap::Camera) -> Option<Vec<f32>> {
+        let t0 = Instant::now();
+        let depth = self.0.world().physics.as_ref().map(|p| p.render(camera));
+        let took = t0.elapsed();
+        if took > Duration::from_millis(50) {
+            tracing::warn!(?took, "fake-ur5: one camera frame took longer than 50 ms");
+        }
+        depth
+    }
+
+    /// Runs `f` on the physical world between two ticks (see [`FakeUr5::with_physics`]).
+    pub fn with_physics<R>(&self, f: impl FnOnce(&mut dyn Physics) -> R) -> Option<R> {
+        let mut w = self.0.world();
+        w.physics.as_mut().map(|p| f(p.as_mut()))
     }
 }
 
