@@ -1,9 +1,10 @@
 //! Benchmark of the Equivariant SAC networks on this machine.
 //!
 //! For each network (D4 at n_hidden 64, 16, 8; C8 at 64; the CNN baseline) and each compute
-//! mode (fp32 or bf16 convolutions, NCHW or channels-last), times actor and critic forward +
-//! backward at batch 64 on 2×128×128, and greedy actor inference at batch 1 with cached
-//! filters; then checks each mode still trains (a short critic regression).
+//! mode (fp32 or bf16 convolutions, NCHW or channels-last, dense or oneDNN inference), times
+//! actor and critic forward + backward at batch 64 on 2×128×128, and greedy actor inference
+//! at batch 1 with cached filters (and how far its actions are from the plain fp32 path's);
+//! then checks each mode still trains (a short critic regression).
 //!
 //! `cargo run -p equi --example equi_bench -- --threads 2` (the dev profile builds dependencies at
 //! opt-level 3 and this crate at 1: its code only assembles tensors).
@@ -32,12 +33,16 @@ struct Args {
     /// Only networks whose label contains this (e.g. "D4/8").
     #[arg(long)]
     only: Option<String>,
-    /// Only these compute modes (comma-separated of fp32, fp32-cl, bf16, bf16-cl).
-    #[arg(long, default_value = "fp32,fp32-cl,bf16,bf16-cl")]
+    /// Only these compute modes, comma-separated: fp32 or bf16, then optional -cl
+    /// (channels-last) and -dnn (oneDNN inference: it changes only the inference column).
+    #[arg(long, default_value = "fp32,fp32-cl,bf16,bf16-cl,fp32-dnn,bf16-cl-dnn")]
     modes: String,
     /// Inference repetitions at batch 1 per round (the minimum is reported).
     #[arg(long, default_value_t = 20)]
     infer_reps: usize,
+    /// Skip the training check (30 Adam steps per mode at n_hidden 8).
+    #[arg(long)]
+    no_train_check: bool,
 }
 
 fn time_ms(f: impl FnOnce() -> Result<()>) -> Result<f64> {
@@ -46,26 +51,26 @@ fn time_ms(f: impl FnOnce() -> Result<()>) -> Result<f64> {
     Ok(start.elapsed().as_secs_f64() * 1e3)
 }
 
+/// `fp32` or `bf16`, then optional `-cl` (channels-last) and `-dnn` (oneDNN inference).
 fn mode(name: &str) -> Result<Compute> {
-    Ok(match name {
-        "fp32" => Compute {
-            bf16: false,
-            channels_last: false,
-        },
-        "fp32-cl" => Compute {
-            bf16: false,
-            channels_last: true,
-        },
-        "bf16" => Compute {
-            bf16: true,
-            channels_last: false,
-        },
-        "bf16-cl" => Compute {
-            bf16: true,
-            channels_last: true,
-        },
-        other => anyhow::bail!("unknown mode {other}"),
-    })
+    let mut parts = name.split('-');
+    let bf16 = match parts.next() {
+        Some("fp32") => false,
+        Some("bf16") => true,
+        _ => anyhow::bail!("mode {name}: must start with fp32 or bf16"),
+    };
+    let mut compute = Compute {
+        bf16,
+        ..Compute::default()
+    };
+    for part in parts {
+        match part {
+            "cl" => compute.channels_last = true,
+            "dnn" => compute.onednn = true,
+            other => anyhow::bail!("mode {name}: unknown part {other} (cl, dnn)"),
+        }
+    }
+    Ok(compute)
 }
 
 fn obs(batch: i64) -> Tensor {
@@ -141,9 +146,9 @@ fn main() -> Result<()> {
         args.threads, args.batch, args.reps
     );
     println!(
-        "| network | params actor/critic | mode | actor fwd+bwd ms | critic fwd+bwd ms | actor infer b1 ms (cached) | trains (loss ratio) |"
+        "| network | params actor/critic | mode | actor fwd+bwd ms | critic fwd+bwd ms | actor infer b1 ms (cached) | infer max abs diff vs fp32 | trains (loss ratio) |"
     );
-    println!("|---|---|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|---|");
     let s = obs(args.batch);
     let a = Tensor::rand([args.batch, 5], (Kind::Float, Device::Cpu)) * 2.0 - 1.0;
     let s1 = obs(1);
@@ -165,6 +170,10 @@ fn main() -> Result<()> {
             .copied()
             .filter(|(m, _)| equivariant || *m == "fp32")
             .collect();
+        // What every mode's inference must reproduce: the plain fp32 training-mode path.
+        actor.set_compute(Compute::default());
+        let want = tch::no_grad(|| actor.greedy(&s1))?;
+        let mut diffs = vec![0f64; net_modes.len()];
         // Round-robin over the modes, keeping each one's minimum: other processes on a shared
         // machine then slow every mode alike instead of whichever ran during a burst.
         let mut best = vec![[f64::INFINITY; 3]; net_modes.len()];
@@ -183,7 +192,8 @@ fn main() -> Result<()> {
                     Ok(())
                 })?;
                 actor.set_inference(true);
-                let _ = tch::no_grad(|| actor.greedy(&s1))?;
+                let got = tch::no_grad(|| actor.greedy(&s1))?;
+                diffs[k] = diffs[k].max((got - &want).abs().max().double_value(&[]));
                 let mut infer_ms = f64::INFINITY;
                 for _ in 0..args.infer_reps {
                     infer_ms = infer_ms.min(time_ms(|| {
@@ -200,16 +210,20 @@ fn main() -> Result<()> {
                 }
             }
         }
-        for (&(mode_name, compute), [actor_ms, critic_ms, infer_ms]) in net_modes.iter().zip(best) {
-            let ratio = trains(
-                &NetConfig {
+        for ((&(mode_name, compute), [actor_ms, critic_ms, infer_ms]), diff) in
+            net_modes.iter().zip(best).zip(diffs)
+        {
+            let ratio = if args.no_train_check {
+                "-".to_owned()
+            } else {
+                let cfg8 = NetConfig {
                     n_hidden: 8,
                     ..*cfg
-                },
-                compute,
-            )?;
+                };
+                format!("{:.3}", trains(&cfg8, compute)?)
+            };
             println!(
-                "| {label} | {counts} | {mode_name} | {actor_ms:.0} | {critic_ms:.0} | {infer_ms:.2} | {ratio:.3} |"
+                "| {label} | {counts} | {mode_name} | {actor_ms:.0} | {critic_ms:.0} | {infer_ms:.2} | {diff:.1e} | {ratio} |"
             );
         }
     }

@@ -210,6 +210,16 @@ pub fn transform_image(x: &Tensor, g: &Element) -> Result<Tensor> {
     }
 }
 
+/// The kind to compute or return results in for inputs of `kind`: f64 stays f64 (exact
+/// checks run in it), anything narrower (bf16 convolutions) is widened to f32.
+pub(crate) fn wide_kind(kind: Kind) -> Kind {
+    if kind == Kind::Double {
+        Kind::Double
+    } else {
+        Kind::Float
+    }
+}
+
 /// Rotation by θ about the image centre with bilinear interpolation and zeros outside.
 pub fn rotate_bilinear(x: &Tensor, theta: f64) -> Result<Tensor> {
     let size = x.size();
@@ -232,11 +242,7 @@ pub fn rotate_bilinear(x: &Tensor, theta: f64) -> Result<Tensor> {
     let grid = Tensor::from_slice(&grid)
         .f_reshape([1, side, side, 2])?
         .to_device(x.device())
-        .to_kind(if x.kind() == Kind::Double {
-            Kind::Double
-        } else {
-            Kind::Float
-        })
+        .to_kind(wide_kind(x.kind()))
         .f_expand([flat.size()[0], side, side, 2], false)?;
     let input = flat.to_kind(grid.kind());
     let out = input.f_grid_sampler(&grid, 0, 0, true)?.to_kind(x.kind());

@@ -4,8 +4,8 @@
 use equi::field::{FieldType, GeometricTensor};
 use equi::group::{Element, Group};
 use equi::nn::{
-    EquivariantModule, GatedNonLinearity, GroupPooling, NormMaxPool, NormPool, PointwiseMaxPool,
-    R2Conv, R2ConvConfig, ReLU,
+    Compute, EquivariantModule, GatedNonLinearity, GroupPooling, NormMaxPool, NormPool,
+    PointwiseMaxPool, R2Conv, R2ConvConfig, ReLU, to_onednn,
 };
 use tch::nn::VarStore;
 use tch::{Device, Kind, Tensor};
@@ -312,6 +312,64 @@ fn cached_filters_match_and_follow_weight_changes() {
     let fresh = conv.forward(&x).unwrap().into_tensor();
     assert!(after.allclose(&fresh, 1e-6, 1e-6, false));
     assert!(!after.allclose(&cached, 1e-3, 1e-3, false));
+}
+
+#[test]
+fn onednn_inference_matches_the_dense_path_and_follows_weight_changes() {
+    let _rng = rng_lock();
+    let group = Group::Dihedral(4);
+    let vs = VarStore::new(Device::Cpu);
+    let r = FieldType::regular(group, 2).unwrap();
+    let conv = R2Conv::new(&(vs.root() / "c"), &r, &r, R2ConvConfig::new(3, 1)).unwrap();
+    let (relu, pool) = (
+        ReLU::new(&r).unwrap(),
+        PointwiseMaxPool::new(&r, 2).unwrap(),
+    );
+    let onednn = Compute {
+        onednn: true,
+        ..Compute::default()
+    };
+    assert!(
+        to_onednn(
+            &Tensor::zeros([1], tch::kind::FLOAT_CPU),
+            Compute::default()
+        )
+        .unwrap()
+        .is_none()
+    );
+    let on = |x: &GeometricTensor| {
+        let t = to_onednn(x.tensor(), onednn).unwrap().unwrap();
+        GeometricTensor::new(t, r.clone()).unwrap()
+    };
+    let dense = |y: GeometricTensor| {
+        assert!(y.tensor().is_mkldnn());
+        y.into_tensor().to_dense(None::<Kind>, false)
+    };
+    let x = random(&r, 6);
+    // Without cached filters there is nothing reordered to convolve with.
+    let err = conv.forward(&on(&x)).unwrap_err().to_string();
+    assert!(err.contains("inference mode"), "{err}");
+    let chain = |x: &GeometricTensor| {
+        let y = relu.forward(&conv.forward(x).unwrap()).unwrap();
+        pool.forward(&y).unwrap()
+    };
+    let plain = chain(&x).into_tensor();
+    conv.set_cache(true);
+    let got = dense(tch::no_grad(|| chain(&on(&x))));
+    assert!(got.allclose(&plain, 1e-5, 1e-6, false));
+    // Another batch size gets a filter reordered for it.
+    let x3 = random(&r, 6);
+    let x3 = GeometricTensor::new(Tensor::cat(&[x.tensor(), x3.tensor()], 0), r.clone()).unwrap();
+    let got3 = dense(tch::no_grad(|| chain(&on(&x3))));
+    assert!(got3.narrow(0, 0, 2).allclose(&plain, 1e-5, 1e-6, false));
+    // An optimiser-like in-place update must refresh the reordered filter too.
+    for (_, mut v) in vs.variables() {
+        let _ = tch::no_grad(|| v.g_mul_scalar_(2.0));
+    }
+    let after = dense(tch::no_grad(|| chain(&on(&x))));
+    conv.set_cache(false);
+    assert!(after.allclose(&chain(&x).into_tensor(), 1e-5, 1e-6, false));
+    assert!(!after.allclose(&got, 1e-3, 1e-3, false));
 }
 
 #[test]

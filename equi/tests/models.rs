@@ -45,17 +45,19 @@ fn exact_elements(group: Group) -> Vec<Element> {
         .collect()
 }
 
-fn check_models(group: Group, dtheta_sign: bool) {
+/// Checks the actor and critic of `group` in `kind` (f32, or f64: see the SO(2) test).
+fn check_models(group: Group, dtheta_sign: bool, kind: Kind) {
     tch::manual_seed(7);
-    let vs = VarStore::new(Device::Cpu);
+    let mut vs = VarStore::new(Device::Cpu);
     let actor = EquiActor::new(&(vs.root() / "actor"), group, 8, dtheta_sign).unwrap();
     let critic = EquiCritic::new(&(vs.root() / "critic"), group, 8, dtheta_sign).unwrap();
     // Random biases and weights of a trained-looking scale.
     for (_, mut v) in vs.variables() {
         let _ = tch::no_grad(|| v.g_add_(&(v.randn_like() * 0.05)));
     }
-    let s = obs(2);
-    let a = Tensor::rand([2, 5], tch::kind::FLOAT_CPU) * 2.0 - 1.0;
+    vs.set_kind(kind);
+    let s = obs(2).to_kind(kind);
+    let a = (Tensor::rand([2, 5], tch::kind::FLOAT_CPU) * 2.0 - 1.0).to_kind(kind);
     let (mean, log_std) = actor.forward(&s).unwrap();
     let (q1, q2) = critic.forward(&s, &a).unwrap();
     for g in exact_elements(group) {
@@ -91,52 +93,52 @@ fn check_models(group: Group, dtheta_sign: bool) {
 #[test]
 fn c4_models_are_equivariant() {
     let _rng = rng_lock();
-    check_models(Group::Cyclic(4), false);
+    check_models(Group::Cyclic(4), false, Kind::Float);
 }
 
 #[test]
 fn d4_models_are_equivariant() {
     let _rng = rng_lock();
-    check_models(Group::Dihedral(4), false);
+    check_models(Group::Dihedral(4), false, Kind::Float);
 }
 
 #[test]
 fn c8_models_are_equivariant_for_90_degree_turns() {
     let _rng = rng_lock();
-    check_models(Group::Cyclic(8), false);
+    check_models(Group::Cyclic(8), false, Kind::Float);
 }
 
 #[test]
 fn d8_models_are_equivariant_for_90_degree_turns_and_flips() {
     let _rng = rng_lock();
-    check_models(Group::Dihedral(8), false);
+    check_models(Group::Dihedral(8), false, Kind::Float);
 }
 
-// Flaky, not wrong: NormMaxPool keeps the largest-norm vector of each window, and on random
-// inputs a near-tie between two vectors is decided by rounding that differs between the
-// rotated and the original pass (thread-order sums in oneDNN), changing Q by 1–12 % in about
-// a third of the runs. Every SO(2)/O(2) layer, NormMaxPool included, is still tested for
-// exact 90°/flip equivariance in tests/layers.rs. Run with `cargo test -p equi -- --ignored`;
-// to be made deterministic (tie-free inputs or a tie-aware check) in the equi issue.
+// NormMaxPool keeps the largest-norm vector of each window. In f32 the rotated pass sums the
+// same products in another order, so its norms differ from the original pass's by ~1e-7
+// relative; on random inputs some window holds two norms that close, the other one wins,
+// and Q moves by 1–12 % (2 of 20 runs failed in f32). In f64 that rounding is ~1e-16, while
+// the two largest norms of every window (of those not all zero) of this seed's inputs are at
+// least 7e-7 apart (measured over both tests, every element, both passes), so both passes
+// pick the same winner everywhere and what is left is genuine equivariance, held to the same
+// 1e-4 (measured error ~1e-15).
 #[test]
-#[ignore = "NormMaxPool near-ties make this flaky; see the comment above"]
 fn so2_models_are_equivariant_for_90_degree_turns() {
     let _rng = rng_lock();
-    check_models(Group::So2 { max_freq: 3 }, false);
+    check_models(Group::So2 { max_freq: 3 }, false, Kind::Double);
 }
 
-// See so2_models_are_equivariant_for_90_degree_turns: the same NormMaxPool near-ties.
+// See so2_models_are_equivariant_for_90_degree_turns: f64 for the NormMaxPool decisions.
 #[test]
-#[ignore = "NormMaxPool near-ties make this flaky; see the comment above so2_models_..."]
 fn o2_models_are_equivariant_for_90_degree_turns_and_flips() {
     let _rng = rng_lock();
-    check_models(Group::O2 { max_freq: 3 }, true);
+    check_models(Group::O2 { max_freq: 3 }, true, Kind::Double);
 }
 
 #[test]
 fn d4_with_dtheta_as_the_sign_rep_negates_it_under_flips() {
     let _rng = rng_lock();
-    check_models(Group::Dihedral(4), true);
+    check_models(Group::Dihedral(4), true, Kind::Float);
     // The flip negates dθ in the sign-rep action and keeps it in the reference's.
     let a = Tensor::from_slice(&[0.1f32, 0.2, 0.3, 0.4, 0.5]).reshape([1, 5]);
     let flip = Group::Dihedral(4).element(true, 0);
@@ -204,6 +206,52 @@ fn inference_mode_gives_the_same_actions() {
     let again = tch::no_grad(|| actor.greedy(&s).unwrap());
     assert!(cached.allclose(&plain, 1e-5, 1e-6, false));
     assert!(again.allclose(&cached, 0.0, 0.0, false));
+}
+
+/// Inference on oneDNN tensors (the default compute's) acts like the dense path, in fp32 to
+/// float rounding and in bf16 to bf16 rounding, and stays equivariant.
+#[test]
+fn onednn_inference_gives_the_same_actions_and_stays_equivariant() {
+    let _rng = rng_lock();
+    use equi::nn::Compute;
+    tch::manual_seed(3);
+    let group = Group::Dihedral(4);
+    let vs = VarStore::new(Device::Cpu);
+    let actor = EquiActor::new(&(vs.root() / "actor"), group, 8, false).unwrap();
+    let s = obs(1);
+    let infer = |compute: Compute| {
+        actor.set_compute(compute);
+        actor.set_inference(true);
+        let mean = tch::no_grad(|| actor.forward(&s).unwrap().0);
+        actor.set_inference(false);
+        mean
+    };
+    let dense = |compute: Compute| {
+        actor.set_compute(compute);
+        actor.forward(&s).unwrap().0
+    };
+    let fp32 = Compute {
+        onednn: true,
+        ..Compute::default()
+    };
+    let mean = infer(fp32);
+    assert!(rel_err(&mean, &dense(Compute::default())) < 1e-5);
+    let bf16 = models::FAST_COMPUTE;
+    assert!(bf16.onednn);
+    let dense_bf16 = dense(Compute {
+        onednn: false,
+        ..bf16
+    });
+    let err = rel_err(&infer(bf16), &dense_bf16);
+    assert!(err < 2e-2, "{err}");
+    actor.set_compute(fp32);
+    actor.set_inference(true);
+    for g in exact_elements(group) {
+        let gs = transform_image(&s, &g).unwrap();
+        let gmean = tch::no_grad(|| actor.forward(&gs).unwrap().0);
+        let expect = act_on_action(&g, &mean, false).unwrap();
+        assert!(rel_err(&gmean, &expect) <= EXACT, "{g:?}");
+    }
 }
 
 #[test]
@@ -403,14 +451,17 @@ fn bf16_and_channels_last_match_fp32_and_still_train() {
         Compute {
             bf16: false,
             channels_last: true,
+            onednn: false,
         },
         Compute {
             bf16: true,
             channels_last: false,
+            onednn: false,
         },
         Compute {
             bf16: true,
             channels_last: true,
+            onednn: false,
         },
     ] {
         critic.set_compute(compute);

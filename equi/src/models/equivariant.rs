@@ -2,15 +2,18 @@
 //! ReLU, max pooling), §1.6 for SO(2) and O(2) (copies of every irrep up to the maximum
 //! frequency, gated nonlinearities, norm max pooling, norm pooling in the Q heads).
 
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicBool, Ordering};
+
 use tch::{Kind, Tensor, nn};
 
 use crate::error::{EquiError, Result};
-use crate::field::{FieldType, GeometricTensor};
+use crate::field::{FieldType, GeometricTensor, wide_kind};
 use crate::group::{Group, Rep};
 use crate::models::{SacActor, SacCritic, check_action, check_obs, clamp_log_std};
 use crate::nn::{
     Compute, EquivariantModule, GatedNonLinearity, GroupPooling, NormMaxPool, NormPool,
-    PointwiseMaxPool, R2Conv, R2ConvConfig, ReLU, Sequential,
+    PointwiseMaxPool, R2Conv, R2ConvConfig, ReLU, Sequential, to_onednn,
 };
 
 /// The field multipliers of the seven encoder layers (× n_hidden / 8), their padding, and
@@ -99,6 +102,11 @@ fn max_pool(ty: &FieldType) -> Result<Box<dyn EquivariantModule>> {
 pub struct EquiEncoder {
     net: Sequential,
     in_type: FieldType,
+    /// Inference mode (cached filters).
+    inference: AtomicBool,
+    /// oneDNN inference failed once (and will not be tried again).
+    onednn_failed: AtomicBool,
+    compute: Mutex<Compute>,
 }
 
 impl EquiEncoder {
@@ -120,6 +128,9 @@ impl EquiEncoder {
         Ok(EquiEncoder {
             net: Sequential::new(layers)?,
             in_type,
+            inference: AtomicBool::new(false),
+            onednn_failed: AtomicBool::new(false),
+            compute: Mutex::new(Compute::default()),
         })
     }
 
@@ -127,21 +138,58 @@ impl EquiEncoder {
         self.net.out_type()
     }
 
-    /// `[batch, 2, 128, 128]` → n_hidden regular fields at 1×1.
+    /// `[batch, 2, 128, 128]` → n_hidden hidden fields at 1×1 (a dense tensor).
     pub fn forward(&self, obs: &Tensor) -> Result<GeometricTensor> {
         check_obs("EquiEncoder", obs)?;
+        // Only the C_N/D_N nets (permutation fields) are made of layers that take oneDNN
+        // tensors; the SO(2)/O(2) gates and norm pools are not.
+        if self.inference.load(Ordering::Relaxed)
+            && self.out_type().is_permutation()
+            && !self.onednn_failed.load(Ordering::Relaxed)
+        {
+            match self.forward_onednn(obs) {
+                Ok(Some(y)) => return Ok(y),
+                Ok(None) => {}
+                // A CPU without oneDNN's bf16 kernels: the dense path works everywhere.
+                Err(e) => {
+                    tracing::warn!(
+                        "EquiEncoder: oneDNN inference failed ({e}); using dense convolutions"
+                    );
+                    self.onednn_failed.store(true, Ordering::Relaxed);
+                }
+            }
+        }
         self.net.forward(&GeometricTensor::new(
             obs.shallow_clone(),
             self.in_type.clone(),
         )?)
     }
 
+    /// The net on oneDNN tensors, or `None` where oneDNN does not apply ([`to_onednn`]).
+    fn forward_onednn(&self, obs: &Tensor) -> Result<Option<GeometricTensor>> {
+        let compute = self.compute.lock().map(|c| *c).unwrap_or_default();
+        let Some(x) = to_onednn(obs, compute)? else {
+            return Ok(None);
+        };
+        let y = self
+            .net
+            .forward(&GeometricTensor::new(x, self.in_type.clone())?)?;
+        let ty = y.field_type().clone();
+        let dense = y.into_tensor().f_to_dense(None::<Kind>, false)?;
+        Ok(Some(GeometricTensor::new(dense, ty)?))
+    }
+
+    /// Inference mode: cached filters and, with `Compute::onednn`, oneDNN tensors.
     pub fn set_cache(&self, enabled: bool) {
         self.net.set_cache(enabled);
+        self.inference.store(enabled, Ordering::Relaxed);
     }
 
     pub fn set_compute(&self, compute: Compute) {
         self.net.set_compute(compute);
+        if let Ok(mut c) = self.compute.lock() {
+            *c = compute;
+        }
     }
 }
 
@@ -174,12 +222,8 @@ impl EquiActor {
 impl SacActor for EquiActor {
     fn forward(&self, obs: &Tensor) -> Result<(Tensor, Tensor)> {
         let h = self.encoder.forward(obs)?;
-        let out = self
-            .head
-            .forward(&h)?
-            .into_tensor()
-            .f_flatten(1, 3)?
-            .to_kind(Kind::Float); // [B, 10]
+        let out = self.head.forward(&h)?.into_tensor().f_flatten(1, 3)?;
+        let out = out.to_kind(wide_kind(out.kind())); // [B, 10]
         // [dx, dy | p, dz, dθ | log-stds] → mean [p, dx, dy, dz, dθ].
         let mean = Tensor::f_cat(
             &[
@@ -270,11 +314,8 @@ impl EquiCritic {
 impl SacCritic for EquiCritic {
     fn forward(&self, obs: &Tensor, action: &Tensor) -> Result<(Tensor, Tensor)> {
         check_action("EquiCritic", action)?;
-        let h = self
-            .encoder
-            .forward(obs)?
-            .into_tensor()
-            .to_kind(Kind::Float);
+        let h = self.encoder.forward(obs)?.into_tensor();
+        let h = h.to_kind(wide_kind(h.kind()));
         let b = action.size()[0];
         let a = action.to_kind(h.kind());
         let inv = Tensor::f_cat(&[a.f_narrow(1, 0, 1)?, a.f_narrow(1, 3, 2)?], 1)?;
@@ -289,7 +330,10 @@ impl SacCritic for EquiCritic {
         let joint = GeometricTensor::new(joint, self.joint_type.clone())?;
         let q1 = self.q1.net.forward(&joint)?.into_tensor().f_flatten(1, 3)?;
         let q2 = self.q2.net.forward(&joint)?.into_tensor().f_flatten(1, 3)?;
-        Ok((q1.to_kind(Kind::Float), q2.to_kind(Kind::Float)))
+        Ok((
+            q1.to_kind(wide_kind(q1.kind())),
+            q2.to_kind(wide_kind(q2.kind())),
+        ))
     }
 
     /// Only the encoder: the 1×1 Q heads stay fp32, so Q and the action keep full precision.

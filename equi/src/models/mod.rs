@@ -64,10 +64,12 @@ pub struct NetConfig {
     /// reference keeps it invariant (false).
     pub dtheta_sign: bool,
     /// Precision and layout of the equivariant encoder's convolutions (the heads stay fp32).
-    /// The default, bf16 + channels-last, was the fastest on the development CPU (AMX) at
-    /// n_hidden 64 and trains like fp32 (`examples/bench.rs`). Outputs differ from fp32 by
-    /// bf16 rounding (~4e-3 relative); equivariance to 90° turns and flips still holds to
-    /// 1e-4 (they permute pixels, and rounding is pointwise). `Compute::default()` is fp32.
+    /// The default, bf16 + channels-last with oneDNN inference, was the fastest on the
+    /// development CPU (AMX) at n_hidden 64 and trains like fp32 (`examples/equi_bench.rs`;
+    /// oneDNN cut batch-1 inference ~6× against dense bf16 channels-last). Outputs differ
+    /// from fp32 by bf16 rounding (~4e-3 relative); equivariance to 90° turns and flips still
+    /// holds to 1e-4 (they permute pixels, and rounding is pointwise). `Compute::default()`
+    /// is plain fp32.
     pub compute: Compute,
 }
 
@@ -75,6 +77,7 @@ pub struct NetConfig {
 pub const FAST_COMPUTE: Compute = Compute {
     bf16: true,
     channels_last: true,
+    onednn: true,
 };
 
 impl Default for NetConfig {

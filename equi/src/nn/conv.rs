@@ -99,6 +99,9 @@ struct Cached {
     stamp: (Stamp, Compute),
     filter: Tensor,
     bias: Option<Tensor>,
+    /// The filter reordered into oneDNN's blocked layout for inputs of this size (the best
+    /// layout depends on the batch and the spatial size).
+    packed: Option<(Vec<i64>, Tensor)>,
 }
 
 /// A convolution whose filter is a learned combination of steerable basis kernels, so it maps
@@ -366,13 +369,62 @@ impl R2Conv {
             stamp,
             filter: filter.shallow_clone(),
             bias: bias.as_ref().map(Tensor::shallow_clone),
+            packed: None,
         });
         Ok((filter, bias))
     }
 
+    /// The convolution of a oneDNN (`mkldnn`) tensor with the cached filter, reordered once
+    /// into oneDNN's layout for this input size: a dense filter would be reordered on every
+    /// call, which at batch 1 costs more than the convolution. The output stays a oneDNN
+    /// tensor, so ReLU and max pooling run on it without conversions.
+    fn forward_onednn(&self, x: &Tensor, compute: Compute) -> Result<Tensor> {
+        if !self
+            .cache_enabled
+            .load(std::sync::atomic::Ordering::Relaxed)
+        {
+            return Err(EquiError::Unsupported(format!(
+                "{}: oneDNN inputs are for inference mode only (set_cache(true))",
+                self.name
+            )));
+        }
+        let (s, p) = (self.config.stride, self.config.padding);
+        let (filter, bias) = self.filter_and_bias(compute)?;
+        let size = x.size();
+        let mut cache = self
+            .cache
+            .lock()
+            .map_err(|_| EquiError::Unsupported(format!("{}: cache poisoned", self.name)))?;
+        let packed = match cache.as_mut() {
+            Some(Cached {
+                packed: Some((at, w)),
+                ..
+            }) if *at == size => w.shallow_clone(),
+            entry => {
+                let _guard = tch::no_grad_guard();
+                let w = filter
+                    .f_contiguous()?
+                    .f_to_mkldnn(x.kind())?
+                    .f_mkldnn_reorder_conv2d_weight([p, p], [s, s], [1, 1], 1, size.as_slice())?;
+                if let Some(c) = entry {
+                    c.packed = Some((size, w.shallow_clone()));
+                }
+                w
+            }
+        };
+        drop(cache);
+        Ok(x.f_mkldnn_convolution(&packed, bias.as_ref(), [p, p], [s, s], [1, 1], 1)?)
+    }
+
+    /// Convolves `x`: a dense tensor (any mode), or a oneDNN tensor in inference mode (see
+    /// [`to_onednn`]), whose output is then a oneDNN tensor too.
     pub fn forward(&self, x: &GeometricTensor) -> Result<GeometricTensor> {
         check_type(&self.name, &self.in_type, x)?;
         let compute = self.compute();
+        if x.tensor().is_mkldnn() {
+            let y = self.forward_onednn(x.tensor(), compute)?;
+            return GeometricTensor::new(y, self.out_type.clone());
+        }
         let (filter, bias) = self.filter_and_bias(compute)?;
         let s = self.config.stride;
         let p = self.config.padding;
@@ -380,6 +432,25 @@ impl R2Conv {
         let y = input.f_conv2d(&filter, bias.as_ref(), [s, s], [p, p], [1, 1], 1)?;
         GeometricTensor::new(y, self.out_type.clone())
     }
+}
+
+/// `x` as a oneDNN (`mkldnn`) tensor in `compute`'s precision, or `None` where oneDNN does
+/// not apply (`compute.onednn` off, not a CPU tensor, not f32/bf16, or libtorch built
+/// without it). Layers chained on oneDNN tensors (R2Conv in inference mode, ReLU,
+/// PointwiseMaxPool) skip the layout conversions a dense tensor needs at each convolution;
+/// `to_dense` brings the result back.
+pub fn to_onednn(x: &Tensor, compute: Compute) -> Result<Option<Tensor>> {
+    let supported = matches!(x.kind(), Kind::Float | Kind::BFloat16);
+    if !compute.onednn || x.device() != tch::Device::Cpu || !supported || !tch::utils::has_mkldnn()
+    {
+        return Ok(None);
+    }
+    let kind = if compute.bf16 {
+        Kind::BFloat16
+    } else {
+        Kind::Float
+    };
+    Ok(Some(x.f_contiguous()?.f_to_mkldnn(kind)?))
 }
 
 /// How convolutions run: in bf16 (AMX on recent x86 CPUs) or fp32, and in channels-last
@@ -390,6 +461,10 @@ impl R2Conv {
 pub struct Compute {
     pub bf16: bool,
     pub channels_last: bool,
+    /// Inference on the CPU (cached filters) runs on oneDNN tensors with filters reordered
+    /// once for oneDNN ([`to_onednn`]), where the network's layers all take them (the C_N and
+    /// D_N encoders). Training ignores it.
+    pub onednn: bool,
 }
 
 impl Compute {

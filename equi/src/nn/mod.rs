@@ -23,7 +23,7 @@ pub mod conv;
 pub mod norm;
 pub mod pointwise;
 
-pub use conv::{Compute, R2Conv, R2ConvConfig};
+pub use conv::{Compute, R2Conv, R2ConvConfig, to_onednn};
 pub use norm::{GatedNonLinearity, NormMaxPool, NormPool};
 pub use pointwise::{GroupPooling, PointwiseMaxPool, ReLU};
 

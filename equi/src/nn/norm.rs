@@ -5,7 +5,7 @@
 use tch::{Kind, Tensor, nn};
 
 use crate::error::Result;
-use crate::field::{FieldType, GeometricTensor};
+use crate::field::{FieldType, GeometricTensor, wide_kind};
 use crate::nn::conv::check_type;
 
 /// `GatedNonLinearity1`: the input is `n` trivial gates followed by `n` fields; field i is
@@ -133,9 +133,10 @@ impl NormMaxPool {
             let xs = t
                 .f_index_select(1, &channels.to_device(t.device()))?
                 .f_reshape([b, *n, *d, h, w])?;
-            let norms = xs
-                .f_square()?
-                .f_sum_dim_intlist([2i64].as_slice(), false, Kind::Float)?;
+            // bf16 norms would tie far more often than f32 ones; f64 stays f64.
+            let norms =
+                xs.f_square()?
+                    .f_sum_dim_intlist([2i64].as_slice(), false, wide_kind(t.kind()))?;
             let (_, idx) =
                 norms.f_max_pool2d_with_indices([k, k], [k, k], [0, 0], [1, 1], false)?;
             let (ho, wo) = (idx.size()[2], idx.size()[3]);
