@@ -220,6 +220,10 @@ pub fn learning_curves(
         ),
     ] {
         let per_run: Vec<Vec<(u64, f64)>> = runs.iter().map(|r| series(r, metric)).collect();
+        // A metric no run recorded (e.g. an evaluation-only file) has no curve to draw.
+        if per_run.iter().all(Vec::is_empty) {
+            continue;
+        }
         let path = out.join(file);
         plot_curve(&path, title, y_label, (0.0, 1.05), &curve(&per_run, bins))?;
         written.push(path);
