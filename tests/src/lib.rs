@@ -23,6 +23,18 @@ pub fn binary(name: &str) -> PathBuf {
     profile_dir.join(name)
 }
 
+/// The number just before `marker` in a summary line ("…, 12 transitions stored (3 agent
+/// steps), …": `number_before(line, "agent steps)")` is 3). Panics naming what is missing.
+pub fn number_before(text: &str, marker: &str) -> u64 {
+    let i = text
+        .find(marker)
+        .unwrap_or_else(|| panic!("'{marker}' not in {text}"));
+    let word = text[..i].split_whitespace().last().unwrap_or_default();
+    word.trim_start_matches('(')
+        .parse()
+        .unwrap_or_else(|e| panic!("'{word}' before '{marker}' is not a number ({e}): {text}"))
+}
+
 /// A run name no other test (or earlier run of this test) uses.
 pub fn unique_run(test: &str) -> String {
     let nanos = std::time::SystemTime::now()
@@ -115,31 +127,24 @@ impl Proc {
 
     /// Waits up to `timeout` for a stdout line starting with `prefix`; returns the rest.
     pub fn wait_for(&mut self, prefix: &str, timeout: Duration) -> Option<String> {
-        let deadline = Instant::now() + timeout;
-        loop {
-            let left = deadline.saturating_duration_since(Instant::now());
-            match self.lines.recv_timeout(left) {
-                Ok(line) => {
-                    self.seen.push(line.clone());
-                    if let Some(rest) = line.strip_prefix(prefix) {
-                        return Some(rest.trim().to_owned());
-                    }
-                }
-                Err(RecvTimeoutError::Timeout | RecvTimeoutError::Disconnected) => return None,
-            }
-        }
+        self.wait_for_line(|l| l.starts_with(prefix), timeout)
+            .map(|line| line[prefix.len()..].trim().to_owned())
     }
 
     /// Waits up to `timeout` for a stdout line containing `needle` (log lines start with a
     /// timestamp); returns the whole line.
     pub fn wait_for_containing(&mut self, needle: &str, timeout: Duration) -> Option<String> {
+        self.wait_for_line(|l| l.contains(needle), timeout)
+    }
+
+    fn wait_for_line(&mut self, want: impl Fn(&str) -> bool, timeout: Duration) -> Option<String> {
         let deadline = Instant::now() + timeout;
         loop {
             let left = deadline.saturating_duration_since(Instant::now());
             match self.lines.recv_timeout(left) {
                 Ok(line) => {
                     self.seen.push(line.clone());
-                    if line.contains(needle) {
+                    if want(&line) {
                         return Some(line);
                     }
                 }

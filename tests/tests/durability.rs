@@ -7,20 +7,7 @@
 use std::path::Path;
 use std::time::Duration;
 
-use tests::Proc;
-
-/// The number just before `marker` in `text` ("…, 12 transitions stored, …").
-fn number_before(text: &str, marker: &str) -> u64 {
-    let i = text
-        .find(marker)
-        .unwrap_or_else(|| panic!("'{marker}' not in {text}"));
-    text[..i]
-        .split_whitespace()
-        .last()
-        .unwrap()
-        .parse()
-        .unwrap()
-}
+use tests::{Proc, number_before};
 
 /// A small, fast run configuration written to `dir/config.toml`.
 fn write_config(dir: &Path, run: &str, steps: u32) -> String {
@@ -47,6 +34,35 @@ fn write_config(dir: &Path, run: &str, steps: u32) -> String {
     path.display().to_string()
 }
 
+fn learner(config: &str, run_dir: &str) -> Proc {
+    Proc::spawn(
+        "learner",
+        &[
+            "--config",
+            config,
+            "--run-dir",
+            run_dir,
+            "--threads",
+            "1",
+            "--device",
+            "cpu",
+        ],
+    )
+}
+
+/// The first stdout line of `p` containing `needle`, or a panic with its output.
+fn line(p: &mut Proc, needle: &str, secs: u64) -> String {
+    p.wait_for_containing(needle, Duration::from_secs(secs))
+        .unwrap_or_else(|| {
+            panic!(
+                "{}: no '{needle}' within {secs} s: {:?}\n{}",
+                p.name,
+                p.seen,
+                p.stderr()
+            )
+        })
+}
+
 fn worker(config: &str, id: &str) -> Proc {
     Proc::spawn(
         "sim-worker",
@@ -62,15 +78,13 @@ fn worker(config: &str, id: &str) -> Proc {
 }
 
 fn sent(w: &mut Proc) -> u64 {
-    let line = w
-        .wait_for_containing("transitions sent", Duration::from_secs(240))
-        .unwrap_or_else(|| panic!("{}: no summary: {:?}\n{}", w.name, w.seen, w.stderr()));
+    let summary = line(w, "transitions sent", 240);
     assert!(
         w.wait_exit(Duration::from_secs(30)).unwrap().success(),
         "{}",
         w.stderr()
     );
-    number_before(&line, "transitions sent")
+    number_before(&summary, "transitions sent")
 }
 
 #[test]
@@ -79,26 +93,12 @@ fn a_learner_killed_mid_run_resumes_and_nothing_is_lost_or_duplicated() {
     let run = tests::unique_run("resume");
     let config = write_config(dir.path(), &run, 60);
     let run_dir = dir.path().display().to_string();
-    let mut learner = Proc::spawn(
-        "learner",
-        &[
-            "--config",
-            &config,
-            "--run-dir",
-            &run_dir,
-            "--threads",
-            "1",
-            "--device",
-            "cpu",
-        ],
-    );
+    let mut learner = learner(&config, &run_dir);
     let mut workers = [worker(&config, "0"), worker(&config, "1")];
     // Two checkpoints in (12 of 60 SGD steps), then a crash: the unfinished episodes are not
     // durable yet, and transitions keep arriving until the kill.
     for _ in 0..2 {
-        learner
-            .wait_for_containing("checkpoint written", Duration::from_secs(240))
-            .unwrap_or_else(|| panic!("no checkpoint: {:?}\n{}", learner.seen, learner.stderr()));
+        line(&mut learner, "checkpoint written", 240);
     }
     learner.signal(libc::SIGKILL);
     learner.wait_exit(Duration::from_secs(10)).unwrap();
@@ -107,18 +107,8 @@ fn a_learner_killed_mid_run_resumes_and_nothing_is_lost_or_duplicated() {
         "learner",
         &["--resume", &run_dir, "--threads", "1", "--device", "cpu"],
     );
-    resumed
-        .wait_for_containing("resumed from checkpoint", Duration::from_secs(120))
-        .unwrap_or_else(|| panic!("not resumed: {:?}\n{}", resumed.seen, resumed.stderr()));
-    let done = resumed
-        .wait_for_containing("learner done", Duration::from_secs(300))
-        .unwrap_or_else(|| {
-            panic!(
-                "resumed learner did not finish: {:?}\n{}",
-                resumed.seen,
-                resumed.stderr()
-            )
-        });
+    line(&mut resumed, "resumed from checkpoint", 120);
+    let done = line(&mut resumed, "learner done", 300);
     assert!(
         resumed
             .wait_exit(Duration::from_secs(30))
@@ -142,40 +132,16 @@ fn a_killed_worker_is_discarded_mid_episode_and_rejoins() {
     let run = tests::unique_run("rejoin");
     let config = write_config(dir.path(), &run, 40);
     let run_dir = dir.path().display().to_string();
-    let mut learner = Proc::spawn(
-        "learner",
-        &[
-            "--config",
-            &config,
-            "--run-dir",
-            &run_dir,
-            "--threads",
-            "1",
-            "--device",
-            "cpu",
-        ],
-    );
+    let mut learner = learner(&config, &run_dir);
     let mut w0 = worker(&config, "0");
     let mut w1 = worker(&config, "1");
-    learner
-        .wait_for_containing("checkpoint written", Duration::from_secs(240))
-        .unwrap_or_else(|| panic!("no progress: {:?}\n{}", learner.seen, learner.stderr()));
+    line(&mut learner, "checkpoint written", 240);
     // Mid-episode: no episode of the random policy ends within a few steps.
     w0.signal(libc::SIGKILL);
     w0.wait_exit(Duration::from_secs(10)).unwrap();
-    learner
-        .wait_for_containing("worker died", Duration::from_secs(30))
-        .unwrap_or_else(|| panic!("death not noticed: {:?}", learner.seen));
+    line(&mut learner, "worker died", 30);
     let mut again = worker(&config, "0");
-    let done = learner
-        .wait_for_containing("learner done", Duration::from_secs(300))
-        .unwrap_or_else(|| {
-            panic!(
-                "learner did not finish: {:?}\n{}",
-                learner.seen,
-                learner.stderr()
-            )
-        });
+    let done = line(&mut learner, "learner done", 300);
     let later = sent(&mut again) + sent(&mut w1);
     assert_eq!(number_before(&done, "SGD steps"), 40);
     assert!(
@@ -197,36 +163,12 @@ fn a_second_learner_for_the_same_run_refuses_to_start() {
     let run = tests::unique_run("second");
     let config = write_config(dir.path(), &run, 1000);
     let run_dir = dir.path().display().to_string();
-    let mut first = Proc::spawn(
-        "learner",
-        &[
-            "--config",
-            &config,
-            "--run-dir",
-            &run_dir,
-            "--threads",
-            "1",
-            "--device",
-            "cpu",
-        ],
-    );
+    let mut first = learner(&config, &run_dir);
     first.expect("learner for run", Duration::from_secs(60));
     std::thread::sleep(Duration::from_secs(2));
     let other = tempfile::tempdir().unwrap();
     let other_dir = other.path().display().to_string();
-    let mut second = Proc::spawn(
-        "learner",
-        &[
-            "--config",
-            &config,
-            "--run-dir",
-            &other_dir,
-            "--threads",
-            "1",
-            "--device",
-            "cpu",
-        ],
-    );
+    let mut second = learner(&config, &other_dir);
     let status = second.wait_exit(Duration::from_secs(60)).unwrap();
     assert!(!status.success());
     let err = second.stderr();

@@ -7,6 +7,8 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::{Duration, Instant};
 
+use tests::number_before;
+
 fn repo_root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))
         .parent()
@@ -102,18 +104,6 @@ fn run_sim_trains_over_the_bus_with_two_workers_and_evaluates() {
 
     // Zero lost: what the learner stored is what the workers sent.
     let learner = std::fs::read_to_string(dir.join("learner.log")).unwrap();
-    let number_before = |text: &str, marker: &str| -> u64 {
-        let i = text
-            .find(marker)
-            .unwrap_or_else(|| panic!("'{marker}' not in {text}"));
-        text[..i]
-            .split_whitespace()
-            .last()
-            .unwrap()
-            .trim_start_matches('(')
-            .parse()
-            .unwrap()
-    };
     // (the summary is the log's last line; tracing lines before it carry ANSI codes)
     let summary = learner
         .lines()
