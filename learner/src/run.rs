@@ -777,6 +777,7 @@ mod tests {
 
     #[test]
     fn a_checkpoint_round_trip_gives_identical_networks_optimisers_and_buffer() {
+        let _rng = crate::torch_rng_lock();
         let dir = tempfile::tempdir().unwrap();
         let cfg = config();
         let stop = AtomicBool::new(false);
@@ -834,6 +835,7 @@ mod tests {
 
     #[test]
     fn non_finite_weights_are_not_published_and_the_error_says_what_to_do() {
+        let _rng = crate::torch_rng_lock();
         let stats = UpdateStats {
             critic_loss: f64::NAN,
             actor_loss: 0.0,
@@ -854,6 +856,7 @@ mod tests {
 
     #[test]
     fn corrupt_or_foreign_checkpoints_are_refused_naming_the_file() {
+        let _rng = crate::torch_rng_lock();
         let dir = tempfile::tempdir().unwrap();
         let cfg = config();
         let stop = AtomicBool::new(false);

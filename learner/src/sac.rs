@@ -292,6 +292,7 @@ mod tests {
 
     #[test]
     fn updates_lower_the_critic_loss_and_move_alpha_toward_the_target_entropy() {
+        let _rng = crate::torch_rng_lock();
         let mut sac = sac();
         let batch = bandit_batch();
         let first = sac.update(&batch).unwrap();
@@ -318,6 +319,7 @@ mod tests {
 
     #[test]
     fn the_actor_learns_to_prefer_the_rewarded_direction() {
+        let _rng = crate::torch_rng_lock();
         let mut sac = sac();
         let batch = bandit_batch();
         for _ in 0..400 {
@@ -330,6 +332,7 @@ mod tests {
 
     #[test]
     fn the_target_moves_by_tau_toward_the_critic() {
+        let _rng = crate::torch_rng_lock();
         let mut sac = sac();
         let before = sac.target_vs.variables();
         let critic = sac.critic_vs.variables();

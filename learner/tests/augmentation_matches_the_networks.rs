@@ -13,6 +13,12 @@ use tch::{Device, Kind, Tensor};
 
 const SIDE: usize = 128;
 
+/// Both tests seed torch's global generator; this keeps their draws apart.
+fn rng_lock() -> std::sync::MutexGuard<'static, ()> {
+    static RNG: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    RNG.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 fn rel_err(a: &Tensor, b: &Tensor) -> f64 {
     let scale = b.abs().max().double_value(&[]).max(1e-12);
     (a - b).abs().max().double_value(&[]) / scale
@@ -49,6 +55,7 @@ fn depth_image() -> Vec<f32> {
 
 #[test]
 fn a_quarter_turn_augmentation_keeps_q_and_turns_the_policy() {
+    let _rng = rng_lock();
     tch::manual_seed(3);
     let vs = VarStore::new(Device::Cpu);
     let group = Group::Dihedral(4);
@@ -107,6 +114,7 @@ fn a_quarter_turn_augmentation_keeps_q_and_turns_the_policy() {
 
 #[test]
 fn the_networks_see_and_produce_the_translation() {
+    let _rng = rng_lock();
     // An equivariant layer may map the ρ₁ field to zero and stay "equivariant": check that
     // the critic's Q depends on (dx, dy) alone and that the actor's (dx, dy) mean is not 0.
     tch::manual_seed(5);
