@@ -193,8 +193,9 @@ pub fn plot_curve(
     root.present().map_err(|e| err(e.to_string()))
 }
 
-/// Renders the discounted-reward and success-rate curves of one or more runs into `out`.
-/// Returns the files written.
+/// Renders the discounted-reward and success-rate curves of one or more runs into `out`
+/// (a metric no run recorded is skipped). Returns the files written; `Empty` when neither
+/// metric has values.
 pub fn learning_curves(
     runs: &[Vec<Record>],
     out: &Path,
@@ -227,6 +228,12 @@ pub fn learning_curves(
         let path = out.join(file);
         plot_curve(&path, title, y_label, (0.0, 1.05), &curve(&per_run, bins))?;
         written.push(path);
+    }
+    if written.is_empty() {
+        return Err(PlotError::Empty {
+            path: out.to_owned(),
+            metric: format!("{} or {}", metrics::DISCOUNTED_RETURN, metrics::SUCCESS),
+        });
     }
     Ok(written)
 }
