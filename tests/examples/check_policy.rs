@@ -1,0 +1,62 @@
+//! Checks that a saved actor acts the same through the workers' inference path (cached
+//! filters, oneDNN) as in training mode, on a simulator observation: a bus run that learns
+//! worse than `learn_in_process` must have another cause.
+//!
+//! ```text
+//! cargo run --release -p tests --example check_policy -- runs/<run>/actor.safetensors 16
+//! ```
+
+use actor::Env;
+use anyhow::Context;
+use equi::models::NetConfig;
+use schemas::Task;
+use sim_worker::{SimConfig, SimEnv};
+
+fn main() -> anyhow::Result<()> {
+    let mut args = std::env::args().skip(1);
+    let path = std::path::PathBuf::from(
+        args.next()
+            .context("usage: check_policy WEIGHTS N_HIDDEN")?,
+    );
+    let n_hidden: i64 = args
+        .next()
+        .context("usage: check_policy WEIGHTS N_HIDDEN")?
+        .parse()?;
+    let net = NetConfig {
+        n_hidden,
+        ..NetConfig::default()
+    };
+    let load =
+        |inference: bool| -> anyhow::Result<(tch::nn::VarStore, Box<dyn equi::models::SacActor>)> {
+            let mut vs = tch::nn::VarStore::new(tch::Device::Cpu);
+            let a = equi::models::actor(&vs.root(), &net)?;
+            equi::params::load_safetensors(&mut vs, &path)?;
+            a.set_inference(inference);
+            Ok((vs, a))
+        };
+    let (_vs1, cached) = load(true)?;
+    let (_vs2, plain) = load(false)?;
+    let mut env = SimEnv::new(SimConfig::new(Task::BlockPicking));
+    let x = actor::worker::obs_tensor(&env.reset(9_000_000)?, tch::Device::Cpu);
+    let (m1, s1) = tch::no_grad(|| cached.forward(&x))?;
+    let (m2, s2) = tch::no_grad(|| plain.forward(&x))?;
+    let diff = |a: &tch::Tensor, b: &tch::Tensor| (a - b).abs().max().double_value(&[]);
+    println!(
+        "mean     inference {:?}",
+        Vec::<f32>::try_from(m1.reshape([-1]))?
+    );
+    println!(
+        "mean     training  {:?}",
+        Vec::<f32>::try_from(m2.reshape([-1]))?
+    );
+    println!(
+        "log_std  inference {:?}",
+        Vec::<f32>::try_from(s1.reshape([-1]))?
+    );
+    println!(
+        "largest difference: mean {:.2e}, log_std {:.2e}",
+        diff(&m1, &m2),
+        diff(&s1, &s2)
+    );
+    Ok(())
+}
