@@ -391,6 +391,19 @@ impl World {
         self.runtime == RuntimeState::Playing
     }
 
+    /// The move is over: stop following it and acknowledge it to the control program.
+    fn finish_move(&mut self) {
+        self.motion = None;
+        if let Some(p) = self.program.as_mut()
+            && p.moving
+        {
+            p.moving = false;
+            let regs = p.params.registers;
+            self.out_int[usize::from(regs.ack())] = p.pending_ack;
+            self.out_int[usize::from(regs.state())] = ScriptState::Ready.register();
+        }
+    }
+
     /// A protective stop, e-stop or fault halts motion and the program.
     fn safety_stop(&mut self, status: SafetyStatus) {
         self.safety = status;
@@ -489,15 +502,7 @@ impl World {
             return;
         }
         self.settle_ticks = 0;
-        self.motion = None;
-        if let Some(p) = self.program.as_mut()
-            && p.moving
-        {
-            p.moving = false;
-            let regs = p.params.registers;
-            self.out_int[usize::from(regs.ack())] = p.pending_ack;
-            self.out_int[usize::from(regs.state())] = ScriptState::Ready.register();
-        }
+        self.finish_move();
     }
 
     /// The object the closing fingers meet now: the configured one, or the block when the
@@ -592,15 +597,7 @@ impl World {
             return;
         }
         if done {
-            self.motion = None;
-            if let Some(p) = self.program.as_mut()
-                && p.moving
-            {
-                p.moving = false;
-                let regs = p.params.registers;
-                self.out_int[usize::from(regs.ack())] = p.pending_ack;
-                self.out_int[usize::from(regs.state())] = ScriptState::Ready.register();
-            }
+            self.finish_move();
         }
     }
 
