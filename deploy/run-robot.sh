@@ -1,26 +1,41 @@
 #!/usr/bin/env bash
-# The on-robot run: checks the UR5, the gripper and the configuration, then starts training.
-# Usage: deploy/run-robot.sh [--config FILE] [--no-build] [--bin-dir DIR]
-#   --config FILE  robot configuration (default deploy/robot.toml)
-#   --no-build     skip deploy/setup.sh --release (use binaries already built)
-#   --bin-dir DIR  where robot-worker is (default target/release)
-#
-# State of this build (honest label): the learner does not train yet and the camera bridge is
-# not on the bus yet, so after the checks this script runs the robot Env's self-test against an
-# in-process fake UR5 (nothing real moves) and says that training is not available. It
-# refuses to go on, with the failed item named, when the robot is not in remote control, not
+# The on-robot run: checks the UR5, the gripper and the configuration, then trains on the robot.
+# Usage: deploy/run-robot.sh [--config FILE] [--camera-bridge CMD | --fake] [--preset P]
+#                            [--steps S] [--seed S] [--set section.key=value]...
+#                            [--no-build] [--bin-dir DIR] [--runs-dir DIR]
+#   --config FILE      robot configuration (default deploy/robot.toml): addresses, limits, box,
+#                      bins, cameras, and [env] task
+#   --camera-bridge CMD  the camera bridge to start; it is called as
+#                      `CMD --run <run> --config <robot.toml>` and must publish each
+#                      [[cameras]] stream on the run's bus (robot-worker/src/bridge.rs)
+#   --fake             no robot: a physics-backed fake UR5 (the fake-ur5 binary) on loopback,
+#                      which also renders and publishes the cameras; for trying the whole chain
+#   --preset P         learner settings: paper (default; needs a GPU) or quick
+#   --steps S          SGD steps (the preset's by default); --seed S; --set overrides
+#   --no-build         use binaries already built; --bin-dir DIR: use the binaries in DIR
+# Refuses to start, naming the failed item, when the robot is not in remote control, not
 # powered on and running, not in normal safety, or a configuration value is outside its safe
-# range.
+# range. Writes runs/<task>__sac-equi-<group>__<seed>__robot-<time>/ like run-sim.sh (config,
+# robot.toml, metrics, PNG curves, actor.safetensors, logs). Ctrl-C stops every process.
 set -euo pipefail
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 
-config="$root/deploy/robot.toml" build=1 bin_dir=""
+config="$root/deploy/robot.toml" build=1 bin_dir="" bridge="" fake=0 preset=paper seed=0
+runs="$root/runs"
+sets=()
 while [ $# -gt 0 ]; do
   case "$1" in
     --config) config=${2:?--config needs a file}; shift ;;
+    --camera-bridge) bridge=${2:?--camera-bridge needs a command}; shift ;;
+    --fake) fake=1 ;;
+    --preset) preset=${2:?--preset needs a value}; shift ;;
+    --steps) sets+=("run.max_train_steps=${2:?--steps needs a value}"); shift ;;
+    --seed) seed=${2:?--seed needs a value}; shift ;;
+    --set) sets+=("${2:?--set needs section.key=value}"); shift ;;
     --no-build) build=0 ;;
-    --bin-dir) bin_dir=${2:?--bin-dir needs a folder}; shift ;;
-    -h|--help) sed -n '2,13p' "$0"; exit 0 ;;
+    --bin-dir) bin_dir=${2:?--bin-dir needs a folder}; build=0; shift ;;
+    --runs-dir) runs=${2:?--runs-dir needs a folder}; shift ;;
+    -h|--help) sed -n '2,20p' "$0"; exit 0 ;;
     *) echo "run-robot.sh: unknown argument '$1' (see --help)" >&2; exit 2 ;;
   esac
   shift
@@ -36,26 +51,124 @@ if [ -n "$bin_dir" ]; then
   [ -d "$bin_dir" ] || die "--bin-dir '$bin_dir' is not a folder"
   bin_dir=$(cd "$bin_dir" && pwd)
 fi
+mkdir -p "$runs"
+runs=$(cd "$runs" && pwd)
 cd "$root"
+[ -f "deploy/presets/$preset.toml" ] || die "unknown preset '$preset' (deploy/presets/ has: $(ls deploy/presets | sed 's/\.toml//' | tr '\n' ' '))"
+[ $fake = 1 ] || [ -n "$bridge" ] || die "no camera bridge: pass --camera-bridge CMD (it must publish the [[cameras]] streams of $config on the run's bus), or --fake to try the chain without a robot"
 
 if [ $build = 1 ]; then
   step "building release binaries (deploy/setup.sh --release)"
   deploy/setup.sh --release
 fi
 bin=${bin_dir:-${CARGO_TARGET_DIR:-$root/target}/release}
-worker="$bin/robot-worker"
-[ -x "$worker" ] || die "$worker not found: build it (deploy/setup.sh --release) or pass --bin-dir"
-
-step "checking the robot with $config (nothing moves)"
-if ! "$worker" --config "$config" check; then
-  echo >&2
-  die "REFUSING TO START: a check above failed ([FAIL] names it). Fix it and run again."
+need() {
+  for b in "$@"; do
+    [ -x "$bin/$b" ] || die "$bin/$b not found: build it (deploy/setup.sh --release) or pass --bin-dir"
+  done
+}
+pids=()
+# The fake and the bridge get TERM: background jobs of a script ignore INT unless they
+# handle it, as the learner, the worker and the monitor do.
+helpers=()
+stop_helpers() {
+  for p in "${helpers[@]}"; do kill -TERM "$p" 2>/dev/null || true; done
+}
+check_robot() {
+  step "checking the robot with $1 (nothing moves)"
+  if ! "$bin/robot-worker" --config "$1" check; then
+    echo >&2
+    stop_helpers
+    die "REFUSING TO START: a check above failed ([FAIL] names it). Fix it and run again."
+  fi
+}
+need robot-worker
+if [ $fake = 0 ]; then
+  # The real robot is checked before anything else starts.
+  check_robot "$config"
+  step "robot Env self-test (in-process fake UR5 and cameras, the configured bins and limits)"
+  "$bin/robot-worker" --config "$config" self-test || die "the Env self-test failed: do not run on the robot"
+else
+  need fake-ur5
 fi
-echo "not checked yet: the camera streams (the camera bridge is not on the bus yet)"
+need learner monitor
 
-step "robot Env self-test (in-process fake UR5 and cameras, the configured bins and limits)"
-"$worker" --config "$config" self-test || die "the Env self-test failed: do not run on the robot"
+# The run: the preset, the robot's task and episode length, one worker, the seed, the flags.
+task=$(sed -n '/^\[env\]/,/^\[/s/^task = "\(.*\)".*/\1/p' "$config" | head -1)
+max_steps=$(sed -n '/^\[env\]/,/^\[/s/^max_steps = \([0-9]*\).*/\1/p' "$config" | head -1)
+[ -n "$task" ] && [ -n "$max_steps" ] || die "$config has no [env] task and max_steps"
+tmpcfg=$(mktemp)
+"$bin/learner" --config "deploy/presets/$preset.toml" --set "env.task=\"$task\"" \
+  --set "env.max_episode_steps=$max_steps" "${sets[@]/#/--set=}" --set "run.workers=1" \
+  --set "run.seed=$seed" --write-config "$tmpcfg"
+group=$(sed -n 's/^group = "\(.*\)"/\1/p' "$tmpcfg")
+name="${task}__sac-equi-${group}__${seed}__robot-$(date +%Y%m%d-%H%M%S)-$$"
+dir="$runs/$name"
+mkdir -p "$dir"
+"$bin/learner" --config "$tmpcfg" --set "run.name=\"$name\"" --write-config "$dir/config.toml"
+rm -f "$tmpcfg"
 
-echo
-echo "run-robot.sh: the robot passed every check, but training on the robot is not available"
-echo "yet: the learner does not train in this build. Nothing was started; the arm did not move."
+stop_all() {
+  trap - INT TERM
+  echo; step "stopping every process"
+  for p in "${pids[@]}"; do kill -INT "$p" 2>/dev/null || true; done
+  stop_helpers
+  wait || true
+  exit 130
+}
+trap stop_all INT TERM
+
+if [ $fake = 1 ]; then
+  step "starting a physics-backed fake UR5 and its cameras (nothing real moves)"
+  "$bin/fake-ur5" --ephemeral --seconds 86400 --config "$config" --task "$task" --seed "$seed" \
+    --cameras-run "$name" --write-config "$dir/robot.toml" >"$dir/fake-ur5.log" 2>&1 &
+  helpers+=($!)
+  for _ in $(seq 100); do [ -s "$dir/robot.toml" ] && break; sleep 0.1; done
+  [ -s "$dir/robot.toml" ] || { cat "$dir/fake-ur5.log" >&2; stop_all; }
+else
+  cp "$config" "$dir/robot.toml"
+fi
+
+[ $fake = 0 ] || check_robot "$dir/robot.toml"
+
+if [ -n "$bridge" ]; then
+  step "starting the camera bridge: $bridge"
+  # shellcheck disable=SC2086 # CMD may carry its own arguments
+  $bridge --run "$name" --config "$dir/robot.toml" >"$dir/camera-bridge.log" 2>&1 &
+  helpers+=($!)
+fi
+
+step "run $name: learner + robot worker; config $dir/config.toml"
+"$bin/learner" --config "$dir/config.toml" --run-dir "$dir" >"$dir/learner.log" 2>&1 &
+learner=$!; pids+=("$learner")
+"$bin/monitor" --run "$name" --out "$dir" --plot-every 30 &
+monitor=$!; pids+=("$monitor")
+"$bin/robot-worker" --config "$dir/robot.toml" --run-config "$dir/config.toml" \
+  >"$dir/worker-0.log" 2>&1 &
+worker=$!; pids+=("$worker")
+
+learner_rc=0 worker_rc=0
+wait "$worker" || worker_rc=$?
+if [ "$worker_rc" != 0 ]; then
+  echo "run-robot.sh: the robot worker failed (exit $worker_rc); its log:" >&2
+  tail -20 "$dir/worker-0.log" >&2
+  kill -INT "$learner" 2>/dev/null || true
+fi
+wait "$learner" || learner_rc=$?
+kill -INT "$monitor" 2>/dev/null || true
+stop_helpers
+wait || true
+trap - INT TERM
+if [ "$learner_rc" != 0 ]; then
+  echo "run-robot.sh: the learner failed (exit $learner_rc); its log:" >&2
+  tail -20 "$dir/learner.log" >&2
+  exit 1
+fi
+[ "$worker_rc" = 0 ] || exit 1
+tail -1 "$dir/worker-0.log"
+tail -1 "$dir/learner.log"
+if [ -s "$dir/metrics.jsonl" ]; then
+  "$bin/monitor" plot "$dir/metrics.jsonl" --out "$dir" >/dev/null \
+    || echo "run-robot.sh: warning: could not plot $dir/metrics.jsonl (the run itself is complete)" >&2
+fi
+step "done: $dir ($(ls "$dir" | tr '\n' ' '))"

@@ -17,6 +17,7 @@
 //! | `equiloop/<run>/counter` | learner → everyone | [`schemas::RateCounter`], history 1, newest kept by each reader |
 //! | `equiloop/<run>/stats/{episodes,learner,workers}` | → monitors | overwrite when full; never blocks |
 //! | `equiloop/<run>/control` | anyone → learner, workers | [`schemas::Control`] |
+//! | `equiloop/<run>/<stream>` (e.g. `camera/structure/depth`) | camera bridge → robot worker | [`schemas::camera::DepthFrameHeader`] + depth slice, history 1, newest wins |
 //!
 //! No process can block another: every service overwrites when a reader falls behind,
 //! except transitions to the learner, which wait a bounded time; every publisher reaps the
@@ -78,6 +79,7 @@
 //! # Ok::<(), bus::BusError>(())
 //! ```
 
+mod cameras;
 mod counter;
 mod error;
 mod names;
@@ -87,6 +89,7 @@ mod transitions;
 mod weights;
 mod wire;
 
+pub use cameras::{CameraPublisher, CameraSample, CameraSubscriber};
 pub use counter::{CounterWatch, CounterWriter};
 pub use error::BusError;
 pub use names::{InvalidRunName, Role, ServiceNames};

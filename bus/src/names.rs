@@ -31,6 +31,11 @@ pub struct ServiceNames {
 pub struct InvalidRunName(pub String);
 
 impl ServiceNames {
+    /// The service of a camera stream (`cameras[].stream` of `deploy/robot.toml`).
+    pub fn camera(&self, stream: &str) -> String {
+        format!("{}{stream}", self.node_prefix)
+    }
+
     pub fn for_run(run: &str) -> Result<Self, InvalidRunName> {
         if !schemas::is_valid_run_name(run) {
             return Err(InvalidRunName(run.to_owned()));

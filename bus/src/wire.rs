@@ -47,6 +47,7 @@ shareable! {
     schemas::WorkerStatus => "equiloop.WorkerStatus",
     schemas::Control => "equiloop.Control",
     schemas::Ack => "equiloop.Ack",
+    schemas::camera::DepthFrameHeader => "equiloop.DepthFrameHeader",
 }
 
 /// A fixed-size message: it carries a stamp the bus fills in on send and checks on receipt.

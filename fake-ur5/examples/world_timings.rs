@@ -38,7 +38,7 @@ fn main() -> anyhow::Result<()> {
             cam.rotation = e.rotation;
             cam.position = e.position;
             let t1 = Instant::now();
-            let depth = arm.render(&cam);
+            let depth = arm.render(&cam, 0..cam.intrinsics.height);
             let render_ms = t1.elapsed().as_secs_f64() * 1e3;
             let seen = depth.iter().filter(|d| d.is_finite()).count();
             println!(

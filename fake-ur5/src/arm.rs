@@ -297,12 +297,12 @@ impl Physics for SimArm {
         self.over_ticks = 0;
     }
 
-    fn render(&self, camera: &Camera) -> Vec<f32> {
+    fn render(&self, camera: &Camera, rows: std::ops::Range<usize>) -> Vec<f32> {
         let query = self.scene.query_all();
         let origin = self.frame.to_scene(camera.position.map(f64::from));
         let k = camera.intrinsics;
-        let mut depth = Vec::with_capacity(k.width * k.height);
-        for v in 0..k.height {
+        let mut depth = Vec::with_capacity(k.width * rows.len());
+        for v in rows {
             for u in 0..k.width {
                 // Camera-frame z of `ray` is 1, so the hit's ray parameter is its z-depth.
                 let hit = Scene::cast(&query, origin, camera.ray(u, v), CAMERA_RANGE_M);

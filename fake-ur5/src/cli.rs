@@ -2,13 +2,16 @@
 //! seed and the robot configuration whose bins, floor and home height lay out the world.
 
 use std::path::PathBuf;
+use std::sync::atomic::AtomicBool;
 
 use anyhow::Context;
+use robot_worker::bridge::run_bridge;
 use robot_worker::config::RobotConfig;
+use robot_worker::fake::cameras::FakeCameras;
 use robot_worker::fake::cli::FakeArgs;
 use schemas::Task;
 
-use crate::{SimFakeConfig, start, with_arm};
+use crate::{SimFakeConfig, point_at, start, with_arm};
 
 /// Run a physics-backed fake UR5 (RTDE, script port, dashboard, Robotiq socket) on 127.0.0.1;
 /// it stops by itself after `--seconds`.
@@ -30,6 +33,20 @@ pub struct SimFakeArgs {
     /// Force above which the arm is stopped (a protective stop), newtons.
     #[arg(long, default_value_t = crate::arm::FORCE_LIMIT_N)]
     pub force_limit_n: f64,
+    /// Also be the camera bridge of this run: publish the configured cameras' depth images
+    /// of the simulated scene on the run's bus.
+    #[arg(long)]
+    pub cameras_run: Option<String>,
+    /// Side of the published depth images, pixels (square).
+    #[arg(long, default_value_t = 200)]
+    pub camera_side: usize,
+    /// Frames per second of each published camera.
+    #[arg(long, default_value_t = 10.0)]
+    pub camera_fps: f64,
+    /// Write the robot configuration pointed at this fake (its host and ports) to this file,
+    /// for `robot-worker --config`.
+    #[arg(long)]
+    pub write_config: Option<PathBuf>,
 }
 
 impl SimFakeArgs {
@@ -64,10 +81,41 @@ pub fn run(args: &SimFakeArgs) -> anyhow::Result<()> {
             )
         });
     }
+    if let Some(path) = &args.write_config {
+        let text = toml::to_string(&point_at(robot.clone(), &fake))
+            .context("writing the robot configuration as TOML")?;
+        // Atomically: a reader waiting for the file never sees half of it.
+        let tmp = path.with_extension("toml.tmp");
+        std::fs::write(&tmp, text).with_context(|| format!("writing {}", tmp.display()))?;
+        std::fs::rename(&tmp, path).with_context(|| format!("writing {}", path.display()))?;
+    }
+    if let Some(run) = args.cameras_run.clone() {
+        if !(args.camera_fps > 0.0 && args.camera_fps <= 100.0) {
+            anyhow::bail!("--camera-fps {} is outside (0, 100]", args.camera_fps);
+        }
+        let period = std::time::Duration::from_secs_f64(1.0 / args.camera_fps);
+        let (cameras, scene, side) = (robot.cameras.clone(), fake.scene(), args.camera_side);
+        std::thread::spawn(move || {
+            let mut source = FakeCameras::new(scene, side);
+            let never = AtomicBool::new(false);
+            if let Err(e) = run_bridge(&run, &cameras, &mut source, period, &never) {
+                tracing::error!(%e, "fake-ur5: the camera bridge stopped");
+            }
+        });
+    }
     let p = fake.ports();
     println!(
-        "fake-ur5 on 127.0.0.1: rtde={} script={} dashboard={} gripper={} (rapier physics, task {}, seed {}, {} s)",
-        p.rtde, p.script, p.dashboard, p.gripper, cfg.task, cfg.seed, args.fake.seconds
+        "fake-ur5 on 127.0.0.1: rtde={} script={} dashboard={} gripper={} (rapier physics, task {}, seed {}, {} s){}",
+        p.rtde,
+        p.script,
+        p.dashboard,
+        p.gripper,
+        cfg.task,
+        cfg.seed,
+        args.fake.seconds,
+        args.cameras_run.as_ref().map_or(String::new(), |r| format!(
+            "; cameras on the bus of run '{r}'"
+        ))
     );
     fake.wait();
     Ok(())

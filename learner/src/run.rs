@@ -183,7 +183,9 @@ pub fn run(
         ack.incarnation = incarnation;
         let mut summary = LearnerSummary::default();
         let mut last_report = Instant::now();
-        let mut last_steps = (0u64, Instant::now());
+        // The SGD rate is measured over windows of 5 s: at ~2 steps/s a 0.5 s report would
+        // read 0 or 2.
+        let (mut last_steps, mut sgd_rate) = ((0u64, Instant::now()), 0.0f32);
         let mut last_stats: Option<UpdateStats> = None;
         let mut buffer_len = 0u64;
         let mut agent_steps_taken = 0u64;
@@ -316,14 +318,17 @@ pub fn run(
             acks.tick()?;
             if last_report.elapsed() >= Duration::from_millis(500) {
                 let dt = last_steps.1.elapsed().as_secs_f32();
-                let sgd_rate = (summary.sgd_steps - last_steps.0) as f32 / dt.max(1e-3);
-                last_steps = (summary.sgd_steps, Instant::now());
+                if dt >= 5.0 {
+                    sgd_rate = (summary.sgd_steps - last_steps.0) as f32 / dt;
+                    last_steps = (summary.sgd_steps, Instant::now());
+                }
                 let s = last_stats.unwrap_or(UpdateStats {
                     critic_loss: f64::NAN,
                     actor_loss: f64::NAN,
                     alpha_loss: f64::NAN,
                     alpha: cfg.sac.init_alpha,
                     entropy: f64::NAN,
+                    q_mean: f64::NAN,
                 });
                 stats_pub.send(LearnerStats {
                     sgd_steps: summary.sgd_steps,
@@ -337,6 +342,7 @@ pub fn run(
                     alpha_loss: s.alpha_loss as f32,
                     alpha: s.alpha as f32,
                     entropy: s.entropy as f32,
+                    q_mean: s.q_mean as f32,
                     ..Default::default()
                 })?;
                 stats_pub.tick()?;
@@ -842,6 +848,7 @@ mod tests {
             alpha_loss: 0.0,
             alpha: 0.01,
             entropy: 0.0,
+            q_mean: 0.0,
         };
         assert!(publishable(vec![0.5, -1.0], 3, &stats).is_ok());
         let err = publishable(vec![0.5, f32::NAN], 3, &stats)

@@ -55,6 +55,8 @@ pub struct UpdateStats {
     pub alpha: f64,
     /// −mean log π of the actor's samples: the policy's entropy estimate, nats.
     pub entropy: f64,
+    /// Mean min(Q1, Q2) of the batch's stored (s, a), before the update.
+    pub q_mean: f64,
 }
 
 /// A mini-batch on the learner's device.
@@ -168,6 +170,7 @@ impl<A: SacActor + ?Sized, C: SacCritic + ?Sized> Sac<A, C> {
         let (q1, q2) = self.critic.forward(&b.obs, &b.action)?;
         let critic_loss =
             q1.mse_loss(&y, tch::Reduction::Mean) + q2.mse_loss(&y, tch::Reduction::Mean);
+        let q_mean = q1.minimum(&q2).mean(Kind::Float).double_value(&[]);
         self.critic_opt.zero_grad();
         critic_loss.backward();
         self.critic_opt.step();
@@ -197,6 +200,7 @@ impl<A: SacActor + ?Sized, C: SacCritic + ?Sized> Sac<A, C> {
             alpha_loss: alpha_loss.double_value(&[]),
             alpha: self.alpha(),
             entropy: -logp.mean(Kind::Float).double_value(&[]),
+            q_mean,
         })
     }
 

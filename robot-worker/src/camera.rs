@@ -53,6 +53,7 @@
 //!     timestamp_ns: 0,
 //!     intrinsics: FrameIntrinsics { width: 2, height: 1, fx: 1.0, fy: 1.0, cx: 0.5, cy: 0.0 },
 //!     extrinsics: Extrinsics::IDENTITY,
+//!     ..Default::default()
 //! };
 //! let frame = CameraFrame::new(header, vec![1.0, 1.0]).unwrap();
 //! let points: Vec<_> = frame.to_heightmap().unwrap().points().unwrap().collect();
@@ -62,123 +63,20 @@
 use std::time::Duration;
 
 use heightmap::{Camera, DepthFrame, Fingers, HeightMapError, Intrinsics, View};
-use serde::{Deserialize, Serialize};
+
+pub use schemas::camera::{DepthFrameHeader, Extrinsics, FrameIntrinsics};
 
 use crate::config::{BinConfig, CameraConfig};
 
 /// Points this far below the bin floor are noise (or the table under a bin edge), metres.
 const BELOW_FLOOR_M: f32 = 0.02;
-/// Largest position difference between a frame's extrinsics and the configured ones, metres.
-const EXTRINSICS_POSITION_TOL_M: f32 = 1e-3;
-/// Largest difference of one rotation matrix entry.
-const EXTRINSICS_ROTATION_TOL: f32 = 1e-3;
 
-/// Pinhole intrinsics of the depth image, pixels.
-#[repr(C)]
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct FrameIntrinsics {
-    /// Image width, pixels.
-    pub width: u32,
-    /// Image height, pixels.
-    pub height: u32,
-    /// Focal lengths, pixels.
-    pub fx: f32,
-    pub fy: f32,
-    /// Principal point, pixels (column, row).
-    pub cx: f32,
-    pub cy: f32,
-}
-
-/// Camera → robot base transform (see the module doc for the convention).
-#[repr(C)]
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct Extrinsics {
-    /// Row-major 3×3; column j is the camera's axis j in base coordinates.
-    pub rotation: [[f32; 3]; 3],
-    /// The optical centre in the base frame, metres.
-    pub position: [f32; 3],
-}
-
-impl Extrinsics {
-    /// The camera frame is the base frame.
-    pub const IDENTITY: Extrinsics = Extrinsics {
-        rotation: [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
-        position: [0.0; 3],
-    };
-
-    /// From a [`heightmap::Camera`]'s pose.
-    pub fn of_camera(c: &Camera) -> Self {
-        Extrinsics {
-            rotation: c.rotation,
-            position: c.position,
-        }
+/// The extrinsics of a [`heightmap::Camera`]'s pose.
+pub fn extrinsics_of(c: &Camera) -> Extrinsics {
+    Extrinsics {
+        rotation: c.rotation,
+        position: c.position,
     }
-
-    /// Why this is not a rigid transform (finite, orthonormal, det +1, within 3 m), if it is not.
-    pub fn defect(&self) -> Option<String> {
-        let r = &self.rotation;
-        if r.iter()
-            .flatten()
-            .chain(&self.position)
-            .any(|v| !v.is_finite())
-        {
-            return Some("not finite".into());
-        }
-        for i in 0..3 {
-            for j in 0..3 {
-                let dot: f32 = (0..3).map(|k| r[k][i] * r[k][j]).sum();
-                let want = if i == j { 1.0 } else { 0.0 };
-                if (dot - want).abs() > 1e-3 {
-                    return Some(format!(
-                        "rotation columns {i} and {j} are not orthonormal (dot {dot:.4})"
-                    ));
-                }
-            }
-        }
-        let det = r[0][0] * (r[1][1] * r[2][2] - r[1][2] * r[2][1])
-            - r[0][1] * (r[1][0] * r[2][2] - r[1][2] * r[2][0])
-            + r[0][2] * (r[1][0] * r[2][1] - r[1][1] * r[2][0]);
-        if det < 0.0 {
-            return Some("rotation is a reflection (det −1)".into());
-        }
-        if self.position.iter().any(|v| v.abs() > 3.0) {
-            return Some(format!(
-                "position {:?} is more than 3 m from the base",
-                self.position
-            ));
-        }
-        None
-    }
-
-    fn matches(&self, other: &Extrinsics) -> bool {
-        let rot = self
-            .rotation
-            .iter()
-            .flatten()
-            .zip(other.rotation.iter().flatten())
-            .all(|(a, b)| (a - b).abs() <= EXTRINSICS_ROTATION_TOL);
-        let pos = self
-            .position
-            .iter()
-            .zip(&other.position)
-            .all(|(a, b)| (a - b).abs() <= EXTRINSICS_POSITION_TOL_M);
-        rot && pos
-    }
-}
-
-/// The fixed-size part of a depth frame: who took it, when, and with which calibration.
-#[repr(C)]
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct DepthFrameHeader {
-    /// The bridge's camera id (`cameras[].id` in `deploy/robot.toml`).
-    pub camera_id: u32,
-    /// Per-camera frame counter, increasing by 1 per frame (a gap = dropped frames).
-    pub sequence: u64,
-    /// Capture time, nanoseconds since the Unix epoch (the bridge host's clock).
-    pub timestamp_ns: u64,
-    pub intrinsics: FrameIntrinsics,
-    pub extrinsics: Extrinsics,
 }
 
 /// One depth image from the bridge: the header and `width × height` depths (metres, row-major).
@@ -421,6 +319,7 @@ mod tests {
                 cy: 1.0,
             },
             extrinsics: Extrinsics::IDENTITY,
+            ..Default::default()
         }
     }
 
@@ -477,7 +376,8 @@ mod tests {
                 cx: k.cx,
                 cy: k.cy,
             },
-            extrinsics: Extrinsics::of_camera(&cam),
+            extrinsics: extrinsics_of(&cam),
+            ..Default::default()
         };
         let f = CameraFrame::new(h, vec![0.5; 64 * 64]).unwrap();
         let view = View::new(0.3, 32);

@@ -11,7 +11,8 @@
 //! (protective stops), [`gripper`] (Robotiq 2F-85), [`safety`] (workspace clipping, wrist-3
 //! limit), [`config`] (`deploy/robot.toml`), [`check`] (the start-up checklist), [`robot`]
 //! (one RL step of motion), [`camera`] (the camera bridge's depth frames, the extrinsics
-//! format, fusion into the observation through the `heightmap` crate), [`env`](mod@env) (the robot as
+//! format, fusion into the observation through the `heightmap` crate), [`bridge`] (the frames
+//! over the bus: the worker's camera source and the bridge's publishing loop), [`env`](mod@env) (the robot as
 //! an `actor::Env`: rewards, 50-step episodes, resets between two bins), [`reward`] (Block
 //! Pushing's and Block in Bowl's success tests from the cameras), [`expert`] (their scripted
 //! experts), [`selftest`] (the `Env`
@@ -32,6 +33,7 @@
 //! ```
 
 pub mod arm;
+pub mod bridge;
 pub mod camera;
 pub mod check;
 pub mod config;

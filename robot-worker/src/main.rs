@@ -4,7 +4,9 @@ use std::path::PathBuf;
 
 use anyhow::{Context, bail};
 use clap::{Parser, Subcommand};
+use robot_worker::bridge::BusCameras;
 use robot_worker::config::RobotConfig;
+use robot_worker::env::RobotEnv;
 use robot_worker::fake::cli::FakeArgs;
 
 /// The on-robot equiloop actor worker (UR5 + Robotiq 2F-85 + two depth cameras).
@@ -13,12 +15,19 @@ use robot_worker::fake::cli::FakeArgs;
 struct Args {
     #[command(subcommand)]
     command: Option<Command>,
-    /// Run name: the bus namespace to join.
-    #[arg(long, default_value = "robot")]
-    run: String,
+    /// Run name (overrides the run configuration's `[run] name`): the bus namespace to join.
+    #[arg(long)]
+    run: Option<String>,
     /// Robot configuration (addresses, limits, workspace box, bins, cameras).
     #[arg(long, default_value = "deploy/robot.toml")]
     config: PathBuf,
+    /// The run's configuration (network, SAC, demonstrations; `<run dir>/config.toml`);
+    /// needed to act for a learner.
+    #[arg(long)]
+    run_config: Option<PathBuf>,
+    /// Seconds to wait for the learner before giving up.
+    #[arg(long, default_value_t = 120)]
+    learner_timeout_s: u64,
 }
 
 #[derive(Subcommand, Debug)]
@@ -45,20 +54,84 @@ fn main() -> anyhow::Result<()> {
         Some(Command::Check) => check(&args.config),
         Some(Command::SelfTest) => self_test(&args.config),
         Some(Command::FakeUr5(f)) => fake(&f),
-        None => {
-            let cfg = RobotConfig::load(&args.config)
-                .with_context(|| format!("loading {}", args.config.display()))?;
-            println!(
-                "robot-worker for run '{}': robot {} (tool speed {} m/s)",
-                args.run, cfg.robot.host, cfg.motion.tool_speed_m_s
-            );
-            bail!(
-                "training on the robot is not available yet: the learner does not train and \
-                 the camera bridge is not on the bus yet; `robot-worker check` verifies the \
-                 robot, `robot-worker self-test` runs the Env against a fake"
-            )
-        }
+        None => act(&args),
     }
+}
+
+/// Acts for the learner of the run: the robot `Env` with frames from the camera bridge.
+fn act(args: &Args) -> anyhow::Result<()> {
+    let robot = RobotConfig::load(&args.config)
+        .with_context(|| format!("loading {}", args.config.display()))?;
+    let Some(run_config) = &args.run_config else {
+        bail!(
+            "no run configuration: pass --run-config <run dir>/config.toml (deploy/run-robot.sh \
+             writes it and starts the learner; `robot-worker check` verifies the robot alone)"
+        )
+    };
+    let mut cfg = schemas::RunConfig::from_file(run_config)?;
+    if let Some(run) = &args.run {
+        cfg.run.name = run.clone();
+    }
+    if cfg.env.task != robot.env.task {
+        bail!(
+            "the run trains {} but {} sets up {}: make env.task agree",
+            cfg.env.task,
+            args.config.display(),
+            robot.env.task
+        );
+    }
+    if cfg.env.max_episode_steps != robot.env.max_steps {
+        bail!(
+            "the run's env.max_episode_steps is {} but {} has env.max_steps = {}: make them agree",
+            cfg.env.max_episode_steps,
+            args.config.display(),
+            robot.env.max_steps
+        );
+    }
+    // One libtorch thread for the policy: the learner gets the other cores.
+    tch::set_num_threads(1);
+    let worker_cfg = actor::worker::WorkerConfig {
+        run: cfg.run.name.clone(),
+        worker_id: 0,
+        kind: schemas::WorkerKind::Robot,
+        workers: 1,
+        expert_episodes: cfg.env.expert_episodes,
+        max_episode_steps: cfg.env.max_episode_steps,
+        gamma: cfg.sac.gamma,
+        seed: cfg.run.seed.wrapping_mul(7919),
+        net: actor::worker::net_config(&cfg)?,
+        device: tch::Device::Cpu,
+        // The robot never waits for SGD (paper §5: SGD runs while the arm moves).
+        update_to_data: 0.0,
+        max_lead: 1,
+        max_train_steps: cfg.run.max_train_steps,
+        learner_timeout: std::time::Duration::from_secs(args.learner_timeout_s),
+        outbox_capacity: usize::try_from(cfg.run.outbox_capacity).unwrap_or(usize::MAX),
+    };
+    let cameras = BusCameras::open(&cfg.run.name)
+        .with_context(|| format!("joining the camera streams of run '{}'", cfg.run.name))?;
+    let mut env = RobotEnv::connect(robot.clone(), cameras)
+        .with_context(|| format!("connecting to the robot at {}", robot.robot.host))?;
+    println!(
+        "robot-worker for run '{}': robot {}, task {}, {} demonstrations, tool speed {} m/s",
+        cfg.run.name,
+        robot.robot.host,
+        cfg.env.task,
+        worker_cfg.expert_episodes,
+        robot.motion.tool_speed_m_s
+    );
+    let stop = actor::stop_on_signals();
+    let summary = actor::worker::run_worker(&mut env, &worker_cfg, stop).context("robot-worker")?;
+    println!(
+        "robot-worker done: {} transitions sent, {} demonstrations, {} episodes ({} successes), weights v{} ({} swaps)",
+        summary.transitions_sent,
+        summary.expert_episodes,
+        summary.episodes,
+        summary.successes,
+        summary.last_weights_version,
+        summary.weights_swaps
+    );
+    Ok(())
 }
 
 fn check(path: &std::path::Path) -> anyhow::Result<()> {

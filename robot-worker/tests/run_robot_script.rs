@@ -1,6 +1,7 @@
-//! `deploy/run-robot.sh` against the kinematic fake (`robot-worker fake-ur5`): it prints the checklist, runs the Env
-//! self-test and says training is not available; it refuses to start when the robot is in
-//! local control, not running, or a configuration value is unsafe.
+//! `deploy/run-robot.sh` against the kinematic fake (`robot-worker fake-ur5`): it checks the
+//! robot before anything starts, and refuses to start when the robot is in local control, not
+//! running, or a configuration value is unsafe. (A whole training run over the physics-backed
+//! fake is `tests/tests/run_robot.rs`.)
 #![allow(clippy::unwrap_used)]
 
 use std::io::{BufRead, BufReader, Read};
@@ -84,7 +85,8 @@ fn run_script(config: &Path, secs: u64) -> Output {
         .arg(root.join("deploy/run-robot.sh"))
         .arg("--config")
         .arg(config)
-        .arg("--no-build")
+        // Never reached: the checks fail first.
+        .args(["--camera-bridge", "false"])
         .arg("--bin-dir")
         .arg(bin_dir)
         .stdout(Stdio::piped())
@@ -130,28 +132,6 @@ fn text(o: &Output) -> String {
         String::from_utf8_lossy(&o.stdout),
         String::from_utf8_lossy(&o.stderr)
     )
-}
-
-#[test]
-fn the_script_checks_the_robot_runs_the_self_test_and_says_training_is_not_available() {
-    let fake = FakeProcess::start(&[]);
-    let out = run_script(&fake.config("healthy", |t| t), 90);
-    let all = text(&out);
-    assert!(out.status.success(), "{all}");
-    for line in [
-        "[ok] configuration within safe ranges",
-        "[ok] remote control",
-        "[ok] robot powered on and brakes released",
-        "[ok] safety status normal",
-        "[ok] TCP inside the workspace box",
-        "[ok] Robotiq gripper socket answers",
-        "all checks passed",
-        "[ok] expert picked the block",
-        "Env self-test passed",
-        "training on the robot is not available",
-    ] {
-        assert!(all.contains(line), "missing {line:?} in:\n{all}");
-    }
 }
 
 #[test]

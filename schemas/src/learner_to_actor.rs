@@ -182,17 +182,17 @@ pub struct LearnerStats {
     pub sgd_steps_per_s: f32,
     /// SGD updates per stored env step over the run (the paper's 1.0).
     pub update_to_data: f32,
-    /// Mean of the twin critics' MSE losses (L1 + L2) over the interval.
+    /// The twin critics' MSE losses (L1 + L2) of the last update.
     pub critic_loss: f32,
-    /// Mean actor loss α·log π − min Q over the interval.
+    /// Actor loss mean(α·log π − min Q) of the last update.
     pub actor_loss: f32,
-    /// Mean temperature loss over the interval.
+    /// Temperature loss of the last update.
     pub alpha_loss: f32,
     /// Current temperature α = exp(log α).
     pub alpha: f32,
-    /// Mean −log π of sampled actions over the interval, nats.
+    /// Mean −log π of the actor's samples in the last update, nats.
     pub entropy: f32,
-    /// Mean min(Q1, Q2) of the batch over the interval.
+    /// Mean min(Q1, Q2) over the last update's batch (stored actions).
     pub q_mean: f32,
 }
 

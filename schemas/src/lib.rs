@@ -19,7 +19,8 @@
 //!   [`WorkerStatus`];
 //! - [`learner_to_actor`]: the [`WeightsHeader`] (+ the parameter slice), [`Ack`],
 //!   [`RateCounter`], [`LearnerStats`];
-//! - [`control`]: commands, [`Control`].
+//! - [`control`]: commands, [`Control`];
+//! - [`camera`]: the camera bridge's depth frames, [`camera::DepthFrameHeader`] (+ the depth slice).
 //!
 //! Every message starts with a [`Stamp`]: [`SCHEMA_VERSION`], the [`RunId`], the send time.
 //!
@@ -34,6 +35,7 @@
 //! ```
 
 pub mod actor_to_learner;
+pub mod camera;
 pub mod config;
 pub mod control;
 pub mod env;

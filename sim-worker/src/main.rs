@@ -33,8 +33,6 @@ struct Args {
 
 #[derive(Subcommand, Debug)]
 enum Command {
-    /// Write PNGs of a task after reset and along its expert's episode: the observation, the
-    /// observation from the two-camera renderer, and a top view of the tray.
     /// Greedy evaluation of saved actor weights: E episodes with tanh(mean) actions.
     Eval {
         /// Actor weights written by the learner (`<run dir>/actor.safetensors`).
@@ -49,7 +47,13 @@ enum Command {
         /// Write the result as JSON here.
         #[arg(long)]
         out: Option<PathBuf>,
+        /// Print every step of the first N episodes: the action and where the gripper is
+        /// relative to the first object (to see how a policy fails).
+        #[arg(long, default_value_t = 0)]
+        show: u32,
     },
+    /// Write PNGs of a task after reset and along its expert's episode: the observation, the
+    /// observation from the two-camera renderer, and a top view of the tray.
     Render {
         /// Task: block_picking, clutter_grasping, block_pushing or block_in_bowl.
         #[arg(long)]
@@ -90,12 +94,14 @@ fn main() -> anyhow::Result<()> {
             episodes,
             seed,
             out,
+            show,
         }) => eval(
             &load_config(&args)?,
             weights,
             *episodes,
             *seed,
             out.as_deref(),
+            *show,
         ),
         None => act(&args),
     }
@@ -175,6 +181,7 @@ fn eval(
     episodes: u32,
     seed: u64,
     out: Option<&Path>,
+    show: u32,
 ) -> anyhow::Result<()> {
     let mut policy =
         actor::worker::NetPolicy::new(&actor::worker::net_config(cfg)?, tch::Device::Cpu)?;
@@ -184,8 +191,15 @@ fn eval(
     let mut env = SimEnv::new(sim_config(cfg));
     let (mut successes, mut ret) = (0u32, 0.0f64);
     for e in 0..episodes {
+        let mut traced = Traced {
+            env: &mut env,
+            show: e < show,
+        };
+        if traced.show {
+            println!("episode {e} (seed {}):", seed + u64::from(e));
+        }
         let s = actor::run_episode(
-            &mut env,
+            &mut traced,
             &mut policy,
             seed + u64::from(e),
             cfg.env.max_episode_steps,
@@ -212,6 +226,51 @@ fn eval(
         std::fs::write(out, json).with_context(|| format!("writing {}", out.display()))?;
     }
     Ok(())
+}
+
+/// An env that prints each step when `show` is set.
+struct Traced<'a> {
+    env: &'a mut SimEnv,
+    show: bool,
+}
+
+impl Env for Traced<'_> {
+    type Error = sim_worker::SimError;
+
+    fn reset(&mut self, seed: u64) -> Result<schemas::Observation, Self::Error> {
+        self.env.reset(seed)
+    }
+
+    fn step(&mut self, a: schemas::Action) -> Result<actor::Step, Self::Error> {
+        let step = self.env.step(a)?;
+        if self.show {
+            let scene = self.env.scene();
+            let (g, yaw) = scene.gripper_pose();
+            let rel = scene.object_pose(0).map_or([f32::NAN; 3], |o| {
+                [0, 1, 2].map(|i| 100.0 * (g[i] - o.position[i]))
+            });
+            println!(
+                "  t {:2}  p {:+.2} dx {:+.2} dy {:+.2} dz {:+.2} dθ {:+.2}  gripper−object {:+5.1} {:+5.1} {:+5.1} cm  yaw {:+4.0}°  holding {}  r {}",
+                self.env.steps(),
+                a.p,
+                a.dx,
+                a.dy,
+                a.dz,
+                a.dtheta,
+                rel[0],
+                rel[1],
+                rel[2],
+                yaw.to_degrees(),
+                u8::from(step.obs.holding),
+                step.reward
+            );
+        }
+        Ok(step)
+    }
+
+    fn expert_action(&mut self) -> Option<schemas::Action> {
+        self.env.expert_action()
+    }
 }
 
 fn render(

@@ -192,10 +192,16 @@ fn main() -> anyhow::Result<()> {
             opt.step();
             if i % 100 == 0 {
                 let g = evaluate(args.task, sac.actor.as_ref(), args.eval_episodes)?;
+                let gap = demo_gap(sac.actor.as_ref(), &demo_states)?;
                 println!(
-                    "bc step {i:5}  loss {:.4}  greedy {g}/{}",
+                    "bc step {i:5}  loss {:.4}  greedy {g}/{}  |greedy-expert| p {:.2} dx {:.2} dy {:.2} z {:.2} θ {:.2}",
                     loss.double_value(&[]),
-                    args.eval_episodes
+                    args.eval_episodes,
+                    gap[0],
+                    gap[1],
+                    gap[2],
+                    gap[3],
+                    gap[4]
                 );
             }
         }

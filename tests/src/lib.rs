@@ -5,6 +5,7 @@
 //! processes whose output is read with timeouts, so that no test can hang.
 
 use std::io::{BufRead, BufReader, Read};
+use std::os::unix::process::CommandExt;
 use std::path::PathBuf;
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::sync::mpsc::{Receiver, RecvTimeoutError, channel};
@@ -211,4 +212,70 @@ impl Drop for Proc {
             reap(run);
         }
     }
+}
+
+/// Runs a `deploy/` script of the repository to its end with `args`, killing it after `secs`;
+/// returns its status and its stdout + stderr. Panics if it does not finish in time.
+pub fn run_script<S: AsRef<std::ffi::OsStr>>(
+    script: &str,
+    args: &[S],
+    secs: u64,
+) -> (ExitStatus, String) {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .expect("tests/ sits in the repository")
+        .to_owned();
+    // Its own process group, so a timeout kills the script's children too.
+    let mut child = Command::new(root.join(script))
+        .current_dir(&root)
+        .args(args)
+        .process_group(0)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap_or_else(|e| panic!("starting {script}: {e}"));
+    // Drain both pipes while waiting, so a chatty child cannot block on a full pipe.
+    let drain = |mut r: Box<dyn Read + Send>| {
+        std::thread::spawn(move || {
+            let mut s = Vec::new();
+            let _ = r.read_to_end(&mut s);
+            String::from_utf8_lossy(&s).into_owned()
+        })
+    };
+    let out = drain(Box::new(child.stdout.take().expect("piped stdout")));
+    let err = drain(Box::new(child.stderr.take().expect("piped stderr")));
+    let deadline = Instant::now() + Duration::from_secs(secs);
+    let status = loop {
+        if let Some(status) = child.try_wait().expect("waiting for the script") {
+            break status;
+        }
+        if Instant::now() > deadline {
+            // SAFETY: kill(2) with a negative pid signals the group the script leads.
+            unsafe { libc::kill(-(child.id() as i32), libc::SIGKILL) };
+            let _ = child.wait();
+            panic!(
+                "{script} did not finish within {secs} s; its output:\n{}\n{}",
+                out.join().unwrap_or_default(),
+                err.join().unwrap_or_default()
+            );
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    let text = format!(
+        "{}\n{}",
+        out.join().unwrap_or_default(),
+        err.join().unwrap_or_default()
+    );
+    (status, text)
+}
+
+/// The `weights vN (M swaps)` of a worker's summary line: (N, M).
+pub fn weights_of(summary: &str) -> (u64, u64) {
+    let v = summary
+        .split("weights v")
+        .nth(1)
+        .and_then(|r| r.split_whitespace().next())
+        .and_then(|w| w.parse().ok())
+        .unwrap_or_else(|| panic!("no 'weights vN' in {summary}"));
+    (v, number_before(summary, "swaps)"))
 }

@@ -3,18 +3,7 @@
 //! update-to-data ratio holds within ±5 %, and the workers' weights advance.
 #![allow(clippy::unwrap_used)]
 
-use std::path::{Path, PathBuf};
-use std::process::Command;
-use std::time::{Duration, Instant};
-
 use tests::number_before;
-
-fn repo_root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .parent()
-        .unwrap()
-        .to_owned()
-}
 
 #[test]
 fn run_sim_trains_over_the_bus_with_two_workers_and_evaluates() {
@@ -24,51 +13,24 @@ fn run_sim_trains_over_the_bus_with_two_workers_and_evaluates() {
         tests::binary("sim-worker").exists(),
         "run `cargo build --workspace --bins` first (deploy/test.sh does)"
     );
-    let mut child = Command::new(repo_root().join("deploy/run-sim.sh"))
-        .current_dir(repo_root())
-        .args([
-            "2", "--preset", "quick", "--steps", "100", "--eval", "2", "--seed", "7",
-        ])
-        .args([
-            "--set",
-            "sac.batch_size=4",
-            "--set",
-            "network.n_hidden=8",
-            "--set",
-            "sac.training_offset=10",
-        ])
-        .args([
-            "--set",
-            "env.expert_episodes=2",
-            "--set",
-            "buffer.capacity=2000",
-        ])
-        .arg("--bin-dir")
-        .arg(&bin_dir)
-        .arg("--runs-dir")
-        .arg(runs.path())
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
-    let deadline = Instant::now() + Duration::from_secs(240);
-    let status = loop {
-        if let Some(status) = child.try_wait().unwrap() {
-            break status;
-        }
-        if Instant::now() > deadline {
-            let _ = child.kill();
-            panic!("run-sim.sh did not finish within 240 s");
-        }
-        std::thread::sleep(Duration::from_millis(100));
-    };
-    let out = child.wait_with_output().unwrap();
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(
-        status.success(),
-        "run-sim.sh failed: {status}\n{stdout}\n{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let mut args: Vec<String> = [
+        "2", "--preset", "quick", "--steps", "100", "--eval", "2", "--seed", "7",
+    ]
+    .map(String::from)
+    .to_vec();
+    for set in [
+        "sac.batch_size=4",
+        "network.n_hidden=8",
+        "sac.training_offset=10",
+        "env.expert_episodes=2",
+        "buffer.capacity=2000",
+    ] {
+        args.extend(["--set".into(), set.into()]);
+    }
+    args.extend(["--bin-dir".into(), bin_dir.display().to_string()]);
+    args.extend(["--runs-dir".into(), runs.path().display().to_string()]);
+    let (status, out) = tests::run_script("deploy/run-sim.sh", &args, 240);
+    assert!(status.success(), "run-sim.sh failed: {status}\n{out}");
 
     let dirs: Vec<_> = std::fs::read_dir(runs.path())
         .unwrap()
@@ -133,16 +95,7 @@ fn run_sim_trains_over_the_bus_with_two_workers_and_evaluates() {
             .lines()
             .find(|l| l.contains("transitions sent"))
             .unwrap();
-        let v: u64 = line
-            .split("weights v")
-            .nth(1)
-            .unwrap()
-            .split_whitespace()
-            .next()
-            .unwrap()
-            .parse()
-            .unwrap();
-        let swaps = number_before(line, "swaps)");
+        let (v, swaps) = tests::weights_of(line);
         assert!(v > 50 && swaps > 10, "worker {i}: {line}");
     }
 }

@@ -192,6 +192,7 @@ impl CameraSource for FakeCameras {
                 .map_or(0, |d| d.as_nanos() as u64),
             intrinsics: self.intrinsics(),
             extrinsics: camera.extrinsics,
+            ..Default::default()
         };
         CameraFrame::new(header, self.render(&camera.extrinsics))
     }

@@ -1109,13 +1109,22 @@ impl FakeScene {
     /// What `camera` (base frame) sees of the physical world now; `None` for the kinematic
     /// arm, whose scene [`cameras::FakeCameras`] renders itself.
     pub fn render(&self, camera: &heightmap::Camera) -> Option<Vec<f32>> {
+        // Bands of rows, each under the lock on its own, so that RTDE and the controller's
+        // ticks are never held up by a whole frame.
+        const BAND_ROWS: usize = 8;
         let t0 = Instant::now();
-        let depth = self.0.world().physics.as_ref().map(|p| p.render(camera));
+        let height = camera.intrinsics.height;
+        let mut depth = Vec::with_capacity(camera.intrinsics.width * height);
+        for start in (0..height).step_by(BAND_ROWS) {
+            let w = self.0.world();
+            let p = w.physics.as_ref()?;
+            depth.extend(p.render(camera, start..(start + BAND_ROWS).min(height)));
+        }
         let took = t0.elapsed();
         if took > Duration::from_millis(50) {
             tracing::warn!(?took, "fake-ur5: one camera frame took longer than 50 ms");
         }
-        depth
+        Some(depth)
     }
 
     /// Runs `f` on the physical world between two ticks (see [`FakeUr5::with_physics`]).

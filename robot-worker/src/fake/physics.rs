@@ -24,8 +24,8 @@
 //!         PhysicsState { tcp: *tcp, ..PhysicsState::at_rest(*tcp) }
 //!     }
 //!     fn halt(&mut self) {}
-//!     fn render(&self, camera: &heightmap::Camera) -> Vec<f32> {
-//!         vec![f32::NAN; camera.intrinsics.width * camera.intrinsics.height]
+//!     fn render(&self, camera: &heightmap::Camera, rows: std::ops::Range<usize>) -> Vec<f32> {
+//!         vec![f32::NAN; camera.intrinsics.width * rows.len()]
 //!     }
 //!     fn slip(&mut self) -> bool { false }
 //!     fn as_any(&self) -> &dyn std::any::Any { self }
@@ -94,9 +94,10 @@ pub trait Physics: Send {
     /// released (the next set-points start from the measured pose).
     fn halt(&mut self);
 
-    /// The z-depth image `camera` (pose in the base frame) sees now, row-major, metres; NaN
-    /// where nothing is within range.
-    fn render(&self, camera: &Camera) -> Vec<f32>;
+    /// Rows `rows` of the z-depth image `camera` (pose in the base frame) sees now,
+    /// row-major, metres; NaN where nothing is within range. (A frame is rendered in bands,
+    /// so the controller's ticks run in between, as a rolling shutter.)
+    fn render(&self, camera: &Camera, rows: std::ops::Range<usize>) -> Vec<f32>;
 
     /// A held object slips out of the fingers ([`super::Fault::Slip`]); false when nothing
     /// was held.
