@@ -14,8 +14,8 @@ use equi::models::NetConfig;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use schemas::{
-    Ack, BufferAugmentation, LearnerStats, MAX_WORKERS, RateCounter, RunConfig, TransitionFlags,
-    WeightsHeader, WorkerState, WorkerStatus,
+    Ack, Algorithm, BufferAugmentation, LearnerStats, MAX_WORKERS, RateCounter, RunConfig,
+    SampleAugmentation, TransitionFlags, WeightsHeader, WorkerState, WorkerStatus,
 };
 
 use crate::buffer::{Batch, ReplayBuffer, TransitionIn};
@@ -46,6 +46,13 @@ pub enum LearnerError {
     SgdThread,
     #[error("writing {path}: {detail}")]
     Output { path: PathBuf, detail: String },
+    /// A configured option this build does not implement.
+    #[error("{key} = \"{value}\" is not implemented by this learner: use {instead}")]
+    Unsupported {
+        key: &'static str,
+        value: &'static str,
+        instead: &'static str,
+    },
 }
 
 /// What a finished run did.
@@ -584,6 +591,24 @@ fn build_sac(
     ctx: &SgdContext<'_>,
 ) -> Result<Sac<dyn equi::models::SacActor, dyn equi::models::SacCritic>, LearnerError> {
     let cfg = ctx.cfg;
+    let demo_weight = match cfg.sac.algorithm {
+        Algorithm::Sac => 0.0,
+        Algorithm::Sacfd => cfg.sac.demo_loss_weight,
+        other => {
+            return Err(LearnerError::Unsupported {
+                key: "sac.algorithm",
+                value: other.name(),
+                instead: "\"sac\" or \"sacfd\"",
+            });
+        }
+    };
+    if cfg.buffer.sample_augmentation != SampleAugmentation::None {
+        return Err(LearnerError::Unsupported {
+            key: "buffer.sample_augmentation",
+            value: cfg.buffer.sample_augmentation.name(),
+            instead: "\"none\" (buffer.augmentation = \"so2\" is the paper's augmentation)",
+        });
+    }
     let hyper = SacHyper {
         lr_actor: cfg.sac.actor_lr,
         lr_critic: cfg.sac.critic_lr,
@@ -592,6 +617,7 @@ fn build_sac(
         target_entropy: cfg.sac.target_entropy,
         gamma: cfg.sac.gamma,
         tau: cfg.sac.tau,
+        demo_weight,
     };
     Ok(Sac::new(
         ctx.device,
@@ -779,6 +805,37 @@ mod tests {
             .unwrap();
         l.tally.sgd_steps += 1;
         stats
+    }
+
+    #[test]
+    fn options_this_learner_does_not_implement_are_refused_by_name() {
+        let _rng = crate::torch_rng_lock();
+        let dir = tempfile::tempdir().unwrap();
+        let stop = AtomicBool::new(false);
+        let refused = |cfg: RunConfig| {
+            let ctx = SgdContext {
+                cfg: &cfg,
+                net: actor::worker::net_config(&cfg).unwrap(),
+                device: tch::Device::Cpu,
+                run_dir: dir.path(),
+                resume: false,
+                stop: &stop,
+            };
+            build_sac(&ctx).err().map(|e| e.to_string())
+        };
+        let mut cfg = config();
+        cfg.sac.algorithm = Algorithm::SacDrq;
+        let msg = refused(cfg).unwrap();
+        assert!(
+            msg.contains("sac.algorithm = \"sac_drq\"") && msg.contains("sacfd"),
+            "{msg}"
+        );
+        let mut cfg = config();
+        cfg.buffer.sample_augmentation = SampleAugmentation::So2;
+        assert!(refused(cfg).unwrap().contains("buffer.sample_augmentation"));
+        let mut cfg = config();
+        cfg.sac.algorithm = Algorithm::Sacfd;
+        assert_eq!(refused(cfg), None);
     }
 
     #[test]

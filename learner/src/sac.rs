@@ -29,6 +29,9 @@ pub struct SacHyper {
     pub target_entropy: f64,
     pub gamma: f64,
     pub tau: f64,
+    /// SACfD's demonstration loss weight (0 = plain SAC): the actor's loss gains
+    /// `demo_weight · MSE(a ~ π(s), a_expert)` over the batch's expert samples.
+    pub demo_weight: f64,
 }
 
 impl Default for SacHyper {
@@ -41,6 +44,7 @@ impl Default for SacHyper {
             target_entropy: -5.0,
             gamma: 0.99,
             tau: 0.01,
+            demo_weight: 0.0,
         }
     }
 }
@@ -67,6 +71,8 @@ pub struct BatchTensors {
     pub reward: Tensor,
     pub done: Tensor,
     pub next_obs: Tensor,
+    /// `[B, 1]`: 1 for expert (demonstration) samples, 0 for the agent's.
+    pub expert: Tensor,
 }
 
 impl BatchTensors {
@@ -85,6 +91,14 @@ impl BatchTensors {
             action: Tensor::from_slice(&b.action).view([n, 5]).to_device(device),
             reward: Tensor::from_slice(&b.reward).view([n, 1]).to_device(device),
             done: Tensor::from_slice(&b.done).view([n, 1]).to_device(device),
+            expert: Tensor::from_slice(
+                &b.is_expert
+                    .iter()
+                    .map(|&e| f32::from(u8::from(e)))
+                    .collect::<Vec<_>>(),
+            )
+            .view([n, 1])
+            .to_device(device),
         }
     }
 }
@@ -179,7 +193,14 @@ impl<A: SacActor + ?Sized, C: SacCritic + ?Sized> Sac<A, C> {
         let sample = self.actor.sample(&b.obs)?;
         let (a, logp) = (sample.action, sample.log_prob);
         let (q1, q2) = self.critic.forward(&b.obs, &a)?;
-        let actor_loss = (&alpha * &logp - q1.minimum(&q2)).mean(Kind::Float);
+        let mut actor_loss = (&alpha * &logp - q1.minimum(&q2)).mean(Kind::Float);
+        if h.demo_weight > 0.0 {
+            // SACfD (spec §2.1): pull the sampled action toward the expert's on expert samples.
+            let n_expert = b.expert.sum(Kind::Float).clamp_min(1.0);
+            let sq = (&a - &b.action).square() * &b.expert;
+            let demo = sq.sum(Kind::Float) / (n_expert * a.size()[1] as f64);
+            actor_loss += demo * h.demo_weight;
+        }
         self.actor_opt.zero_grad();
         actor_loss.backward();
         self.actor_opt.step();
@@ -262,10 +283,14 @@ mod tests {
     }
 
     fn sac() -> Sac<MlpActor, MlpCritic> {
+        sac_with(SacHyper::default())
+    }
+
+    fn sac_with(hyper: SacHyper) -> Sac<MlpActor, MlpCritic> {
         tch::manual_seed(0);
         Sac::new(
             Device::Cpu,
-            SacHyper::default(),
+            hyper,
             |p| {
                 Ok(Box::new(MlpActor {
                     body: mlp(&(p / "actor"), IN, 10),
@@ -290,6 +315,7 @@ mod tests {
             next_obs: Tensor::randn([n, 2, 2, 2], (Kind::Float, Device::Cpu)),
             reward: action.narrow(1, 1, 1).shallow_clone(),
             done: Tensor::ones([n, 1], (Kind::Float, Device::Cpu)),
+            expert: Tensor::zeros([n, 1], (Kind::Float, Device::Cpu)),
             action,
         }
     }
@@ -332,6 +358,42 @@ mod tests {
         let a = sac.actor.sample(&batch.obs).unwrap().action;
         let mean_dx = a.narrow(1, 1, 1).mean(Kind::Float).double_value(&[]);
         assert!(mean_dx > 0.5, "mean dx {mean_dx}");
+    }
+
+    /// No reward anywhere, so only SACfD's demonstration loss can pull the policy toward the
+    /// expert's action; with weight 0 nothing does.
+    #[test]
+    fn sacfd_pulls_the_policy_toward_the_expert_actions_and_plain_sac_does_not() {
+        let _rng = crate::torch_rng_lock();
+        let expert_action = Tensor::from_slice(&[-0.8f32, 0.6, -0.5, 0.7, 0.4]);
+        let n = 64;
+        let batch = BatchTensors {
+            obs: Tensor::zeros([n, 2, 2, 2], (Kind::Float, Device::Cpu)),
+            next_obs: Tensor::zeros([n, 2, 2, 2], (Kind::Float, Device::Cpu)),
+            reward: Tensor::zeros([n, 1], (Kind::Float, Device::Cpu)),
+            done: Tensor::ones([n, 1], (Kind::Float, Device::Cpu)),
+            action: expert_action.view([1, 5]).expand([n, 5], false).copy(),
+            expert: Tensor::ones([n, 1], (Kind::Float, Device::Cpu)),
+        };
+        let gap = |weight: f64| {
+            let mut sac = sac_with(SacHyper {
+                demo_weight: weight,
+                ..SacHyper::default()
+            });
+            for _ in 0..300 {
+                sac.update(&batch).unwrap();
+            }
+            let a = sac.actor.greedy(&batch.obs).unwrap();
+            (a.mean_dim(0, false, Kind::Float) - &expert_action)
+                .abs()
+                .max()
+                .double_value(&[])
+        };
+        // A strong weight: the critic, fit to one action only, has an arbitrary slope elsewhere
+        // that pulls the policy too.
+        let (fd, plain) = (gap(10.0), gap(0.0));
+        assert!(fd < 0.2, "SACfD's mean action is {fd} from the expert's");
+        assert!(plain > 0.3, "plain SAC moved to the expert too ({plain})");
     }
 
     #[test]

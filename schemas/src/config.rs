@@ -247,6 +247,9 @@ pub struct SacConfig {
     pub training_offset: u64,
     /// SGD updates per env step the learner keeps (1 in the paper).
     pub update_to_data: f64,
+    /// `sacfd` only: weight of the demonstration loss, the MSE between the actor's sampled
+    /// action and the expert's on expert samples (the reference's `demon_w`, 1).
+    pub demo_loss_weight: f64,
 }
 
 impl Default for SacConfig {
@@ -263,6 +266,7 @@ impl Default for SacConfig {
             batch_size: 64,
             training_offset: 100,
             update_to_data: 1.0,
+            demo_loss_weight: 1.0,
         }
     }
 }

@@ -33,7 +33,8 @@ struct Args {
 
 #[derive(Subcommand, Debug)]
 enum Command {
-    /// Greedy evaluation of saved actor weights: E episodes with tanh(mean) actions.
+    /// Greedy evaluation of saved actor weights: E episodes with tanh(mean) actions (or
+    /// sampled ones with `--stochastic`).
     Eval {
         /// Actor weights written by the learner (`<run dir>/actor.safetensors`).
         #[arg(long)]
@@ -51,6 +52,9 @@ enum Command {
         /// relative to the first object (to see how a policy fails).
         #[arg(long, default_value_t = 0)]
         show: u32,
+        /// Sample actions as in training instead of tanh(mean): the behaviour policy.
+        #[arg(long)]
+        stochastic: bool,
     },
     /// Write PNGs of a task after reset and along its expert's episode: the observation, the
     /// observation from the two-camera renderer, and a top view of the tray.
@@ -95,6 +99,7 @@ fn main() -> anyhow::Result<()> {
             seed,
             out,
             show,
+            stochastic,
         }) => eval(
             &load_config(&args)?,
             weights,
@@ -102,6 +107,7 @@ fn main() -> anyhow::Result<()> {
             *seed,
             out.as_deref(),
             *show,
+            *stochastic,
         ),
         None => act(&args),
     }
@@ -182,6 +188,7 @@ fn eval(
     seed: u64,
     out: Option<&Path>,
     show: u32,
+    stochastic: bool,
 ) -> anyhow::Result<()> {
     let mut policy =
         actor::worker::NetPolicy::new(&actor::worker::net_config(cfg)?, tch::Device::Cpu)?;
@@ -204,7 +211,7 @@ fn eval(
             seed + u64::from(e),
             cfg.env.max_episode_steps,
             cfg.sac.gamma,
-            true,
+            !stochastic,
             |_, _, _| {},
         )
         .with_context(|| format!("evaluation episode {e}"))?;

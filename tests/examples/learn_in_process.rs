@@ -46,6 +46,9 @@ struct Args {
     /// and evaluate it: a check of observations, actions and networks without RL.
     #[arg(long, default_value_t = 0)]
     bc_steps: u32,
+    /// SACfD: add the demonstration loss with this weight (0 = plain SAC).
+    #[arg(long, default_value_t = 0.0)]
+    demo_weight: f64,
 }
 
 /// Mean |greedy − expert| per action component over the demonstration states: how far the
@@ -141,7 +144,10 @@ fn main() -> anyhow::Result<()> {
     }
     let mut sac = Sac::new(
         tch::Device::Cpu,
-        SacHyper::default(),
+        SacHyper {
+            demo_weight: args.demo_weight,
+            ..SacHyper::default()
+        },
         |p| equi::models::actor(p, &net),
         |p| equi::models::critic(p, &net),
     )?;
