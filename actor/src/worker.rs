@@ -71,6 +71,22 @@ pub struct WorkerSummary {
     pub last_weights_version: u64,
 }
 
+/// The summary line the worker binaries print (scripts and tests read its numbers).
+impl std::fmt::Display for WorkerSummary {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{} transitions sent, {} demonstrations, {} episodes ({} successes), weights v{} ({} swaps)",
+            self.transitions_sent,
+            self.expert_episodes,
+            self.episodes,
+            self.successes,
+            self.last_weights_version,
+            self.weights_swaps
+        )
+    }
+}
+
 /// Why a worker stopped early.
 #[derive(Debug, thiserror::Error)]
 pub enum WorkerError {

@@ -775,6 +775,22 @@ mod tests {
         cfg
     }
 
+    fn context<'a>(
+        cfg: &'a RunConfig,
+        run_dir: &'a Path,
+        resume: bool,
+        stop: &'a AtomicBool,
+    ) -> SgdContext<'a> {
+        SgdContext {
+            cfg,
+            net: actor::worker::net_config(cfg).unwrap(),
+            device: tch::Device::Cpu,
+            run_dir,
+            resume,
+            stop,
+        }
+    }
+
     fn transition(worker: u32, seq: u64, last: bool) -> ToSgd {
         let mut flags = TransitionFlags::default();
         flags.set(TransitionFlags::LAST, last);
@@ -813,15 +829,9 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let stop = AtomicBool::new(false);
         let refused = |cfg: RunConfig| {
-            let ctx = SgdContext {
-                cfg: &cfg,
-                net: actor::worker::net_config(&cfg).unwrap(),
-                device: tch::Device::Cpu,
-                run_dir: dir.path(),
-                resume: false,
-                stop: &stop,
-            };
-            build_sac(&ctx).err().map(|e| e.to_string())
+            build_sac(&context(&cfg, dir.path(), false, &stop))
+                .err()
+                .map(|e| e.to_string())
         };
         let mut cfg = config();
         cfg.sac.algorithm = Algorithm::SacDrq;
@@ -844,14 +854,7 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let cfg = config();
         let stop = AtomicBool::new(false);
-        let mut ctx = SgdContext {
-            cfg: &cfg,
-            net: actor::worker::net_config(&cfg).unwrap(),
-            device: tch::Device::Cpu,
-            run_dir: dir.path(),
-            resume: false,
-            stop: &stop,
-        };
+        let mut ctx = context(&cfg, dir.path(), false, &stop);
         let mut a = Learning::fresh(&ctx).unwrap();
         for seq in 0..6 {
             a.take(transition(0, seq, seq == 5));
@@ -924,14 +927,7 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let cfg = config();
         let stop = AtomicBool::new(false);
-        let ctx = SgdContext {
-            cfg: &cfg,
-            net: actor::worker::net_config(&cfg).unwrap(),
-            device: tch::Device::Cpu,
-            run_dir: dir.path(),
-            resume: true,
-            stop: &stop,
-        };
+        let ctx = context(&cfg, dir.path(), true, &stop);
         let path = dir.path().join(CHECKPOINT_FILE);
         let mut l = Learning::fresh(&ctx).unwrap();
         l.checkpoint(&cfg, &path).unwrap();

@@ -122,15 +122,7 @@ fn act(args: &Args) -> anyhow::Result<()> {
     );
     let stop = actor::stop_on_signals();
     let summary = actor::worker::run_worker(&mut env, &worker_cfg, stop).context("robot-worker")?;
-    println!(
-        "robot-worker done: {} transitions sent, {} demonstrations, {} episodes ({} successes), weights v{} ({} swaps)",
-        summary.transitions_sent,
-        summary.expert_episodes,
-        summary.episodes,
-        summary.successes,
-        summary.last_weights_version,
-        summary.weights_swaps
-    );
+    println!("robot-worker done: {summary}");
     Ok(())
 }
 

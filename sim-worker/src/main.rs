@@ -167,16 +167,7 @@ fn act(args: &Args) -> anyhow::Result<()> {
     let stop = actor::stop_on_signals();
     let summary = actor::worker::run_worker(&mut env, &worker_cfg, stop)
         .with_context(|| format!("sim-worker {}", args.worker))?;
-    println!(
-        "sim-worker {} done: {} transitions sent, {} demonstrations, {} episodes ({} successes), weights v{} ({} swaps)",
-        args.worker,
-        summary.transitions_sent,
-        summary.expert_episodes,
-        summary.episodes,
-        summary.successes,
-        summary.last_weights_version,
-        summary.weights_swaps
-    );
+    println!("sim-worker {} done: {summary}", args.worker);
     Ok(())
 }
 

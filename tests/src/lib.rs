@@ -269,6 +269,60 @@ pub fn run_script<S: AsRef<std::ffi::OsStr>>(
     (status, text)
 }
 
+/// Small-network settings that keep a system test's learning run short: `--set` pairs for
+/// the scripts, plus `expert_episodes` demonstrations.
+pub fn short_run_sets(expert_episodes: u32) -> Vec<String> {
+    [
+        "sac.batch_size=4".to_owned(),
+        "network.n_hidden=8".to_owned(),
+        "sac.training_offset=10".to_owned(),
+        format!("env.expert_episodes={expert_episodes}"),
+        "buffer.capacity=2000".to_owned(),
+    ]
+    .into_iter()
+    .flat_map(|set| ["--set".to_owned(), set])
+    .collect()
+}
+
+/// The one run folder a script wrote under `runs`, checked to be named `<prefix>…` and to
+/// hold `files`.
+pub fn the_run_dir(runs: &std::path::Path, prefix: &str, files: &[&str]) -> PathBuf {
+    let dirs: Vec<PathBuf> = std::fs::read_dir(runs)
+        .unwrap_or_else(|e| panic!("{}: {e}", runs.display()))
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .collect();
+    assert_eq!(
+        dirs.len(),
+        1,
+        "one run folder in {}: {dirs:?}",
+        runs.display()
+    );
+    let dir = dirs[0].clone();
+    let name = dir.file_name().unwrap_or_default().to_string_lossy();
+    assert!(
+        name.starts_with(prefix),
+        "run folder {name}, expected {prefix}…"
+    );
+    for file in files {
+        assert!(
+            dir.join(file).exists(),
+            "{file} missing from {}",
+            dir.display()
+        );
+    }
+    dir
+}
+
+/// The last line of `log` (a file) that starts with `prefix`: a binary's summary line.
+pub fn summary_line(log: &std::path::Path, prefix: &str) -> String {
+    let text = std::fs::read_to_string(log).unwrap_or_else(|e| panic!("{}: {e}", log.display()));
+    text.lines()
+        .rev()
+        .find(|l| l.starts_with(prefix))
+        .unwrap_or_else(|| panic!("no '{prefix}' line in {}:\n{text}", log.display()))
+        .to_owned()
+}
+
 /// The `weights vN (M swaps)` of a worker's summary line: (N, M).
 pub fn weights_of(summary: &str) -> (u64, u64) {
     let v = summary

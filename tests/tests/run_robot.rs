@@ -32,15 +32,7 @@ fn run_robot_trains_over_the_fake_ur5_with_cameras_on_the_bus() {
     ]
     .map(String::from)
     .to_vec();
-    for set in [
-        "sac.batch_size=4",
-        "network.n_hidden=8",
-        "sac.training_offset=10",
-        "env.expert_episodes=1",
-        "buffer.capacity=2000",
-    ] {
-        args.extend(["--set".into(), set.into()]);
-    }
+    args.extend(tests::short_run_sets(1));
     args.extend(["--config".into(), robot.display().to_string()]);
     args.extend(["--bin-dir".into(), bin_dir.display().to_string()]);
     args.extend([
@@ -59,44 +51,22 @@ fn run_robot_trains_over_the_fake_ur5_with_cameras_on_the_bus() {
         assert!(out.contains(line), "missing {line:?} in:\n{out}");
     }
 
-    let dirs: Vec<_> = std::fs::read_dir(runs.path().join("runs"))
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .collect();
-    assert_eq!(dirs.len(), 1, "one run folder");
-    let dir = &dirs[0];
-    let name = dir.file_name().unwrap().to_string_lossy().into_owned();
-    assert!(
-        name.starts_with("block_picking__sac-equi-d4__3__robot-"),
-        "{name}"
+    let dir = tests::the_run_dir(
+        &runs.path().join("runs"),
+        "block_picking__sac-equi-d4__3__robot-",
+        &[
+            "config.toml",
+            "robot.toml",
+            "actor.safetensors",
+            "metrics.jsonl",
+            "fake-ur5.log",
+        ],
     );
-    for file in [
-        "config.toml",
-        "robot.toml",
-        "actor.safetensors",
-        "metrics.jsonl",
-        "learner.log",
-        "worker-0.log",
-        "fake-ur5.log",
-    ] {
-        assert!(
-            dir.join(file).exists(),
-            "{file} missing from {}",
-            dir.display()
-        );
-    }
-    let learner = std::fs::read_to_string(dir.join("learner.log")).unwrap();
-    let summary = learner
-        .lines()
-        .rev()
-        .find(|l| l.starts_with("learner done"))
-        .unwrap_or_else(|| panic!("no summary in the learner's log:\n{learner}"));
+    let summary = tests::summary_line(&dir.join("learner.log"), "learner done");
+    let summary = summary.as_str();
     assert_eq!(number_before(summary, "SGD steps"), 20);
-    let worker = std::fs::read_to_string(dir.join("worker-0.log")).unwrap();
-    let done = worker
-        .lines()
-        .find(|l| l.starts_with("robot-worker done"))
-        .unwrap_or_else(|| panic!("no summary in the worker's log:\n{worker}"));
+    let done = tests::summary_line(&dir.join("worker-0.log"), "robot-worker done");
+    let done = done.as_str();
     // Zero lost: what the learner stored is what the robot worker sent.
     let sent = number_before(done, "transitions sent");
     let stored = number_before(summary, "transitions stored");

@@ -18,44 +18,23 @@ fn run_sim_trains_over_the_bus_with_two_workers_and_evaluates() {
     ]
     .map(String::from)
     .to_vec();
-    for set in [
-        "sac.batch_size=4",
-        "network.n_hidden=8",
-        "sac.training_offset=10",
-        "env.expert_episodes=2",
-        "buffer.capacity=2000",
-    ] {
-        args.extend(["--set".into(), set.into()]);
-    }
+    args.extend(tests::short_run_sets(2));
     args.extend(["--bin-dir".into(), bin_dir.display().to_string()]);
     args.extend(["--runs-dir".into(), runs.path().display().to_string()]);
     let (status, out) = tests::run_script("deploy/run-sim.sh", &args, 240);
     assert!(status.success(), "run-sim.sh failed: {status}\n{out}");
 
-    let dirs: Vec<_> = std::fs::read_dir(runs.path())
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .collect();
-    assert_eq!(dirs.len(), 1, "one run folder");
-    let dir = &dirs[0];
-    let name = dir.file_name().unwrap().to_string_lossy().into_owned();
-    assert!(
-        name.starts_with("block_picking__sac-equi-d4__7__"),
-        "{name}"
+    let dir = tests::the_run_dir(
+        runs.path(),
+        "block_picking__sac-equi-d4__7__",
+        &[
+            "config.toml",
+            "actor.safetensors",
+            "eval.json",
+            "metrics.jsonl",
+            "learner.log",
+        ],
     );
-    for file in [
-        "config.toml",
-        "actor.safetensors",
-        "eval.json",
-        "metrics.jsonl",
-        "learner.log",
-    ] {
-        assert!(
-            dir.join(file).exists(),
-            "{file} missing from {}",
-            dir.display()
-        );
-    }
     let config = std::fs::read_to_string(dir.join("config.toml")).unwrap();
     assert!(
         config.contains("workers = 2") && config.contains("n_hidden = 8"),
@@ -65,13 +44,8 @@ fn run_sim_trains_over_the_bus_with_two_workers_and_evaluates() {
     assert!(eval.contains("\"episodes\": 2"), "{eval}");
 
     // Zero lost: what the learner stored is what the workers sent.
-    let learner = std::fs::read_to_string(dir.join("learner.log")).unwrap();
-    // (the summary is the log's last line; tracing lines before it carry ANSI codes)
-    let summary = learner
-        .lines()
-        .rev()
-        .find(|l| l.starts_with("learner done"))
-        .unwrap();
+    let summary = tests::summary_line(&dir.join("learner.log"), "learner done");
+    let summary = summary.as_str();
     assert_eq!(number_before(summary, "SGD steps"), 100);
     let stored = number_before(summary, "transitions stored");
     let agent = number_before(summary, "agent steps)");
