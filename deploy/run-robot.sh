@@ -12,6 +12,8 @@
 #                      which also renders and publishes the cameras; for trying the whole chain
 #   --preset P         learner settings: paper (default; needs a GPU) or quick
 #   --steps S          SGD steps (the preset's by default); --seed S; --set overrides
+#   --eval E           after training, E greedy episodes on the robot (default 0; the paper
+#                      reports 50), written to eval.json
 #   --no-build         use binaries already built; --bin-dir DIR: use the binaries in DIR
 # Refuses to start, naming the failed item, when the robot is not in remote control, not
 # powered on and running, not in normal safety, or a configuration value is outside its safe
@@ -20,7 +22,7 @@
 set -euo pipefail
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 
-config="$root/deploy/robot.toml" build=1 bin_dir="" bridge="" fake=0 preset=paper seed=0
+config="$root/deploy/robot.toml" build=1 bin_dir="" bridge="" fake=0 preset=paper seed=0 eval_episodes=0
 runs="$root/runs"
 sets=()
 while [ $# -gt 0 ]; do
@@ -31,11 +33,12 @@ while [ $# -gt 0 ]; do
     --preset) preset=${2:?--preset needs a value}; shift ;;
     --steps) sets+=("run.max_train_steps=${2:?--steps needs a value}"); shift ;;
     --seed) seed=${2:?--seed needs a value}; shift ;;
+    --eval) eval_episodes=${2:?--eval needs a number}; shift ;;
     --set) sets+=("${2:?--set needs section.key=value}"); shift ;;
     --no-build) build=0 ;;
     --bin-dir) bin_dir=${2:?--bin-dir needs a folder}; build=0; shift ;;
     --runs-dir) runs=${2:?--runs-dir needs a folder}; shift ;;
-    -h|--help) sed -n '2,20p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,22p' "$0"; exit 0 ;;
     *) echo "run-robot.sh: unknown argument '$1' (see --help)" >&2; exit 2 ;;
   esac
   shift
@@ -156,6 +159,16 @@ if [ "$worker_rc" != 0 ]; then
 fi
 wait "$learner" || learner_rc=$?
 kill -INT "$monitor" 2>/dev/null || true
+eval_rc=0
+if [ "$learner_rc" = 0 ] && [ "$worker_rc" = 0 ]; then
+  tail -1 "$dir/worker-0.log"
+  tail -1 "$dir/learner.log"
+  if [ "$eval_episodes" -gt 0 ]; then
+    step "greedy evaluation on the robot: $eval_episodes episodes"
+    "$bin/robot-worker" --config "$dir/robot.toml" --run-config "$dir/config.toml" eval \
+      --weights "$dir/actor.safetensors" --episodes "$eval_episodes" --out "$dir/eval.json" || eval_rc=$?
+  fi
+fi
 stop_helpers
 wait || true
 trap - INT TERM
@@ -165,8 +178,7 @@ if [ "$learner_rc" != 0 ]; then
   exit 1
 fi
 [ "$worker_rc" = 0 ] || exit 1
-tail -1 "$dir/worker-0.log"
-tail -1 "$dir/learner.log"
+[ "$eval_rc" = 0 ] || { echo "run-robot.sh: the evaluation failed (exit $eval_rc)" >&2; exit 1; }
 if [ -s "$dir/metrics.jsonl" ]; then
   "$bin/monitor" plot "$dir/metrics.jsonl" --out "$dir" >/dev/null \
     || echo "run-robot.sh: warning: could not plot $dir/metrics.jsonl (the run itself is complete)" >&2

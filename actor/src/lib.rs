@@ -110,6 +110,63 @@ pub fn run_episode<E: Env, P: Policy>(
     })
 }
 
+/// A greedy (or stochastic) evaluation's tally: what `sim-worker eval` and `robot-worker eval`
+/// print and write to `eval.json`.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Evaluation {
+    pub episodes: u32,
+    pub successes: u32,
+    /// Σ over episodes of the discounted return.
+    pub return_sum: f64,
+}
+
+impl Evaluation {
+    pub fn add(&mut self, s: &EpisodeSummary) {
+        self.episodes += 1;
+        self.successes += u32::from(s.success);
+        self.return_sum += s.discounted_return;
+    }
+
+    pub fn success_rate(&self) -> f64 {
+        f64::from(self.successes) / f64::from(self.episodes.max(1))
+    }
+
+    pub fn mean_return(&self) -> f64 {
+        self.return_sum / f64::from(self.episodes.max(1))
+    }
+
+    /// The `eval.json` of a run: task, episodes, successes, success rate, mean return.
+    pub fn to_json(&self, task: schemas::Task) -> String {
+        format!(
+            "{{\"task\": \"{task}\", \"episodes\": {}, \"successes\": {}, \"success_rate\": {}, \"mean_discounted_return\": {}}}\n",
+            self.episodes,
+            self.successes,
+            self.success_rate(),
+            self.mean_return()
+        )
+    }
+
+    /// Writes [`Evaluation::to_json`] to `path` atomically (a temporary file renamed).
+    pub fn write_json(&self, task: schemas::Task, path: &std::path::Path) -> std::io::Result<()> {
+        let tmp = path.with_extension("json.tmp");
+        std::fs::write(&tmp, self.to_json(task))?;
+        std::fs::rename(&tmp, path)
+    }
+}
+
+impl std::fmt::Display for Evaluation {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{}/{} successes ({:.1} %), mean discounted return {:.3}",
+            self.successes,
+            self.episodes,
+            100.0 * self.success_rate(),
+            self.mean_return()
+        )
+    }
+}
+
 static STOP: AtomicBool = AtomicBool::new(false);
 
 extern "C" fn request_stop(_signal: libc::c_int) {
@@ -183,6 +240,34 @@ mod tests {
         .unwrap();
         assert_eq!((s.steps, s.success, seen), (3, true, 3));
         assert!((s.discounted_return - 0.99f64.powi(2)).abs() < 1e-12);
+    }
+
+    #[test]
+    fn an_evaluation_tallies_episodes_and_writes_its_json() {
+        let mut e = Evaluation::default();
+        for (success, r) in [(true, 0.9), (false, 0.0), (true, 0.8), (false, 0.0)] {
+            e.add(&EpisodeSummary {
+                steps: 5,
+                success,
+                discounted_return: r,
+            });
+        }
+        assert_eq!(
+            e.to_string(),
+            "2/4 successes (50.0 %), mean discounted return 0.425"
+        );
+        let dir = std::env::temp_dir().join(format!("eval-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("eval.json");
+        e.write_json(schemas::Task::BlockPicking, &path).unwrap();
+        let text = std::fs::read_to_string(&path).unwrap();
+        assert!(
+            text.contains("\"episodes\": 4")
+                && text.contains("\"successes\": 2")
+                && text.contains("\"success_rate\": 0.5"),
+            "{text}"
+        );
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]

@@ -42,6 +42,19 @@ enum Command {
     /// Run a kinematic fake UR5 (RTDE, script port, dashboard, Robotiq socket) on 127.0.0.1
     /// (the physics-backed one is the `fake-ur5` binary of the `fake-ur5` crate).
     FakeUr5(FakeArgs),
+    /// Greedy evaluation of saved actor weights on the robot: E episodes with tanh(mean)
+    /// actions, frames from the run's camera bridge (needs --run-config).
+    Eval {
+        /// Actor weights written by the learner (`<run dir>/actor.safetensors`).
+        #[arg(long)]
+        weights: PathBuf,
+        /// Number of episodes.
+        #[arg(long, default_value_t = 50)]
+        episodes: u32,
+        /// Write the result as JSON here.
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
 }
 
 fn main() -> anyhow::Result<()> {
@@ -54,12 +67,17 @@ fn main() -> anyhow::Result<()> {
         Some(Command::Check) => check(&args.config),
         Some(Command::SelfTest) => self_test(&args.config),
         Some(Command::FakeUr5(f)) => fake(&f),
+        Some(Command::Eval {
+            ref weights,
+            episodes,
+            ref out,
+        }) => eval(&args, weights, episodes, out.as_deref()),
         None => act(&args),
     }
 }
 
-/// Acts for the learner of the run: the robot `Env` with frames from the camera bridge.
-fn act(args: &Args) -> anyhow::Result<()> {
+/// The robot configuration and the run's, checked to agree on the task and episode length.
+fn load_configs(args: &Args) -> anyhow::Result<(RobotConfig, schemas::RunConfig)> {
     let robot = RobotConfig::load(&args.config)
         .with_context(|| format!("loading {}", args.config.display()))?;
     let Some(run_config) = &args.run_config else {
@@ -88,6 +106,20 @@ fn act(args: &Args) -> anyhow::Result<()> {
             robot.env.max_steps
         );
     }
+    Ok((robot, cfg))
+}
+
+/// The robot `Env` with frames from the camera bridge of the run.
+fn connect(robot: &RobotConfig, run: &str) -> anyhow::Result<RobotEnv<BusCameras>> {
+    let cameras = BusCameras::open(run)
+        .with_context(|| format!("joining the camera streams of run '{run}'"))?;
+    RobotEnv::connect(robot.clone(), cameras)
+        .with_context(|| format!("connecting to the robot at {}", robot.robot.host))
+}
+
+/// Acts for the learner of the run: the robot `Env` with frames from the camera bridge.
+fn act(args: &Args) -> anyhow::Result<()> {
+    let (robot, cfg) = load_configs(args)?;
     // One libtorch thread for the policy: the learner gets the other cores.
     tch::set_num_threads(1);
     let worker_cfg = actor::worker::WorkerConfig {
@@ -108,10 +140,7 @@ fn act(args: &Args) -> anyhow::Result<()> {
         learner_timeout: std::time::Duration::from_secs(args.learner_timeout_s),
         outbox_capacity: usize::try_from(cfg.run.outbox_capacity).unwrap_or(usize::MAX),
     };
-    let cameras = BusCameras::open(&cfg.run.name)
-        .with_context(|| format!("joining the camera streams of run '{}'", cfg.run.name))?;
-    let mut env = RobotEnv::connect(robot.clone(), cameras)
-        .with_context(|| format!("connecting to the robot at {}", robot.robot.host))?;
+    let mut env = connect(&robot, &cfg.run.name)?;
     println!(
         "robot-worker for run '{}': robot {}, task {}, {} demonstrations, tool speed {} m/s",
         cfg.run.name,
@@ -123,6 +152,53 @@ fn act(args: &Args) -> anyhow::Result<()> {
     let stop = actor::stop_on_signals();
     let summary = actor::worker::run_worker(&mut env, &worker_cfg, stop).context("robot-worker")?;
     println!("robot-worker done: {summary}");
+    Ok(())
+}
+
+/// Greedy evaluation on the robot (the paper's Table 1 protocol: 50 episodes).
+fn eval(
+    args: &Args,
+    weights: &std::path::Path,
+    episodes: u32,
+    out: Option<&std::path::Path>,
+) -> anyhow::Result<()> {
+    let (robot, cfg) = load_configs(args)?;
+    tch::set_num_threads(1);
+    let mut policy =
+        actor::worker::NetPolicy::new(&actor::worker::net_config(&cfg)?, tch::Device::Cpu)?;
+    policy
+        .load_file(weights)
+        .with_context(|| format!("loading {}", weights.display()))?;
+    let mut env = connect(&robot, &cfg.run.name)?;
+    let stop = actor::stop_on_signals();
+    let mut tally = actor::Evaluation::default();
+    for e in 0..episodes {
+        if stop.load(std::sync::atomic::Ordering::Relaxed) {
+            break;
+        }
+        // Evaluation seeds are disjoint from training's, as in the sim.
+        let s = actor::run_episode(
+            &mut env,
+            &mut policy,
+            1_000_000 + u64::from(e),
+            cfg.env.max_episode_steps,
+            cfg.sac.gamma,
+            true,
+            |_, _, _| {},
+        )
+        .with_context(|| format!("evaluation episode {e}"))?;
+        tally.add(&s);
+        println!(
+            "evaluation episode {e}: success {} after {} steps",
+            s.success, s.steps
+        );
+    }
+    println!("evaluation of {} on the robot: {tally}", weights.display());
+    if let Some(out) = out {
+        tally
+            .write_json(cfg.env.task, out)
+            .with_context(|| format!("writing {}", out.display()))?;
+    }
     Ok(())
 }
 

@@ -187,7 +187,7 @@ fn eval(
         .load_file(weights)
         .with_context(|| format!("loading {}", weights.display()))?;
     let mut env = SimEnv::new(sim_config(cfg));
-    let (mut successes, mut ret) = (0u32, 0.0f64);
+    let mut tally = actor::Evaluation::default();
     for e in 0..episodes {
         let mut traced = Traced {
             env: &mut env,
@@ -206,22 +206,13 @@ fn eval(
             |_, _, _| {},
         )
         .with_context(|| format!("evaluation episode {e}"))?;
-        successes += u32::from(s.success);
-        ret += s.discounted_return;
+        tally.add(&s);
     }
-    let rate = f64::from(successes) / f64::from(episodes.max(1));
-    let mean_return = ret / f64::from(episodes.max(1));
-    println!(
-        "evaluation of {}: {successes}/{episodes} successes ({:.1} %), mean discounted return {mean_return:.3}",
-        weights.display(),
-        100.0 * rate
-    );
+    println!("evaluation of {}: {tally}", weights.display());
     if let Some(out) = out {
-        let json = format!(
-            "{{\"task\": \"{}\", \"episodes\": {episodes}, \"successes\": {successes}, \"success_rate\": {rate}, \"mean_discounted_return\": {mean_return}}}\n",
-            cfg.env.task
-        );
-        std::fs::write(out, json).with_context(|| format!("writing {}", out.display()))?;
+        tally
+            .write_json(cfg.env.task, out)
+            .with_context(|| format!("writing {}", out.display()))?;
     }
     Ok(())
 }

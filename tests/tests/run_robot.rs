@@ -2,7 +2,8 @@
 //! physics-backed fake UR5: the checklist passes, the fake publishes its two cameras on the
 //! run's bus, the robot worker acts (demonstrations, then the policy) through RTDE, the
 //! script port and the gripper socket, and the learner trains on what it sends — every
-//! transition sent is stored, and the worker's policy is swapped for newer weights.
+//! transition sent is stored, the worker's policy is swapped for newer weights, and a greedy
+//! evaluation episode on the fake writes `eval.json`.
 #![allow(clippy::unwrap_used)]
 
 use tests::number_before;
@@ -28,7 +29,7 @@ fn run_robot_trains_over_the_fake_ur5_with_cameras_on_the_bus() {
     std::fs::write(&robot, text).unwrap();
 
     let mut args: Vec<String> = [
-        "--fake", "--preset", "quick", "--steps", "20", "--seed", "3",
+        "--fake", "--preset", "quick", "--steps", "20", "--seed", "3", "--eval", "1",
     ]
     .map(String::from)
     .to_vec();
@@ -60,8 +61,11 @@ fn run_robot_trains_over_the_fake_ur5_with_cameras_on_the_bus() {
             "actor.safetensors",
             "metrics.jsonl",
             "fake-ur5.log",
+            "eval.json",
         ],
     );
+    let eval = std::fs::read_to_string(dir.join("eval.json")).unwrap();
+    assert!(eval.contains("\"episodes\": 1"), "{eval}");
     let summary = tests::summary_line(&dir.join("learner.log"), "learner done");
     let summary = summary.as_str();
     assert_eq!(number_before(summary, "SGD steps"), 20);
