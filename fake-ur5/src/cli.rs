@@ -47,6 +47,35 @@ pub struct SimFakeArgs {
     /// for `robot-worker --config`.
     #[arg(long)]
     pub write_config: Option<PathBuf>,
+    /// A simulated lab assistant: every this many seconds, objects that lie outside both
+    /// bins (and are not held) are put back at the first bin's centre; 0 = nobody helps.
+    #[arg(long, default_value_t = 5.0)]
+    pub human_every_s: f64,
+}
+
+/// Puts every object outside both bins (not held) back at the first bin's centre; returns
+/// how many it moved.
+fn put_back(arm: &mut crate::arm::SimArm, bins: &[robot_worker::config::BinConfig]) -> usize {
+    let inside = |p: [f64; 3]| {
+        bins.iter().any(|b| {
+            (p[0] - b.center[0]).abs() <= b.size[0] / 2.0
+                && (p[1] - b.center[1]).abs() <= b.size[1] / 2.0
+        })
+    };
+    let held = arm.held_object();
+    let mut moved = 0;
+    for i in 0..arm.scene().objects().len() {
+        let (Some(p), Some(pose)) = (arm.object_position(i), arm.scene().object_pose(i)) else {
+            continue;
+        };
+        if held == Some(i) || inside(p) {
+            continue;
+        }
+        let half = f64::from(pose.top_z - pose.position[2]);
+        arm.place_object(i, bins[0].center, half + 0.001, pose.yaw);
+        moved += 1;
+    }
+    moved
 }
 
 impl SimFakeArgs {
@@ -88,6 +117,25 @@ pub fn run(args: &SimFakeArgs) -> anyhow::Result<()> {
         let tmp = path.with_extension("toml.tmp");
         std::fs::write(&tmp, text).with_context(|| format!("writing {}", tmp.display()))?;
         std::fs::rename(&tmp, path).with_context(|| format!("writing {}", path.display()))?;
+    }
+    if args.human_every_s > 0.0 && !robot.bins.is_empty() {
+        let (scene, bins) = (fake.scene(), robot.bins.clone());
+        let period = std::time::Duration::from_secs_f64(args.human_every_s);
+        std::thread::spawn(move || {
+            loop {
+                std::thread::sleep(period);
+                let moved = scene.with_physics(|p| {
+                    p.as_any_mut()
+                        .downcast_mut::<crate::arm::SimArm>()
+                        .map_or(0, |arm| put_back(arm, &bins))
+                });
+                match moved {
+                    None => break,
+                    Some(0) => {}
+                    Some(n) => tracing::info!(n, "fake-ur5: put objects back into the first bin"),
+                }
+            }
+        });
     }
     if let Some(run) = args.cameras_run.clone() {
         if !(args.camera_fps > 0.0 && args.camera_fps <= 100.0) {

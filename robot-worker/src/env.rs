@@ -23,7 +23,8 @@
 //!   arm then lifts to `env.home_z`, goes over the active bin's centre (keeping its yaw, so
 //!   wrist 3 never winds during a reset), opens the fingers and looks. When the active bin is empty (fewer than
 //!   `env.empty_pixels` pixels higher than `floor_z + empty_height_m`, spec §5 `isBinEmpty`),
-//!   the bins swap; if both are empty a human must put the objects back.
+//!   the bins swap; if both are empty the reset waits (up to [`HUMAN_WAIT`], warning every
+//!   few seconds) for a human to put the objects back, then fails with `BinsEmpty`.
 //! - **Experts** ([`actor::Env::expert_action`]): Block Picking and Clutter Grasping go over
 //!   the highest object, turned square with its top face (Block Picking) or to a seeded
 //!   random yaw (Clutter Grasping, redrawn after a protective stop), down with the fingers
@@ -166,13 +167,27 @@ pub struct RobotEnv<C: CameraSource> {
     goal: Option<[f32; 2]>,
     /// Block Pushing's and Block in Bowl's expert plan.
     plan: Plan,
+    /// How long a reset waits for a human to refill empty bins before giving up.
+    human_wait: std::time::Duration,
 }
+
+/// How long a reset waits by default for a human to put objects back (then `BinsEmpty`).
+pub const HUMAN_WAIT: std::time::Duration = std::time::Duration::from_secs(600);
+/// How often a waiting reset looks at the bins again.
+const HUMAN_POLL: std::time::Duration = std::time::Duration::from_secs(3);
 
 impl<C: CameraSource> RobotEnv<C> {
     /// Connects to the robot of `cfg` (program uploaded, gripper activated).
     pub fn connect(cfg: RobotConfig, cameras: C) -> Result<Self, EnvError> {
         let robot = Robot::connect(&cfg)?;
         Self::new(cfg, robot, cameras)
+    }
+
+    /// Waits at most `wait` in a reset for a human to refill empty bins (default
+    /// [`HUMAN_WAIT`]; zero fails at once with [`EnvError::BinsEmpty`]).
+    pub fn with_human_wait(mut self, wait: std::time::Duration) -> Self {
+        self.human_wait = wait;
+        self
     }
 
     /// The `Env` over a connected robot; refuses unsafe settings.
@@ -193,6 +208,7 @@ impl<C: CameraSource> RobotEnv<C> {
             expert_rng: SplitMix(0),
             goal: None,
             plan: Plan::Idle,
+            human_wait: HUMAN_WAIT,
         };
         env.restrict_to_active_bin();
         Ok(env)
@@ -479,18 +495,33 @@ impl<C: CameraSource> Env for RobotEnv<C> {
         }
         self.goal = None;
         let mut found = false;
-        for _ in 0..2 {
-            self.carry_over(self.active_bin, [0.0, 0.0])?;
-            self.capture()?;
-            if !self.bin_is_empty() {
-                found = true;
+        let since = std::time::Instant::now();
+        'look: loop {
+            for _ in 0..2 {
+                self.carry_over(self.active_bin, [0.0, 0.0])?;
+                self.capture()?;
+                if !self.bin_is_empty() {
+                    found = true;
+                    break 'look;
+                }
+                tracing::info!(
+                    bin = self.active_bin,
+                    "the active bin is empty: swapping bins"
+                );
+                self.active_bin = self.other_bin();
+            }
+            let waited = since.elapsed();
+            if waited >= self.human_wait {
                 break;
             }
-            tracing::info!(
-                bin = self.active_bin,
-                "the active bin is empty: swapping bins"
+            tracing::warn!(
+                waited_s = waited.as_secs(),
+                give_up_s = self.human_wait.as_secs(),
+                "both bins look empty ({} and {}): put the objects back into a bin; looking again",
+                self.cfg.bins[0].name,
+                self.cfg.bins[1].name
             );
-            self.active_bin = self.other_bin();
+            std::thread::sleep(HUMAN_POLL.min(self.human_wait - waited));
         }
         if !found {
             return Err(EnvError::BinsEmpty(

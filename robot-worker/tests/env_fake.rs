@@ -299,7 +299,8 @@ fn every_task_is_accepted_and_empty_bins_are_refused() {
             assert!(env.is_ok(), "{task}");
         }
 
-        let (_fake, mut env) = env(None);
+        let (_fake, env) = env(None);
+        let mut env = env.with_human_wait(Duration::ZERO);
         let err = env.reset(9).unwrap_err();
         assert!(matches!(err, EnvError::BinsEmpty(..)), "{err}");
     });
