@@ -168,3 +168,36 @@ pub fn run(args: &SimFakeArgs) -> anyhow::Result<()> {
     fake.wait();
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The assistant moves an object lying between the bins back into the first bin, and
+    /// leaves objects in a bin alone.
+    #[test]
+    fn the_assistant_puts_a_stray_block_back_into_the_first_bin() {
+        let robot =
+            RobotConfig::from_toml_str(include_str!("../../deploy/robot.toml")).expect("toml");
+        let mut arm = crate::world(&crate::SimFakeConfig::for_robot(
+            &robot,
+            Task::BlockPicking,
+            1,
+        ));
+        assert_eq!(
+            put_back(&mut arm, &robot.bins),
+            0,
+            "the block starts in a bin"
+        );
+        // Between the two bins (|y| < 5 cm is neither).
+        arm.place_object(0, [-0.5, 0.0], 0.021, 0.0);
+        assert_eq!(put_back(&mut arm, &robot.bins), 1);
+        let p = arm.object_position(0).expect("the block");
+        let b = &robot.bins[0];
+        assert!(
+            (p[0] - b.center[0]).abs() < 0.01 && (p[1] - b.center[1]).abs() < 0.01,
+            "block at {p:?}"
+        );
+        assert_eq!(put_back(&mut arm, &robot.bins), 0);
+    }
+}
