@@ -148,9 +148,7 @@ impl Evaluation {
 
     /// Writes [`Evaluation::to_json`] to `path` atomically (a temporary file renamed).
     pub fn write_json(&self, task: schemas::Task, path: &std::path::Path) -> std::io::Result<()> {
-        let tmp = path.with_extension("json.tmp");
-        std::fs::write(&tmp, self.to_json(task))?;
-        std::fs::rename(&tmp, path)
+        schemas::files::replace_file(path, self.to_json(task).as_bytes())
     }
 }
 

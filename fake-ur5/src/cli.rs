@@ -114,9 +114,8 @@ pub fn run(args: &SimFakeArgs) -> anyhow::Result<()> {
         let text = toml::to_string(&point_at(robot.clone(), &fake))
             .context("writing the robot configuration as TOML")?;
         // Atomically: a reader waiting for the file never sees half of it.
-        let tmp = path.with_extension("toml.tmp");
-        std::fs::write(&tmp, text).with_context(|| format!("writing {}", tmp.display()))?;
-        std::fs::rename(&tmp, path).with_context(|| format!("writing {}", path.display()))?;
+        schemas::files::replace_file(path, text.as_bytes())
+            .with_context(|| format!("writing {}", path.display()))?;
     }
     if args.human_every_s > 0.0 && !robot.bins.is_empty() {
         let (scene, bins) = (fake.scene(), robot.bins.clone());

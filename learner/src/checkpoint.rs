@@ -4,8 +4,8 @@
 //! Format: the magic `EQLCKPT1`, the payload length (u64 LE), the payload's CRC-32 (u32 LE),
 //! then the payload. A reader that finds anything else refuses the file and says why.
 
-use std::fs::{self, File};
-use std::io::{self, Read, Write};
+use std::fs::File;
+use std::io::{self, Read};
 use std::path::{Path, PathBuf};
 
 const MAGIC: &[u8; 8] = b"EQLCKPT1";
@@ -68,26 +68,7 @@ pub fn replace_file(path: &Path, bytes: &[u8]) -> Result<(), CheckpointError> {
 }
 
 fn replace_with(path: &Path, parts: &[&[u8]]) -> Result<(), CheckpointError> {
-    let tmp = path.with_extension(format!(
-        "{}tmp",
-        path.extension()
-            .map(|e| format!("{}.", e.to_string_lossy()))
-            .unwrap_or_default()
-    ));
-    let mut file = File::create(&tmp).map_err(io_err(&tmp))?;
-    for part in parts {
-        file.write_all(part).map_err(io_err(&tmp))?;
-    }
-    file.sync_all().map_err(io_err(&tmp))?;
-    drop(file);
-    fs::rename(&tmp, path).map_err(io_err(path))?;
-    // Make the rename itself durable.
-    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        File::open(dir)
-            .and_then(|d| d.sync_all())
-            .map_err(io_err(dir))?;
-    }
-    Ok(())
+    schemas::files::replace_with(path, parts).map_err(io_err(path))
 }
 
 /// Reads a file written by [`write_atomic`], checking its length and checksum.
@@ -130,6 +111,7 @@ pub fn read_verified(path: &Path) -> Result<Vec<u8>, CheckpointError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::fs;
 
     fn dir(name: &str) -> PathBuf {
         let d = std::env::temp_dir().join(format!("equiloop-ckpt-{name}-{}", std::process::id()));

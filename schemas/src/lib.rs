@@ -39,6 +39,7 @@ pub mod camera;
 pub mod config;
 pub mod control;
 pub mod env;
+pub mod files;
 pub mod learner_to_actor;
 pub mod stamp;
 
