@@ -11,10 +11,14 @@
 //!
 //! Capacity counts entries as the reference does (100,000 = 20,000 real transitions with
 //! 4 copies each).
+//!
+//! Sampling is uniform over entries, or prioritized ([`ReplayBuffer::prioritized`], the
+//! reference's SACfD buffer): then every entry, copies included, has its own priority.
 
 use rand::Rng;
 
 use crate::augment::{rotate_action, rotate_image};
+use crate::priority::{PerParams, Priorities};
 
 /// Largest depth the compact storage represents, metres; deeper values are clipped (the
 /// reference clips at 0.32 m and quantises to 255/0.4 per metre).
@@ -71,6 +75,8 @@ pub struct Batch {
     pub is_expert: Vec<bool>,
     /// The angle each sample was rotated by, radians (0 for originals).
     pub angle: Vec<f32>,
+    /// Which entry each sample is (for [`ReplayBuffer::update_priorities`]).
+    pub entry: Vec<usize>,
 }
 
 /// FIFO ring of compact transitions with their augmentation angles. It archives with rkyv
@@ -88,6 +94,8 @@ pub struct ReplayBuffer {
     action: Vec<[f32; 5]>,
     reward: Vec<f32>,
     angles: Vec<f32>,
+    /// Present when sampling is prioritized.
+    priorities: Option<Priorities>,
     #[rkyv(with = rkyv::with::Skip)]
     scratch: Vec<f32>,
 }
@@ -114,8 +122,21 @@ impl ReplayBuffer {
             action: Vec::new(),
             reward: Vec::new(),
             angles: Vec::new(),
+            priorities: None,
             scratch: vec![0.0; side * side],
         }
+    }
+
+    /// The same buffer sampling by priority (an empty buffer: set before the first push).
+    pub fn prioritized(mut self, params: PerParams) -> Self {
+        debug_assert!(self.is_empty(), "priorities set on a filled buffer");
+        self.priorities = Some(Priorities::new(self.slots * (self.copies + 1), params));
+        self
+    }
+
+    /// The PER settings, when sampling is prioritized.
+    pub fn per_params(&self) -> Option<PerParams> {
+        self.priorities.as_ref().map(Priorities::params)
     }
 
     /// Checks a buffer read back from a checkpoint: every array as long as `len` slots need,
@@ -131,7 +152,11 @@ impl ReplayBuffer {
             && self.next_depth.len() == filled * n
             && self.action.len() == filled
             && self.reward.len() == filled
-            && self.angles.len() == filled * self.copies;
+            && self.angles.len() == filled * self.copies
+            && self
+                .priorities
+                .as_ref()
+                .is_none_or(|p| p.is_consistent(self.slots * (self.copies + 1)));
         if !ok {
             return Err(format!(
                 "replay buffer arrays are inconsistent (len {}, slots {}, {} flags, {} depths)",
@@ -217,6 +242,12 @@ impl ReplayBuffer {
                 *a = rng.random_range(0.0..std::f32::consts::TAU);
             }
         }
+        if let Some(p) = &mut self.priorities {
+            let versions = self.copies + 1;
+            for entry in slot * versions..(slot + 1) * versions {
+                p.insert(entry);
+            }
+        }
         self.next = (self.next + 1) % self.slots;
         self.len = (self.len + 1).min(self.slots);
         Ok(())
@@ -232,7 +263,8 @@ impl ReplayBuffer {
         }
     }
 
-    /// Samples `batch` entries uniformly with replacement into `out` (reusing its memory).
+    /// Samples `batch` entries with replacement into `out` (reusing its memory): uniformly, or
+    /// in proportion to their priorities.
     ///
     /// Panics if the buffer is empty.
     pub fn sample_into(&mut self, batch: usize, rng: &mut impl Rng, out: &mut Batch) {
@@ -253,10 +285,14 @@ impl ReplayBuffer {
             v.clear();
         }
         out.is_expert.clear();
+        out.entry.clear();
+        let versions = self.copies + 1;
         for _ in 0..batch {
-            let slot = rng.random_range(0..self.len);
-            let version = rng.random_range(0..=self.copies);
-            self.materialise(slot, version, out);
+            let entry = match &self.priorities {
+                Some(p) => p.draw(rng.random()),
+                None => rng.random_range(0..self.len) * versions + rng.random_range(0..versions),
+            };
+            self.materialise(entry / versions, entry % versions, out);
         }
         debug_assert_eq!(out.obs.len(), batch * n);
     }
@@ -292,6 +328,18 @@ impl ReplayBuffer {
         out.reward.push(self.reward[slot]);
         out.action.extend(rotate_action(self.action[slot], theta));
         out.angle.push(theta);
+        out.entry.push(slot * (self.copies + 1) + version);
+    }
+
+    /// After an update on a batch sampled from this buffer: its entries' TD errors (no-op
+    /// when sampling is uniform).
+    pub fn update_priorities(&mut self, batch: &Batch, td_error: &[f32]) {
+        debug_assert_eq!(batch.entry.len(), td_error.len());
+        if let Some(p) = &mut self.priorities {
+            for ((&entry, &td), &expert) in batch.entry.iter().zip(td_error).zip(&batch.is_expert) {
+                p.update(entry, f64::from(td), expert);
+            }
+        }
     }
 }
 
@@ -410,6 +458,52 @@ mod tests {
             &rotate_action([0.0, 0.8, -0.3, 0.1, 0.0], theta)[..]
         );
         assert_eq!((out.holding[0], out.is_expert[0]), (1.0, true));
+    }
+
+    #[test]
+    fn prioritized_sampling_favours_expert_entries_and_rates_each_copy_on_its_own() {
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        let params = PerParams {
+            alpha: 1.0,
+            eps: 0.01,
+            expert_bonus: 1.0,
+        };
+        let mut buf = ReplayBuffer::new(20, 4, 4).prioritized(params);
+        for k in 0..4 {
+            push(&mut buf, k, &mut rng); // transitions 0 and 1 are expert
+        }
+        // Every entry once, with TD error 0; then one agent copy with a large one.
+        let mut all = Batch::default();
+        for entry in 0..20 {
+            buf.materialise(entry / 5, entry % 5, &mut all);
+        }
+        buf.update_priorities(&all, &[0.0; 20]);
+        let mut hot = Batch::default();
+        buf.materialise(3, 2, &mut hot);
+        buf.update_priorities(&hot, &[3.0]);
+
+        let draws = 20_000;
+        let mut out = Batch::default();
+        buf.sample_into(draws, &mut rng, &mut out);
+        let share = |pick: &dyn Fn(usize) -> bool| {
+            (0..draws).filter(|&i| pick(i)).count() as f64 / draws as f64
+        };
+        // Priorities: 10 expert entries at 1.01, 9 agent entries at 0.01, one at 3.01.
+        let total = 10.0 * 1.01 + 9.0 * 0.01 + 3.01;
+        let expert = share(&|i| out.is_expert[i]);
+        let hot_copy = share(&|i| out.entry[i] == 3 * 5 + 2);
+        assert!(
+            (expert - 10.1 / total).abs() < 0.02,
+            "expert share {expert}"
+        );
+        assert!(
+            (hot_copy - 3.01 / total).abs() < 0.02,
+            "hot copy {hot_copy}"
+        );
+        // The hot copy keeps its own stored angle, not its original's or a sibling's.
+        let i = (0..draws).find(|&i| out.entry[i] == 17).unwrap();
+        assert_eq!(out.angle[i], hot.angle[0]);
+        assert_ne!(hot.angle[0], 0.0);
     }
 
     #[test]

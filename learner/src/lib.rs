@@ -5,7 +5,8 @@
 //!
 //! Must not know: environments (it sees only transitions from the bus).
 //!
-//! Parts: a checkpointable Adam ([`adam`]), the replay buffer with its SO(2) augmentation ([`buffer`], [`augment`]), the rate
+//! Parts: a checkpointable Adam ([`adam`]), the replay buffer with its SO(2) augmentation and
+//! optional prioritized sampling ([`buffer`], [`augment`], [`priority`]), the rate
 //! limiter ([`rate`]), the SAC update ([`sac`]), the process loop over the bus ([`run`]) and
 //! checksummed run files ([`checkpoint`]).
 
@@ -14,6 +15,7 @@ pub mod augment;
 pub mod buffer;
 pub mod checkpoint;
 pub mod intake;
+pub mod priority;
 pub mod rate;
 pub mod run;
 pub mod sac;

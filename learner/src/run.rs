@@ -15,11 +15,12 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use schemas::{
     Ack, Algorithm, BufferAugmentation, LearnerStats, MAX_WORKERS, RateCounter, RunConfig,
-    SampleAugmentation, TransitionFlags, WeightsHeader, WorkerState, WorkerStatus,
+    SampleAugmentation, Sampling, TransitionFlags, WeightsHeader, WorkerState, WorkerStatus,
 };
 
 use crate::buffer::{Batch, ReplayBuffer, TransitionIn};
 use crate::intake::{Incoming, Intake};
+use crate::priority::PerParams;
 use crate::rate::RateLimiter;
 use crate::sac::{BatchTensors, Sac, SacError, SacHyper, UpdateStats};
 use crate::state::{
@@ -418,6 +419,20 @@ struct Learning {
 }
 
 impl Learning {
+    /// Samples a batch, updates SAC on it and gives its entries their new priorities.
+    fn sgd_step(
+        &mut self,
+        batch_size: usize,
+        device: tch::Device,
+        batch: &mut Batch,
+    ) -> Result<UpdateStats, LearnerError> {
+        self.buffer.sample_into(batch_size, &mut self.rng, batch);
+        let update = self.sac.update(&BatchTensors::from_batch(batch, device))?;
+        self.buffer.update_priorities(batch, &update.td_error);
+        self.tally.sgd_steps += 1;
+        Ok(update.stats)
+    }
+
     fn fresh(ctx: &SgdContext<'_>) -> Result<Self, LearnerError> {
         let cfg = ctx.cfg;
         tch::manual_seed(cfg.run.seed as i64);
@@ -427,9 +442,17 @@ impl Learning {
         };
         let side = cfg.env.heightmap_size as usize;
         let sequencing = Sequencing::new();
+        let mut buffer = ReplayBuffer::new(cfg.buffer.capacity as usize, copies, side);
+        if cfg.buffer.sampling == Sampling::Prioritized {
+            buffer = buffer.prioritized(PerParams {
+                alpha: cfg.buffer.per_alpha,
+                eps: cfg.buffer.per_eps,
+                expert_bonus: cfg.buffer.per_expert_bonus,
+            });
+        }
         Ok(Learning {
             sac: build_sac(ctx)?,
-            buffer: ReplayBuffer::new(cfg.buffer.capacity as usize, copies, side),
+            buffer,
             rng: ChaCha8Rng::seed_from_u64(cfg.run.seed),
             tally: Tally::default(),
             intake: Intake::new(&sequencing),
@@ -704,12 +727,7 @@ fn sgd_thread(
         let taken = l.tally.agent_steps + l.intake.staged_agent_steps();
         let ready = l.buffer.len() as u64 >= cfg.sac.training_offset.max(1);
         if ready && limiter.learner_may_update(taken, l.tally.sgd_steps) {
-            l.buffer
-                .sample_into(cfg.sac.batch_size as usize, &mut l.rng, &mut batch);
-            let stats = l
-                .sac
-                .update(&BatchTensors::from_batch(&batch, ctx.device))?;
-            l.tally.sgd_steps += 1;
+            let stats = l.sgd_step(cfg.sac.batch_size as usize, ctx.device, &mut batch)?;
             let step = l.tally.sgd_steps;
             let publish =
                 step % cfg.run.weights_every.max(1) == 0 || step == cfg.run.max_train_steps;
@@ -812,15 +830,9 @@ mod tests {
     }
 
     fn update(l: &mut Learning) -> UpdateStats {
-        let mut batch = Batch::default();
-        l.buffer.sample_into(4, &mut l.rng, &mut batch);
         tch::manual_seed(11);
-        let stats = l
-            .sac
-            .update(&BatchTensors::from_batch(&batch, tch::Device::Cpu))
-            .unwrap();
-        l.tally.sgd_steps += 1;
-        stats
+        l.sgd_step(4, tch::Device::Cpu, &mut Batch::default())
+            .unwrap()
     }
 
     #[test]
@@ -852,7 +864,9 @@ mod tests {
     fn a_checkpoint_round_trip_gives_identical_networks_optimisers_and_buffer() {
         let _rng = crate::torch_rng_lock();
         let dir = tempfile::tempdir().unwrap();
-        let cfg = config();
+        let mut cfg = config();
+        // With priorities, so that they round-trip too.
+        cfg.buffer.sampling = Sampling::Prioritized;
         let stop = AtomicBool::new(false);
         let mut ctx = context(&cfg, dir.path(), false, &stop);
         let mut a = Learning::fresh(&ctx).unwrap();
@@ -896,6 +910,7 @@ mod tests {
         a.buffer.sample_into(16, &mut ra, &mut ba);
         b.buffer.sample_into(16, &mut rb, &mut bb);
         assert_eq!(ba, bb, "the buffers differ");
+        assert!(b.buffer.per_params().is_some(), "priorities were lost");
         assert_eq!(update(&mut a), update(&mut b));
     }
 

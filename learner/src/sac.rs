@@ -63,6 +63,14 @@ pub struct UpdateStats {
     pub q_mean: f64,
 }
 
+/// One update's measurements and its per-sample TD errors ½(|Q1 − y| + |Q2 − y|), before
+/// the update, for prioritized replay.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Update {
+    pub stats: UpdateStats,
+    pub td_error: Vec<f32>,
+}
+
 /// A mini-batch on the learner's device.
 pub struct BatchTensors {
     /// `[B, 2, S, S]`: depth (metres) and the holding flag tiled as a plane (spec §1.1).
@@ -170,7 +178,7 @@ impl<A: SacActor + ?Sized, C: SacCritic + ?Sized> Sac<A, C> {
     }
 
     /// One SAC update on `b`.
-    pub fn update(&mut self, b: &BatchTensors) -> Result<UpdateStats, SacError> {
+    pub fn update(&mut self, b: &BatchTensors) -> Result<Update, SacError> {
         let h = self.hyper;
         let alpha = self.log_alpha.exp().detach();
 
@@ -185,6 +193,10 @@ impl<A: SacActor + ?Sized, C: SacCritic + ?Sized> Sac<A, C> {
         let critic_loss =
             q1.mse_loss(&y, tch::Reduction::Mean) + q2.mse_loss(&y, tch::Reduction::Mean);
         let q_mean = q1.minimum(&q2).mean(Kind::Float).double_value(&[]);
+        let td_error = tch::no_grad(|| ((&q1 - &y).abs() + (&q2 - &y).abs()) * 0.5)
+            .to_device(Device::Cpu)
+            .reshape([-1]);
+        let td_error = Vec::<f32>::try_from(td_error)?;
         self.critic_opt.zero_grad();
         critic_loss.backward();
         self.critic_opt.step();
@@ -215,14 +227,15 @@ impl<A: SacActor + ?Sized, C: SacCritic + ?Sized> Sac<A, C> {
         // 4. target
         self.soft_update_target();
 
-        Ok(UpdateStats {
+        let stats = UpdateStats {
             critic_loss: critic_loss.double_value(&[]),
             actor_loss: actor_loss.double_value(&[]),
             alpha_loss: alpha_loss.double_value(&[]),
             alpha: self.alpha(),
             entropy: -logp.mean(Kind::Float).double_value(&[]),
             q_mean,
-        })
+        };
+        Ok(Update { stats, td_error })
     }
 
     /// θ′ ← (1 − τ) θ′ + τ θ, variable by variable (matched by name).
@@ -325,10 +338,10 @@ mod tests {
         let _rng = crate::torch_rng_lock();
         let mut sac = sac();
         let batch = bandit_batch();
-        let first = sac.update(&batch).unwrap();
+        let first = sac.update(&batch).unwrap().stats;
         let mut last = first;
         for _ in 0..300 {
-            last = sac.update(&batch).unwrap();
+            last = sac.update(&batch).unwrap().stats;
         }
         assert!(
             last.critic_loss < 0.2 * first.critic_loss,
@@ -345,6 +358,22 @@ mod tests {
             "entropy {}, log-alpha moved {moved} lr",
             first.entropy
         );
+    }
+
+    #[test]
+    fn td_errors_are_the_mean_absolute_twin_errors_before_the_update() {
+        let _rng = crate::torch_rng_lock();
+        let mut sac = sac();
+        let batch = bandit_batch();
+        // Every transition is terminal, so the target is the reward.
+        let (q1, q2) = sac.critic.forward(&batch.obs, &batch.action).unwrap();
+        let expected = ((&q1 - &batch.reward).abs() + (&q2 - &batch.reward).abs()) * 0.5;
+        let expected = Vec::<f32>::try_from(expected.reshape([-1])).unwrap();
+        let update = sac.update(&batch).unwrap();
+        assert_eq!(update.td_error.len(), 64);
+        for (got, want) in update.td_error.iter().zip(&expected) {
+            assert!((got - want).abs() < 1e-6, "{got} vs {want}");
+        }
     }
 
     #[test]

@@ -21,7 +21,7 @@ use crate::checkpoint::{self, CheckpointError};
 pub const CHECKPOINT_FILE: &str = "checkpoint.eqlk";
 
 /// Bumped whenever [`LearnerState`]'s layout changes.
-pub const STATE_FORMAT: u32 = 1;
+pub const STATE_FORMAT: u32 = 2;
 
 /// Per-worker intake bookkeeping that must survive a restart.
 #[derive(

@@ -110,6 +110,18 @@ coded_enum! {
 }
 
 coded_enum! {
+    /// How the replay buffer picks a batch's entries (spec §2.1).
+    Sampling {
+        /// Uniformly with replacement (the reference's `aug` buffer, plain SAC).
+        Uniform = 0 => "uniform",
+        /// In proportion to priority^`per_alpha`, priority = |TD error| + `per_eps`, plus
+        /// `per_expert_bonus` on expert entries (the reference's `per_expert_aug`, its SACfD
+        /// buffer).
+        Prioritized = 1 => "prioritized",
+    }
+}
+
+coded_enum! {
     /// What is applied to each sampled batch (spec §1.9, §3.2).
     SampleAugmentation {
         None = 0 => "none",
@@ -281,6 +293,13 @@ pub struct BufferConfig {
     /// Augmented copies per stored transition (`buffer_aug_n`).
     pub aug_n: u32,
     pub sample_augmentation: SampleAugmentation,
+    pub sampling: Sampling,
+    /// `prioritized` only: the exponent α of the priorities (0.6).
+    pub per_alpha: f64,
+    /// `prioritized` only: added to every |TD error| (1e-6).
+    pub per_eps: f64,
+    /// `prioritized` only: added to the priority of expert entries (1).
+    pub per_expert_bonus: f64,
 }
 
 impl Default for BufferConfig {
@@ -290,6 +309,10 @@ impl Default for BufferConfig {
             augmentation: BufferAugmentation::So2,
             aug_n: 4,
             sample_augmentation: SampleAugmentation::None,
+            sampling: Sampling::Uniform,
+            per_alpha: 0.6,
+            per_eps: 1e-6,
+            per_expert_bonus: 1.0,
         }
     }
 }
@@ -514,6 +537,14 @@ impl RunConfig {
         }
         at_least_1("sac.batch_size", self.sac.batch_size.into())?;
         at_least_1("buffer.capacity", self.buffer.capacity)?;
+        positive("buffer.per_alpha", self.buffer.per_alpha)?;
+        positive("buffer.per_eps", self.buffer.per_eps)?;
+        if !(self.buffer.per_expert_bonus.is_finite() && self.buffer.per_expert_bonus >= 0.0) {
+            return Err((
+                "buffer.per_expert_bonus",
+                format!("must be >= 0, got {}", self.buffer.per_expert_bonus),
+            ));
+        }
         for (key, [lo, hi]) in [
             ("robot.workspace_x_m", self.robot.workspace_x_m),
             ("robot.workspace_y_m", self.robot.workspace_y_m),
@@ -653,6 +684,11 @@ mod tests {
             ("[run]\nname = 'a/b'", "run.name"),
             ("[env]\nheightmap_size = 100", "env.heightmap_size"),
             ("[robot]\nworkspace_z_m = [0.3, 0.1]", "robot.workspace_z_m"),
+            ("[buffer]\nper_alpha = 0.0", "buffer.per_alpha"),
+            (
+                "[buffer]\nper_expert_bonus = -1.0",
+                "buffer.per_expert_bonus",
+            ),
         ] {
             let e = RunConfig::from_toml_str(text, "r.toml").unwrap_err();
             assert!(

@@ -16,6 +16,7 @@ use anyhow::Context;
 use clap::Parser;
 use equi::models::{NetConfig, SacActor};
 use learner::buffer::{Batch, ReplayBuffer, TransitionIn};
+use learner::priority::PerParams;
 use learner::sac::{BatchTensors, Sac, SacHyper};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -49,6 +50,9 @@ struct Args {
     /// SACfD: add the demonstration loss with this weight (0 = plain SAC).
     #[arg(long, default_value_t = 0.0)]
     demo_weight: f64,
+    /// Prioritized replay with the expert bonus (the reference's SACfD buffer).
+    #[arg(long)]
+    per: bool,
 }
 
 /// Mean |greedy − expert| per action component over the demonstration states: how far the
@@ -153,6 +157,9 @@ fn main() -> anyhow::Result<()> {
     )?;
     let mut env = SimEnv::new(SimConfig::new(args.task));
     let mut buffer = ReplayBuffer::new(100_000, 4, 128);
+    if args.per {
+        buffer = buffer.prioritized(PerParams::default());
+    }
     let mut rng = ChaCha8Rng::seed_from_u64(args.seed);
     let mut episode_seed = args.seed * 1_000_000;
 
@@ -226,7 +233,9 @@ fn main() -> anyhow::Result<()> {
         t_in_episode += 1;
         push(&mut buffer, &mut rng, &obs, action, &step, false)?;
         buffer.sample_into(64, &mut rng, &mut batch);
-        let stats = sac.update(&BatchTensors::from_batch(&batch, tch::Device::Cpu))?;
+        let update = sac.update(&BatchTensors::from_batch(&batch, tch::Device::Cpu))?;
+        buffer.update_priorities(&batch, &update.td_error);
+        let stats = update.stats;
         if step.done || t_in_episode == 50 {
             episodes += 1;
             successes += u32::from(step.success);

@@ -1,0 +1,58 @@
+//! How far off the block's centre a Block Picking grasp may be and still lift: the gripper
+//! descends open to the block's mid-height, closes and lifts 15 cm, for a grid of offsets
+//! along the fingers' closing axis (x at yaw 0), across it (y) and yaw errors. Prints one
+//! table per yaw error: `#` lifted (success), `.` not.
+//!
+//! ```text
+//! cargo run --release -p sim-worker --example grasp_tolerance
+//! ```
+
+use actor::Env;
+use schemas::{Action, Task};
+use sim_worker::{SimConfig, SimEnv};
+
+fn act(p: f32, dz: f32) -> Action {
+    Action::from_array([p, 0.0, 0.0, dz, 0.0])
+}
+
+/// Grasps a block whose centre is `(ox, oy)` from the gripper, at yaw `yaw`; true if lifted.
+fn lifts(ox: f32, oy: f32, yaw: f32) -> anyhow::Result<bool> {
+    let mut env = SimEnv::new(SimConfig::new(Task::BlockPicking));
+    env.reset(1)?;
+    env.scene_mut()
+        .place_object(0, [0.45 + ox, oy, 0.0255], yaw);
+    env.scene_mut().settle_objects(240);
+    for dz in [-1.0, -1.0, -1.0, -0.5] {
+        env.step(act(1.0, dz))?;
+    }
+    env.step(act(-1.0, 0.0))?;
+    for _ in 0..4 {
+        if env.step(act(-1.0, 1.0))?.success {
+            return Ok(true);
+        }
+    }
+    Ok(false)
+}
+
+fn main() -> anyhow::Result<()> {
+    let along_cm = [0.0f32, 0.5, 1.0, 1.5, 2.0, 2.5, 3.0];
+    let across_cm = [0.0f32, 0.5, 1.0, 1.5, 2.0, 2.5, 3.0];
+    for yaw_deg in [0.0f32, 15.0, 30.0, 45.0] {
+        println!("yaw error {yaw_deg}°: rows = offset across the fingers (cm), columns = along");
+        print!("        ");
+        for a in along_cm {
+            print!("{a:>5}");
+        }
+        println!();
+        for c in across_cm {
+            print!("  {c:>4}  ");
+            for a in along_cm {
+                let ok = lifts(a / 100.0, c / 100.0, yaw_deg.to_radians())?;
+                print!("{:>5}", if ok { "#" } else { "." });
+            }
+            println!();
+        }
+        println!();
+    }
+    Ok(())
+}
