@@ -135,7 +135,8 @@ coded_enum! {
 }
 
 /// The whole configuration of one run. `[run]`, `[env]`, `[network]`, `[sac]`, `[buffer]`,
-/// `[robot]` sections; every key optional.
+/// sections; every key optional. The robot's own settings (addresses, workspace, safety
+/// limits) are robot-worker's `robot.toml`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, Default)]
 #[serde(deny_unknown_fields, default)]
 pub struct RunConfig {
@@ -144,7 +145,6 @@ pub struct RunConfig {
     pub network: NetworkConfig,
     pub sac: SacConfig,
     pub buffer: BufferConfig,
-    pub robot: RobotConfig,
 }
 
 /// Naming, seeding and length of the run.
@@ -313,41 +313,6 @@ impl Default for BufferConfig {
             per_alpha: 0.6,
             per_eps: 1e-6,
             per_expert_bonus: 1.0,
-        }
-    }
-}
-
-/// The real robot: addresses (`spec/ROBOT.md`) and the workspace it may not leave.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct RobotConfig {
-    /// Host name or IP of the UR controller.
-    pub host: String,
-    /// RTDE port.
-    pub rtde_port: u16,
-    /// Dashboard server port.
-    pub dashboard_port: u16,
-    /// Secondary interface, where URScript programs are sent.
-    pub script_port: u16,
-    /// Robotiq URCap gripper socket.
-    pub gripper_port: u16,
-    /// Workspace limits of the gripper, metres, robot base frame: [min, max] per axis.
-    pub workspace_x_m: [f32; 2],
-    pub workspace_y_m: [f32; 2],
-    pub workspace_z_m: [f32; 2],
-}
-
-impl Default for RobotConfig {
-    fn default() -> Self {
-        RobotConfig {
-            host: "192.168.56.101".to_owned(),
-            rtde_port: 30004,
-            dashboard_port: 29999,
-            script_port: 30002,
-            gripper_port: 63352,
-            workspace_x_m: [0.30, 0.60],
-            workspace_y_m: [-0.15, 0.15],
-            workspace_z_m: [0.01, 0.25],
         }
     }
 }
@@ -545,18 +510,6 @@ impl RunConfig {
                 format!("must be >= 0, got {}", self.buffer.per_expert_bonus),
             ));
         }
-        for (key, [lo, hi]) in [
-            ("robot.workspace_x_m", self.robot.workspace_x_m),
-            ("robot.workspace_y_m", self.robot.workspace_y_m),
-            ("robot.workspace_z_m", self.robot.workspace_z_m),
-        ] {
-            if !(lo.is_finite() && hi.is_finite() && lo < hi) {
-                return Err((
-                    key,
-                    format!("must be [min, max] with min < max, got [{lo}, {hi}]"),
-                ));
-            }
-        }
         Ok(())
     }
 }
@@ -683,7 +636,6 @@ mod tests {
             ("[run]\nworkers = 0", "run.workers"),
             ("[run]\nname = 'a/b'", "run.name"),
             ("[env]\nheightmap_size = 100", "env.heightmap_size"),
-            ("[robot]\nworkspace_z_m = [0.3, 0.1]", "robot.workspace_z_m"),
             ("[buffer]\nper_alpha = 0.0", "buffer.per_alpha"),
             (
                 "[buffer]\nper_expert_bonus = -1.0",

@@ -58,5 +58,27 @@ fn main() -> anyhow::Result<()> {
         diff(&m1, &m2),
         diff(&s1, &s2)
     );
+
+    // The worker's hot swap: a policy that acted with its random initialisation, then
+    // received these weights as a flat vector over the bus, must act like a fresh load.
+    let mut worker = actor::worker::NetPolicy::new(&net, tch::Device::Cpu)?;
+    let obs = env.reset(9_000_001)?;
+    let before = actor::Policy::act(&mut worker, &obs, true)?;
+    worker.load(1, &equi::params::to_flat(&_vs2)?)?;
+    let after = actor::Policy::act(&mut worker, &obs, true)?;
+    let x = actor::worker::obs_tensor(&obs, tch::Device::Cpu);
+    let want = tch::no_grad(|| plain.greedy(&x))?;
+    let want = Vec::<f32>::try_from(want.reshape([-1]))?;
+    let swap = after
+        .to_array()
+        .iter()
+        .zip(&want)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0f32, f32::max);
+    println!(
+        "hot swap: random-init action {:?}, after the swap {:?}, fresh load {want:?}: largest difference {swap:.2e}",
+        before.to_array(),
+        after.to_array()
+    );
     Ok(())
 }
