@@ -17,7 +17,7 @@
 #   --no-build         use binaries already built; --bin-dir DIR: use the binaries in DIR
 # Refuses to start, naming the failed item, when the robot is not in remote control, not
 # powered on and running, not in normal safety, or a configuration value is outside its safe
-# range. Writes runs/<task>__sac-equi-<group>__<seed>__robot-<time>/ like run-sim.sh (config,
+# range. Writes runs/<task>__<algo>-<model>-<group>__<seed>__robot-<time>/ like run-sim.sh (config,
 # robot.toml, metrics, PNG curves, actor.safetensors, logs). Ctrl-C stops every process.
 set -euo pipefail
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
@@ -105,7 +105,9 @@ tmpcfg=$(mktemp)
   --set "env.max_episode_steps=$max_steps" "${sets[@]/#/--set=}" --set "run.workers=1" \
   --set "run.seed=$seed" --write-config "$tmpcfg"
 group=$(sed -n 's/^group = "\(.*\)"/\1/p' "$tmpcfg")
-name="${task}__sac-equi-${group}__${seed}__robot-$(date +%Y%m%d-%H%M%S)-$$"
+model=$(sed -n 's/^model = "\(.*\)"/\1/p' "$tmpcfg")
+algo=$(sed -n 's/^algorithm = "\(.*\)"/\1/p' "$tmpcfg")
+name="${task}__${algo}-${model}-${group}__${seed}__robot-$(date +%Y%m%d-%H%M%S)-$$"
 dir="$runs/$name"
 mkdir -p "$dir"
 "$bin/learner" --config "$tmpcfg" --set "run.name=\"$name\"" --write-config "$dir/config.toml"

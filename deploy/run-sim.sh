@@ -1,20 +1,23 @@
 #!/usr/bin/env bash
 # The main job: the learner with N simulated workers, then a greedy evaluation.
 # Usage: deploy/run-sim.sh [N] [--task T] [--group G] [--steps S] [--preset P] [--config F]
-#                          [--seed S] [--eval E] [--set section.key=value]...
+#                          [--seed S] [--eval E] [--curve C] [--set section.key=value]...
 #   N         sim workers (default 1)            --task     block_picking (default), ...
 #   --group   d4 (default), c4, c8, d8, so2, o2  --steps    SGD steps (preset's default)
 #   --preset  paper (default; needs a GPU for real time) or quick (a narrow net for CPUs)
 #   --config  a TOML file instead of the preset  --eval     greedy evaluation episodes (50)
+#   --curve   episodes per actor snapshot (run.snapshot_every) for the greedy learning
+#             curve eval_success.png (20; 0 skips it)
 #   --bin-dir use the binaries in this folder and skip set-up and build (tests do this)
 #   --runs-dir where run folders go (default runs/)
-# Writes runs/<task>__<algo>__<seed>__<time>/: config.toml, metrics.jsonl, PNG curves,
-# actor.safetensors, eval.json and every process's log. Ctrl-C stops every process cleanly.
+# Writes runs/<task>__<algo>-<model>-<group>__<seed>__<time>/: config.toml, metrics.jsonl,
+# PNG curves, actor.safetensors, eval.json, snapshots/ and every process's log. Ctrl-C stops
+# every process cleanly.
 set -euo pipefail
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 cd "$root"
 
-workers=1 preset=paper config="" eval_episodes=50 seed=0 bin="" runs=runs
+workers=1 preset=paper config="" eval_episodes=50 curve_episodes=20 seed=0 bin="" runs=runs
 sets=()
 while [ $# -gt 0 ]; do
   case "$1" in
@@ -26,10 +29,11 @@ while [ $# -gt 0 ]; do
     --config) config=${2:?--config needs a value}; shift ;;
     --seed) seed=${2:?--seed needs a value}; shift ;;
     --eval) eval_episodes=${2:?--eval needs a value}; shift ;;
+    --curve) curve_episodes=${2:?--curve needs a value}; shift ;;
     --set) sets+=("${2:?--set needs section.key=value}"); shift ;;
     --bin-dir) bin=$(cd "${2:?--bin-dir needs a folder}" && pwd); shift ;;
     --runs-dir) runs=${2:?--runs-dir needs a folder}; shift ;;
-    -h|--help) sed -n '2,12p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,15p' "$0"; exit 0 ;;
     *) echo "run-sim.sh: unknown argument '$1' (see --help)" >&2; exit 2 ;;
   esac
   shift
@@ -51,8 +55,10 @@ tmpcfg=$(mktemp)
   --set "run.seed=$seed" --write-config "$tmpcfg"
 task=$(sed -n 's/^task = "\(.*\)"/\1/p' "$tmpcfg")
 group=$(sed -n 's/^group = "\(.*\)"/\1/p' "$tmpcfg")
+model=$(sed -n 's/^model = "\(.*\)"/\1/p' "$tmpcfg")
+algo=$(sed -n 's/^algorithm = "\(.*\)"/\1/p' "$tmpcfg")
 # The pid keeps two runs started in the same second apart (their bus services too).
-name="${task}__sac-equi-${group}__${seed}__$(date +%Y%m%d-%H%M%S)-$$"
+name="${task}__${algo}-${model}-${group}__${seed}__$(date +%Y%m%d-%H%M%S)-$$"
 dir="$runs/$name"
 mkdir -p "$dir"
 "$bin/learner" --config "$tmpcfg" --set "run.name=\"$name\"" --write-config "$dir/config.toml"
@@ -115,6 +121,18 @@ tail -1 "$dir/learner.log"
 step "greedy evaluation: $eval_episodes episodes"
 "$bin/sim-worker" --config "$dir/config.toml" eval --weights "$dir/actor.safetensors" \
   --episodes "$eval_episodes" --out "$dir/eval.json"
+# The greedy learning curve: every actor snapshot evaluated on the same episodes.
+snapshots=("$dir"/snapshots/actor_*.safetensors)
+if [ "$curve_episodes" -gt 0 ] && [ -e "${snapshots[0]}" ]; then
+  step "greedy learning curve: ${#snapshots[@]} snapshots, $curve_episodes episodes each"
+  for s in "${snapshots[@]}"; do
+    "$bin/sim-worker" --config "$dir/config.toml" eval --weights "$s" \
+      --episodes "$curve_episodes" --out "${s%.safetensors}.eval.json" | sed 's|^evaluation of .*/|  |' \
+      || echo "run-sim.sh: warning: could not evaluate $s" >&2
+  done
+  "$bin/monitor" eval-curve "$dir" --out "$dir/eval_success.png" >/dev/null \
+    || echo "run-sim.sh: warning: could not plot the snapshot evaluations (the run itself is complete)" >&2
+fi
 if [ -s "$dir/metrics.jsonl" ]; then
   "$bin/monitor" plot "$dir/metrics.jsonl" --out "$dir" >/dev/null \
     || echo "run-sim.sh: warning: could not plot $dir/metrics.jsonl (the run itself is complete)" >&2

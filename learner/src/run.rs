@@ -742,6 +742,9 @@ fn sgd_thread(
             if step % cfg.run.checkpoint_every == 0 {
                 l.checkpoint(cfg, &ckpt_path)?;
             }
+            if cfg.run.snapshot_every > 0 && step % cfg.run.snapshot_every == 0 {
+                save_actor(&l.sac.actor_vs, &snapshot_path(ctx.run_dir, step))?;
+            }
             send(l.progress(Some(stats), weights, false))?;
         } else if got > 0 {
             send(l.progress(None, None, false))?;
@@ -770,14 +773,28 @@ fn sgd_thread(
     }
     l.checkpoint(cfg, &ckpt_path)?;
     send(l.progress(None, None, true))?;
-    let path = ctx.run_dir.join("actor.safetensors");
-    let tmp = ctx.run_dir.join("actor.tmp.safetensors");
-    equi::params::save_safetensors(&l.sac.actor_vs, &tmp)?;
-    std::fs::rename(&tmp, &path).map_err(|e| LearnerError::Output {
-        path: path.clone(),
-        detail: e.to_string(),
-    })?;
-    Ok(())
+    save_actor(&l.sac.actor_vs, &ctx.run_dir.join("actor.safetensors"))
+}
+
+/// Where the actor of SGD step `step` is saved when `run.snapshot_every` asks for it.
+fn snapshot_path(run_dir: &Path, step: u64) -> PathBuf {
+    run_dir
+        .join("snapshots")
+        .join(format!("actor_{step:07}.safetensors"))
+}
+
+/// Writes the actor's weights to `path` atomically (a reader never sees half a file).
+fn save_actor(vs: &tch::nn::VarStore, path: &Path) -> Result<(), LearnerError> {
+    let output = |detail: String| LearnerError::Output {
+        path: path.to_owned(),
+        detail,
+    };
+    if let Some(dir) = path.parent() {
+        std::fs::create_dir_all(dir).map_err(|e| output(e.to_string()))?;
+    }
+    let tmp = path.with_extension("tmp");
+    equi::params::save_safetensors(vs, &tmp)?;
+    std::fs::rename(&tmp, path).map_err(|e| output(e.to_string()))
 }
 
 #[cfg(test)]

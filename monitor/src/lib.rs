@@ -3,7 +3,9 @@
 //! Owns the `monitor` binary: it attaches to a running bus at any time ([`live::attach`]),
 //! shows a live status line, writes the metrics as JSONL ([`metrics`]) and renders PNG
 //! plots with plotters ([`plot`]); `monitor plot <metrics.jsonl>...` renders the same
-//! figures offline, with mean ± standard error over runs when given several files.
+//! figures offline, with mean ± standard error over runs when given several files;
+//! `monitor eval-curve <run>...` draws greedy success against SGD steps from the evaluated
+//! actor snapshots ([`evals`]).
 //!
 //! It never slows the run: it only subscribes, every service it reads overwrites (or, for
 //! transitions, skips it) when it lags, and it publishes nothing.
@@ -18,6 +20,7 @@
 //! assert_eq!(c.se[0], Some(0.5));
 //! ```
 
+pub mod evals;
 pub mod live;
 pub mod metrics;
 pub mod plot;

@@ -49,6 +49,17 @@ enum Cmd {
         #[arg(long, default_value_t = 40)]
         bins: usize,
     },
+    /// Render greedy success against SGD steps from runs' evaluated actor snapshots
+    /// (`<run>/snapshots/actor_<step>.eval.json`, written by `run-sim.sh`); several runs give
+    /// mean ± standard error.
+    EvalCurve {
+        /// Run folders.
+        #[arg(required = true)]
+        runs: Vec<PathBuf>,
+        /// The PNG to write.
+        #[arg(long, default_value = "eval_success.png")]
+        out: PathBuf,
+    },
 }
 
 fn main() -> Result<()> {
@@ -70,6 +81,15 @@ fn main() -> Result<()> {
             for f in plot::learning_curves(&runs, &out, bins).context("render learning curves")? {
                 println!("wrote {}", f.display());
             }
+        }
+        Some(Cmd::EvalCurve { runs, out }) => {
+            let points = runs
+                .iter()
+                .map(|r| monitor::evals::read_run(r))
+                .collect::<Result<Vec<_>, _>>()
+                .context("read the snapshot evaluations")?;
+            plot::eval_curve(&points, &out).context("render the evaluation curve")?;
+            println!("wrote {}", out.display());
         }
         None => {
             let run = args.run.context("--run is required to attach")?;

@@ -105,6 +105,49 @@ pub fn curve(runs: &[Vec<(u64, f64)>], bins: usize) -> Curve {
     c
 }
 
+/// Mean ± standard error over runs at each x any run has, without binning: snapshot
+/// evaluations of runs with the same settings share their steps.
+pub fn at_points(runs: &[Vec<(u64, f64)>]) -> Curve {
+    let mut xs: Vec<u64> = runs.iter().flatten().map(|(x, _)| *x).collect();
+    xs.sort_unstable();
+    xs.dedup();
+    let mut c = Curve {
+        x: Vec::new(),
+        mean: Vec::new(),
+        se: Vec::new(),
+        runs: runs.len(),
+    };
+    for x in xs {
+        let values: Vec<f64> = runs
+            .iter()
+            .filter_map(|r| r.iter().find(|(rx, _)| *rx == x).map(|(_, v)| *v))
+            .collect();
+        let n = values.len() as f64;
+        let mean = values.iter().sum::<f64>() / n;
+        let se = (values.len() >= 2).then(|| {
+            let var = values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1.0);
+            (var / n).sqrt()
+        });
+        c.x.push(x as f64);
+        c.mean.push(mean);
+        c.se.push(se);
+    }
+    c
+}
+
+/// The greedy-success curve of one or more runs' evaluated snapshots (see
+/// [`crate::evals`]) into the PNG `path`.
+pub fn eval_curve(runs: &[Vec<(u64, f64)>], path: &Path) -> Result<(), PlotError> {
+    plot_curve(
+        path,
+        "Greedy success of the actor snapshots",
+        "success rate",
+        "SGD steps",
+        (0.0, 1.05),
+        &at_points(runs),
+    )
+}
+
 /// The (env step, value) pairs of `metric` in one run's records, expert episodes excluded
 /// unless the run has nothing else.
 pub fn series(records: &[Record], metric: &str) -> Vec<(u64, f64)> {
@@ -128,6 +171,7 @@ pub fn plot_curve(
     path: &Path,
     title: &str,
     y_label: &str,
+    x_label: &str,
     y_range: (f64, f64),
     c: &Curve,
 ) -> Result<(), PlotError> {
@@ -156,7 +200,7 @@ pub fn plot_curve(
         .map_err(|e| err(e.to_string()))?;
     chart
         .configure_mesh()
-        .x_desc("env steps")
+        .x_desc(x_label)
         .x_label_formatter(&|x| format!("{x:.0}"))
         .y_desc(y_label)
         .label_style(("sans-serif", 16))
@@ -226,7 +270,14 @@ pub fn learning_curves(
             continue;
         }
         let path = out.join(file);
-        plot_curve(&path, title, y_label, (0.0, 1.05), &curve(&per_run, bins))?;
+        plot_curve(
+            &path,
+            title,
+            y_label,
+            "env steps",
+            (0.0, 1.05),
+            &curve(&per_run, bins),
+        )?;
         written.push(path);
     }
     if written.is_empty() {
@@ -330,6 +381,21 @@ mod tests {
         assert!((c.se[0].unwrap() - 0.5).abs() < 1e-12 && c.se[1] == Some(0.0));
         let single = curve(&[a], 2);
         assert_eq!(single.se, vec![None, None]);
+    }
+
+    #[test]
+    fn evaluation_points_average_runs_at_each_step_without_binning() {
+        let a = vec![(100, 0.2), (200, 0.6)];
+        let b = vec![(100, 0.4), (200, 1.0), (300, 1.0)];
+        let c = at_points(&[a, b]);
+        assert_eq!(c.x, vec![100.0, 200.0, 300.0]);
+        assert!((c.mean[0] - 0.3).abs() < 1e-12 && (c.mean[1] - 0.8).abs() < 1e-12);
+        assert!((c.se[0].unwrap() - 0.1).abs() < 1e-12);
+        assert_eq!((c.mean[2], c.se[2]), (1.0, None), "one run only at 300");
+        let dir = tempfile::tempdir().unwrap();
+        let png = dir.path().join("eval_success.png");
+        eval_curve(&[vec![(100, 0.5), (200, 0.75)]], &png).unwrap();
+        assert_eq!(&std::fs::read(&png).unwrap()[1..4], b"PNG");
     }
 
     #[test]

@@ -168,6 +168,9 @@ pub struct RunSection {
     /// (~128 KB each): at least `checkpoint_every` / `workers`, with a margin; on the robot
     /// an hour of steps.
     pub outbox_capacity: u64,
+    /// The learner also saves the actor every this many SGD updates, as
+    /// `snapshots/actor_<step>.safetensors`, for a greedy-success learning curve (0: never).
+    pub snapshot_every: u64,
 }
 
 impl Default for RunSection {
@@ -180,6 +183,7 @@ impl Default for RunSection {
             weights_every: 1,
             checkpoint_every: 1_000,
             outbox_capacity: 2_048,
+            snapshot_every: 0,
         }
     }
 }

@@ -1,6 +1,7 @@
 //! Issue 6: `deploy/run-sim.sh` runs the learner with N sim workers over the real bus for
 //! 100 SGD steps, then a greedy evaluation: every transition the workers sent is stored, the
-//! update-to-data ratio holds within ±5 %, and the workers' weights advance.
+//! update-to-data ratio holds within ±5 %, and the workers' weights advance; the actor
+//! snapshots are evaluated into the greedy learning curve.
 #![allow(clippy::unwrap_used)]
 
 use tests::number_before;
@@ -13,11 +14,11 @@ fn run_sim_trains_over_the_bus_with_two_workers_and_evaluates() {
         tests::binary("sim-worker").exists(),
         "run `cargo build --workspace --bins` first (deploy/test.sh does)"
     );
-    let mut args: Vec<String> = [
-        "2", "--preset", "quick", "--steps", "100", "--eval", "2", "--seed", "7",
-    ]
-    .map(String::from)
-    .to_vec();
+    let mut args: Vec<String> =
+        "2 --preset quick --steps 100 --eval 2 --seed 7 --curve 2 --set run.snapshot_every=50"
+            .split_whitespace()
+            .map(String::from)
+            .collect();
     args.extend(tests::short_run_sets(2));
     args.extend(["--bin-dir".into(), bin_dir.display().to_string()]);
     args.extend(["--runs-dir".into(), runs.path().display().to_string()]);
@@ -26,15 +27,27 @@ fn run_sim_trains_over_the_bus_with_two_workers_and_evaluates() {
 
     let dir = tests::the_run_dir(
         runs.path(),
-        "block_picking__sac-equi-d4__7__",
+        "block_picking__sacfd-equi-d4__7__",
         &[
             "config.toml",
             "actor.safetensors",
             "eval.json",
             "metrics.jsonl",
             "learner.log",
+            "eval_success.png",
         ],
     );
+    // Snapshots at steps 50 and 100, each evaluated on 2 episodes.
+    for step in [50, 100] {
+        let snap = dir.join(format!("snapshots/actor_{step:07}"));
+        assert!(
+            snap.with_extension("safetensors").exists(),
+            "{}",
+            snap.display()
+        );
+        let eval = std::fs::read_to_string(snap.with_extension("eval.json")).unwrap();
+        assert!(eval.contains("\"episodes\": 2"), "{eval}");
+    }
     let config = std::fs::read_to_string(dir.join("config.toml")).unwrap();
     assert!(
         config.contains("workers = 2") && config.contains("n_hidden = 8"),
