@@ -93,6 +93,9 @@ supervise() {
     restarts=$((restarts + 1))
     if [ "$restarts" -gt 5 ]; then
       echo "run-sim.sh: worker $i died $restarts times; not restarting it again" | tee -a "$dir/worker-$i.log" >&2
+      # Without its worker the learner would wait forever: stop the run, marked failed.
+      : >"$dir/worker-$i.failed"
+      kill -INT "$learner" 2>/dev/null || true
       return "$rc"
     fi
     echo "run-sim.sh: worker $i exited with status $rc; restarting it ($restarts/5)" | tee -a "$dir/worker-$i.log" >&2
@@ -116,6 +119,13 @@ if [ "$learner_rc" != 0 ]; then
   tail -20 "$dir/learner.log" >&2
   exit 1
 fi
+for f in "$dir"/worker-*.failed; do
+  [ -e "$f" ] || continue
+  log="${f%.failed}.log"
+  echo "run-sim.sh: the run stopped early: a worker kept dying; $log ends with:" >&2
+  grep -v '^ *\(at \|[0-9]*: \)' "$log" | tail -8 >&2
+  exit 1
+done
 tail -1 "$dir/learner.log"
 
 step "greedy evaluation: $eval_episodes episodes"

@@ -86,3 +86,43 @@ fn run_sim_trains_over_the_bus_with_two_workers_and_evaluates() {
         assert!(v > 50 && swaps > 10, "worker {i}: {line}");
     }
 }
+
+/// A worker that dies at every start is restarted 5 times, then the run stops with an error
+/// that shows the end of its log — instead of the learner waiting for it forever.
+#[test]
+fn a_worker_that_keeps_dying_stops_the_run_with_its_log() {
+    let runs = tempfile::tempdir().unwrap();
+    let bin = tempfile::tempdir().unwrap();
+    let real = tests::binary("learner").parent().unwrap().to_owned();
+    for name in ["learner", "monitor"] {
+        std::os::unix::fs::symlink(real.join(name), bin.path().join(name)).unwrap();
+    }
+    let worker = bin.path().join("sim-worker");
+    std::fs::write(
+        &worker,
+        "#!/bin/sh\necho 'sim-worker: simulated crash at start-up' >&2\nexit 3\n",
+    )
+    .unwrap();
+    use std::os::unix::fs::PermissionsExt;
+    std::fs::set_permissions(&worker, std::fs::Permissions::from_mode(0o755)).unwrap();
+
+    let mut args: Vec<String> = "1 --preset quick --steps 20 --eval 1"
+        .split_whitespace()
+        .map(String::from)
+        .collect();
+    args.extend(tests::short_run_sets(1));
+    args.extend(["--bin-dir".into(), bin.path().display().to_string()]);
+    args.extend(["--runs-dir".into(), runs.path().display().to_string()]);
+    let (status, out) = tests::run_script("deploy/run-sim.sh", &args, 120);
+    assert!(!status.success(), "run-sim.sh succeeded:\n{out}");
+    assert!(
+        out.contains("worker 0 died 6 times")
+            && out.contains("a worker kept dying")
+            && out.contains("simulated crash at start-up"),
+        "{out}"
+    );
+    assert!(
+        !out.contains("greedy evaluation"),
+        "it evaluated anyway:\n{out}"
+    );
+}
