@@ -10,6 +10,14 @@
 //! the origin, where they have no value. Each (ρ_in, ρ_out, rings) case is solved once per
 //! process and cached.
 //!
+//! The basis must be the same in every process: the networks' parameters are coefficients on
+//! it, trained in the learner and used by workers that may run on another machine or another
+//! number of threads. An eigen-solver returns an arbitrary orthonormal basis of a degenerate
+//! eigenspace — LAPACK's choice changes with the thread count — so neither the null space's
+//! eigenvectors nor an SVD of the sampled kernels is used as the basis. Both are replaced by
+//! [`canonical_basis`]: Gram–Schmidt, in index order, on the columns of the subspace's
+//! orthogonal projector, which is unique.
+//!
 //! ```
 //! use equi::basis::KernelBasis;
 //! use equi::group::Group;
@@ -233,7 +241,11 @@ impl KernelBasis {
                 len: 0,
             });
         }
+        let q = keep.len();
         let null = evecs.f_index_select(1, &Tensor::from_slice(&keep))?; // [n, q]
+        let projector = Vec::<f64>::try_from(&null.f_matmul(&null.tr())?.f_reshape([-1])?)?;
+        let null = canonical_basis(&projector, n, q); // q rows of length n
+        let null = mat(&null, q, n)?.tr(); // [n, q]
 
         // Sample the harmonics on the grid: φ[m, p] for the k² grid points p = (row, col).
         let c = (k as f64 - 1.0) / 2.0;
@@ -259,16 +271,14 @@ impl KernelBasis {
             }
         }
         let phi = mat(&phi, nh, k * k)?;
-        let q = keep.len() as i64;
         // kernels[q, o, i, p] = Σ_m W[o, i, m, q] φ[m, p]
         let w = null
-            .f_reshape([(dout * di) as i64, nh as i64, q])?
+            .f_reshape([(dout * di) as i64, nh as i64, q as i64])?
             .f_permute([2, 0, 1])?;
-        let sampled = w
-            .f_matmul(&phi)?
-            .f_reshape([q, (dout * di * k * k) as i64])?;
-        // Orthonormalise through the SVD S = U Σ Vᵀ, from the eigen-decomposition of S Sᵀ
-        // (libtorch's CPU SVD takes no driver argument through tch): Vᵀ = Σ⁻¹ Uᵀ S.
+        let d = dout * di * k * k;
+        let sampled = w.f_matmul(&phi)?.f_reshape([q as i64, d as i64])?;
+        // The sampled kernels' span, through its projector Sᵀ (S Sᵀ)⁺ S: kernels that
+        // collapse on the grid (singular values below 1e-6 of the largest) are dropped.
         let (sq, u) = sampled.f_matmul(&sampled.tr())?.f_linalg_eigh("L")?;
         let sq: Vec<f64> = Vec::<f64>::try_from(&sq)?;
         let smax = sq.iter().copied().fold(0.0, f64::max).sqrt();
@@ -282,8 +292,9 @@ impl KernelBasis {
         let kept_t = Tensor::from_slice(&kept);
         let sigma = Tensor::from_slice(&sq).f_index_select(0, &kept_t)?.sqrt();
         let u = u.f_index_select(1, &kept_t)?;
-        let basis = (u.tr().f_matmul(&sampled)? / sigma.unsqueeze(1)).contiguous();
-        let data = Vec::<f64>::try_from(&basis.f_reshape([-1])?)?;
+        let rows = u.tr().f_matmul(&sampled)? / sigma.unsqueeze(1); // orthonormal, [rank, d]
+        let projector = Vec::<f64>::try_from(&rows.tr().f_matmul(&rows)?.f_reshape([-1])?)?;
+        let data = canonical_basis(&projector, d, rank);
         Ok(KernelBasis {
             rho_in,
             rho_out,
@@ -294,10 +305,104 @@ impl KernelBasis {
     }
 }
 
+/// An orthonormal basis of the `rank`-dimensional subspace whose orthogonal projector is the
+/// row-major `dim`×`dim` matrix `projector`: Gram–Schmidt (twice, for stability) on its
+/// columns in index order, skipping those already in the span. It depends on the subspace
+/// alone, not on how it was computed. Returns `rank` rows of length `dim`, row-major.
+pub fn canonical_basis(projector: &[f64], dim: usize, rank: usize) -> Vec<f64> {
+    debug_assert_eq!(projector.len(), dim * dim);
+    // A column already in the span leaves a rounding-level residual (≲ 1e-13); a new direction
+    // of the subspace a residual of order its distance from the span found so far.
+    const NEW_DIRECTION: f64 = 1e-6;
+    let mut basis: Vec<f64> = Vec::with_capacity(rank * dim);
+    for j in 0..dim {
+        if basis.len() == rank * dim {
+            break;
+        }
+        // The projector is symmetric: column j is row j.
+        let mut v = projector[j * dim..(j + 1) * dim].to_vec();
+        for _ in 0..2 {
+            for b in basis.chunks_exact(dim) {
+                let dot: f64 = b.iter().zip(&v).map(|(x, y)| x * y).sum();
+                for (vi, bi) in v.iter_mut().zip(b) {
+                    *vi -= dot * bi;
+                }
+            }
+        }
+        let norm = v.iter().map(|x| x * x).sum::<f64>().sqrt();
+        if norm > NEW_DIRECTION {
+            basis.extend(v.iter().map(|x| x / norm));
+        }
+    }
+    debug_assert_eq!(
+        basis.len(),
+        rank * dim,
+        "the projector's rank is not {rank}"
+    );
+    basis
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::group::Group;
+
+    #[test]
+    fn the_canonical_basis_depends_on_the_subspace_not_on_its_eigenvectors() {
+        // A 2-D subspace of R⁴ given by two different orthonormal bases (one a rotation of
+        // the other within the subspace, as a degenerate eigen-solve may return).
+        let a = [[0.6, 0.8, 0.0, 0.0], [0.0, 0.0, 0.8, -0.6]];
+        let (c, s) = (0.3f64.cos(), 0.3f64.sin());
+        let b: Vec<[f64; 4]> = (0..2)
+            .map(|r| {
+                let (x, y) = if r == 0 { (c, s) } else { (-s, c) };
+                std::array::from_fn(|i| x * a[0][i] + y * a[1][i])
+            })
+            .collect();
+        let projector = |rows: &[[f64; 4]]| -> Vec<f64> {
+            (0..16)
+                .map(|ij| rows.iter().map(|r| r[ij / 4] * r[ij % 4]).sum())
+                .collect()
+        };
+        let from_a = canonical_basis(&projector(&a), 4, 2);
+        let from_b = canonical_basis(&projector(&b), 4, 2);
+        for (x, y) in from_a.iter().zip(&from_b) {
+            assert!((x - y).abs() < 1e-12, "{from_a:?} vs {from_b:?}");
+        }
+        // Orthonormal, and spanning the subspace: each row is its own projection.
+        let p = projector(&a);
+        for r in from_a.chunks_exact(4) {
+            assert!((r.iter().map(|x| x * x).sum::<f64>() - 1.0).abs() < 1e-12);
+            for i in 0..4 {
+                let pr: f64 = (0..4).map(|k| p[i * 4 + k] * r[k]).sum();
+                assert!((pr - r[i]).abs() < 1e-12);
+            }
+        }
+    }
+
+    #[test]
+    fn the_basis_is_the_same_whatever_the_thread_count() {
+        // LAPACK's eigenvectors of a degenerate eigenspace change with the thread count; the
+        // basis the parameters are coefficients on must not (a worker acting with 1 thread
+        // once saw a different basis than the 2-thread learner that trained it).
+        let d4 = Group::Dihedral(4);
+        let solve = |threads: i32| {
+            tch::set_num_threads(threads);
+            KernelBasis::solve(d4.regular(), d4.regular(), 3, &default_rings(3)).unwrap()
+        };
+        let before = tch::get_num_threads();
+        let one = solve(1);
+        let two = solve(2);
+        tch::set_num_threads(before);
+        assert_eq!(one.len(), two.len());
+        let worst = one
+            .data
+            .iter()
+            .zip(&two.data)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f64::max);
+        assert!(worst < 1e-9, "largest difference {worst}");
+    }
 
     fn dims(group: Group) -> (usize, usize, usize) {
         let (t, r) = (group.trivial(), group.regular());

@@ -482,8 +482,10 @@ fn bf16_and_channels_last_match_fp32_and_still_train() {
 }
 
 /// The default compute (bf16 encoder convolutions) changes outputs by bf16 rounding (~1e-3)
-/// but stays equivariant to 90° turns and flips: those permute pixels exactly and bf16
-/// rounding is pointwise (measured 1e-7).
+/// but stays equivariant to 90° turns and flips to bf16 precision: those permute pixels
+/// exactly, but a convolution sums a turned image's products in another order, so an f32
+/// accumulator can round to the other side of a bf16 step now and then (one bf16 step is
+/// 2⁻⁸ ≈ 3.9e-3 relative; measured 1e-7 to 4e-4 with different bases).
 #[test]
 fn default_bf16_models_are_equivariant_to_bf16_precision() {
     let _rng = rng_lock();
@@ -517,5 +519,5 @@ fn default_bf16_models_are_equivariant_to_bf16_precision() {
     let (q32, _) = critic.forward(&s, &a).unwrap();
     println!("bf16 vs fp32 critic: {:.2e}", rel_err(&q1, &q32));
     assert!(rel_err(&q1, &q32) > 1e-5);
-    assert!(worst < 1e-4, "{worst}");
+    assert!(worst < 3.9e-3, "{worst}");
 }
