@@ -137,7 +137,7 @@ if [ "$curve_episodes" -gt 0 ] && [ -e "${snapshots[0]}" ]; then
   step "greedy learning curve: ${#snapshots[@]} snapshots, $curve_episodes episodes each"
   for s in "${snapshots[@]}"; do
     "$bin/sim-worker" --config "$dir/config.toml" eval --weights "$s" \
-      --episodes "$curve_episodes" --out "${s%.safetensors}.eval.json" | sed 's|^evaluation of .*/|  |' \
+      --episodes "$curve_episodes" --out "${s%.safetensors}.eval.json" | sed 's|^evaluation of [^:]*/|  |' \
       || echo "run-sim.sh: warning: could not evaluate $s" >&2
   done
   "$bin/monitor" eval-curve "$dir" --out "$dir/eval_success.png" >/dev/null \
