@@ -792,9 +792,9 @@ fn save_actor(vs: &tch::nn::VarStore, path: &Path) -> Result<(), LearnerError> {
     if let Some(dir) = path.parent() {
         std::fs::create_dir_all(dir).map_err(|e| output(e.to_string()))?;
     }
-    let tmp = path.with_extension("tmp");
+    let tmp = schemas::files::tmp_path(path);
     equi::params::save_safetensors(vs, &tmp)?;
-    std::fs::rename(&tmp, path).map_err(|e| output(e.to_string()))
+    schemas::files::commit(&tmp, path).map_err(|e| output(e.to_string()))
 }
 
 #[cfg(test)]

@@ -92,17 +92,24 @@ pub fn curve(runs: &[Vec<(u64, f64)>], bins: usize) -> Curve {
         if means.is_empty() {
             continue;
         }
-        let n = means.len() as f64;
-        let mean = means.iter().sum::<f64>() / n;
-        let se = (means.len() >= 2).then(|| {
-            let var = means.iter().map(|m| (m - mean).powi(2)).sum::<f64>() / (n - 1.0);
-            (var / n).sqrt()
-        });
+        let (mean, se) = mean_and_se(&means);
         c.x.push((b as f64 + 0.5) * width);
         c.mean.push(mean);
         c.se.push(se);
     }
     c
+}
+
+/// The mean of `values` (one per run, at least one) and its standard error, which needs
+/// two runs.
+fn mean_and_se(values: &[f64]) -> (f64, Option<f64>) {
+    let n = values.len() as f64;
+    let mean = values.iter().sum::<f64>() / n;
+    let se = (values.len() >= 2).then(|| {
+        let var = values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1.0);
+        (var / n).sqrt()
+    });
+    (mean, se)
 }
 
 /// Mean ± standard error over runs at each x any run has, without binning: snapshot
@@ -122,12 +129,7 @@ pub fn at_points(runs: &[Vec<(u64, f64)>]) -> Curve {
             .iter()
             .filter_map(|r| r.iter().find(|(rx, _)| *rx == x).map(|(_, v)| *v))
             .collect();
-        let n = values.len() as f64;
-        let mean = values.iter().sum::<f64>() / n;
-        let se = (values.len() >= 2).then(|| {
-            let var = values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1.0);
-            (var / n).sqrt()
-        });
+        let (mean, se) = mean_and_se(&values);
         c.x.push(x as f64);
         c.mean.push(mean);
         c.se.push(se);
