@@ -80,7 +80,8 @@ learner=$!; pids+=("$learner")
 "$bin/monitor" --run "$name" --out "$dir" --plot-every 30 &
 monitor=$!; pids+=("$monitor")
 # A worker that crashes is restarted (up to 5 times) while the learner runs: the learner
-# discards its unfinished episode and the new process continues its sequence numbers.
+# keeps what it stored of the unfinished episode and the new process continues its sequence
+# numbers.
 supervise() {
   local i=$1 restarts=0 child rc
   trap 'kill -INT "$child" 2>/dev/null; wait "$child"; exit 0' INT TERM

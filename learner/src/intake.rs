@@ -1,12 +1,16 @@
-//! Exactly-once, whole-episode intake of transitions (DESIGN §6).
+//! Exactly-once intake of transitions (DESIGN §6).
 //!
 //! Each worker numbers its transitions 0, 1, 2, … and keeps every one in its outbox until the
-//! learner says it is durable. The intake takes them strictly in order per worker: a number
-//! already taken is a duplicate (a re-send after a restart) and is dropped; a number ahead of
-//! the expected one means one went missing, so it is dropped too and the worker re-sends from
-//! the expected number. A worker's transitions wait in a staging area until the last one of
-//! their episode arrives ([`TransitionFlags::LAST`]); an episode a dead worker leaves
-//! unfinished is discarded as a whole, never half-stored.
+//! learner says it is durable. The intake takes them strictly in order per worker and stores
+//! each one as it arrives, as the reference does (spec §5.1): a number already taken is a
+//! duplicate (a re-send after a restart) and is dropped; a number ahead of the expected one
+//! means one went missing, so it is dropped too and the worker re-sends from the expected
+//! number. A dead worker's unfinished episode is kept: its transitions are valid ones, only
+//! not followed by more (and the next one starts from a reset).
+//!
+//! Why not whole episodes: storing an agent episode only when it ends left SGD up to a whole
+//! episode (50 steps) behind the workers while the policy failed — the phase in which fresh
+//! data matters most — and threw away a dead worker's transitions.
 
 use schemas::{MAX_WORKERS, TransitionFlags};
 
@@ -36,25 +40,21 @@ impl Incoming {
 /// What the intake did with one offered transition.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Offer {
-    /// Taken; waiting for the rest of its episode.
-    Staged,
-    /// Taken, and its whole episode went to the store.
-    Committed {
-        transitions: usize,
-    },
+    /// Taken and stored.
+    Stored,
+    /// Taken, but the store refused it as malformed.
+    Rejected,
     Duplicate,
     OutOfOrder,
     /// The worker id is outside `0..MAX_WORKERS`.
     UnknownWorker,
 }
 
-/// Per-worker ordering and staging.
+/// Per-worker ordering.
 pub struct Intake {
-    /// Next sequence number expected from each worker (staged ones included).
-    received_next: [u64; MAX_WORKERS],
-    /// Next sequence number after everything stored or discarded (what a checkpoint holds).
-    committed_next: [u64; MAX_WORKERS],
-    staged: Vec<Vec<Incoming>>,
+    /// Next sequence number expected from each worker: everything below it is accounted for
+    /// (stored or rejected), which is what a checkpoint records.
+    next: [u64; MAX_WORKERS],
 }
 
 impl Intake {
@@ -63,121 +63,51 @@ impl Intake {
         for (n, s) in next.iter_mut().zip(&seq.next_seq) {
             *n = *s;
         }
-        Intake {
-            received_next: next,
-            committed_next: next,
-            staged: vec![Vec::new(); MAX_WORKERS],
-        }
+        Intake { next }
     }
 
-    /// Offers `t`; whole episodes go to `store`, which says whether it kept each transition
-    /// (false: rejected as malformed). Updates `tally`.
+    /// Offers `t` to `store`, which says whether it kept it (false: rejected as malformed).
+    /// Updates `tally`.
     pub fn offer(
         &mut self,
         t: Incoming,
         tally: &mut Tally,
-        mut store: impl FnMut(&Incoming) -> bool,
+        store: impl FnOnce(&Incoming) -> bool,
     ) -> Offer {
         let w = t.worker_id as usize;
         if w >= MAX_WORKERS {
             tally.rejected += 1;
             return Offer::UnknownWorker;
         }
-        if t.seq < self.received_next[w] {
+        if t.seq < self.next[w] {
             tally.duplicates += 1;
             return Offer::Duplicate;
         }
-        if t.seq > self.received_next[w] {
+        if t.seq > self.next[w] {
             tally.out_of_order += 1;
             return Offer::OutOfOrder;
         }
-        self.received_next[w] += 1;
-        // A new episode while an old one is unfinished: the worker restarted; drop the old.
-        if self.staged[w]
-            .last()
-            .is_some_and(|s| s.episode != t.episode || t.step <= s.step)
-        {
-            self.discard(w, tally);
+        self.next[w] += 1;
+        if store(&t) {
+            tally.stored += 1;
+            tally.agent_steps += u64::from(!t.expert());
+            Offer::Stored
+        } else {
+            tally.rejected += 1;
+            Offer::Rejected
         }
-        let last = t.flags.contains(TransitionFlags::LAST);
-        self.staged[w].push(t);
-        if !last {
-            return Offer::Staged;
-        }
-        let n = self.commit(w, tally, &mut store);
-        Offer::Committed { transitions: n }
-    }
-
-    /// Discards the unfinished episode of a worker that died.
-    pub fn worker_died(&mut self, worker_id: u32, tally: &mut Tally) {
-        let w = worker_id as usize;
-        if w < MAX_WORKERS {
-            self.discard(w, tally);
-        }
-    }
-
-    /// Stores every staged episode as it is (workers stopped cleanly mid-episode at the end
-    /// of a run: their transitions are valid, just not followed by more).
-    pub fn commit_all(&mut self, tally: &mut Tally, mut store: impl FnMut(&Incoming) -> bool) {
-        for w in 0..MAX_WORKERS {
-            self.commit(w, tally, &mut store);
-        }
-    }
-
-    /// Policy transitions taken but not yet stored (the rate limiter counts them: the worker
-    /// already spent them).
-    pub fn staged_agent_steps(&self) -> u64 {
-        self.staged.iter().flatten().filter(|t| !t.expert()).count() as u64
     }
 
     /// What a checkpoint taken now must record.
     pub fn sequencing(&self) -> Sequencing {
         Sequencing {
-            next_seq: self.committed_next.to_vec(),
+            next_seq: self.next.to_vec(),
         }
     }
 
     /// The sequence number expected next from each worker.
     pub fn received_next(&self) -> [u64; MAX_WORKERS] {
-        self.received_next
-    }
-
-    fn commit(
-        &mut self,
-        w: usize,
-        tally: &mut Tally,
-        store: &mut impl FnMut(&Incoming) -> bool,
-    ) -> usize {
-        let episode = std::mem::take(&mut self.staged[w]);
-        let n = episode.len();
-        for t in &episode {
-            if store(t) {
-                tally.stored += 1;
-                tally.agent_steps += u64::from(!t.expert());
-            } else {
-                tally.rejected += 1;
-            }
-        }
-        self.committed_next[w] = self.received_next[w];
-        n
-    }
-
-    fn discard(&mut self, w: usize, tally: &mut Tally) {
-        let gone = std::mem::take(&mut self.staged[w]);
-        if !gone.is_empty() {
-            tracing::warn!(
-                worker = w,
-                transitions = gone.len(),
-                episode = gone[0].episode,
-                "discarding the unfinished episode of a worker that restarted or died"
-            );
-        }
-        tally.discarded += gone.len() as u64;
-        // Everything received is accounted for, except what the new episode brings.
-        self.committed_next[w] = gone
-            .last()
-            .map_or(self.committed_next[w], |t| t.seq + 1)
-            .max(self.committed_next[w]);
+        self.next
     }
 }
 
@@ -202,7 +132,7 @@ mod tests {
     }
 
     #[test]
-    fn episodes_are_stored_whole_and_in_order_exactly_once() {
+    fn transitions_are_stored_on_arrival_in_order_exactly_once() {
         let mut intake = Intake::new(&Sequencing::new());
         let mut tally = Tally::default();
         let mut stored = Vec::new();
@@ -214,7 +144,12 @@ mod tests {
         };
         assert_eq!(
             offer(&mut intake, t(0, 0, 0, false), &mut tally),
-            Offer::Staged
+            Offer::Stored
+        );
+        assert_eq!(
+            intake.sequencing().next_seq[0],
+            1,
+            "stored before its episode ends"
         );
         assert_eq!(
             offer(&mut intake, t(0, 0, 0, false), &mut tally),
@@ -226,83 +161,47 @@ mod tests {
         );
         assert_eq!(
             offer(&mut intake, t(1, 0, 0, true), &mut tally),
-            Offer::Committed { transitions: 1 }
+            Offer::Stored
         );
         assert_eq!(
             offer(&mut intake, t(0, 1, 0, false), &mut tally),
-            Offer::Staged
-        );
-        assert_eq!(
-            intake.sequencing().next_seq[0],
-            0,
-            "nothing of worker 0 is stored yet"
+            Offer::Stored
         );
         assert_eq!(
             offer(&mut intake, t(0, 2, 0, true), &mut tally),
-            Offer::Committed { transitions: 3 }
+            Offer::Stored
         );
-        assert_eq!(stored, vec![(1, 0), (0, 0), (0, 1), (0, 2)]);
+        assert_eq!(stored, vec![(0, 0), (1, 0), (0, 1), (0, 2)]);
         assert_eq!(
-            (tally.stored, tally.duplicates, tally.out_of_order),
-            (4, 1, 1)
+            (
+                tally.stored,
+                tally.agent_steps,
+                tally.duplicates,
+                tally.out_of_order
+            ),
+            (4, 4, 1, 1)
         );
         assert_eq!(intake.sequencing().next_seq[..2], [3, 1]);
     }
 
     #[test]
-    fn a_dead_workers_unfinished_episode_is_discarded_not_half_stored() {
+    fn a_restarted_workers_new_episode_follows_its_stored_unfinished_one() {
         let mut intake = Intake::new(&Sequencing::new());
         let mut tally = Tally::default();
-        let mut stored = 0;
+        let mut stored = Vec::new();
         for s in 0..3 {
-            intake.offer(t(2, s, 5, false), &mut tally, |_| {
-                stored += 1;
+            intake.offer(t(2, s, 5, false), &mut tally, |x| {
+                stored.push((x.episode, x.seq));
                 true
             });
         }
-        assert_eq!(intake.staged_agent_steps(), 3);
-        intake.worker_died(2, &mut tally);
-        assert_eq!(
-            (stored, tally.discarded, intake.staged_agent_steps()),
-            (0, 3, 0)
-        );
-        assert_eq!(
-            intake.sequencing().next_seq[2],
-            3,
-            "discarded ones are accounted for"
-        );
-        // The restarted worker continues at the expected number with a new episode.
-        let r = intake.offer(t(2, 3, 6, true), &mut tally, |_| {
-            stored += 1;
+        // The worker died after three steps of episode 5; its next life goes on at number 3.
+        intake.offer(t(2, 3, 6, true), &mut tally, |x| {
+            stored.push((x.episode, x.seq));
             true
         });
-        assert_eq!((r, stored), (Offer::Committed { transitions: 1 }, 1));
-    }
-
-    #[test]
-    fn a_new_episode_after_an_unfinished_one_discards_it() {
-        let mut intake = Intake::new(&Sequencing::new());
-        let mut tally = Tally::default();
-        intake.offer(t(0, 0, 0, false), &mut tally, |_| true);
-        intake.offer(t(0, 1, 0, false), &mut tally, |_| true);
-        let r = intake.offer(t(0, 2, 1, true), &mut tally, |_| true);
-        assert_eq!(r, Offer::Committed { transitions: 1 });
-        assert_eq!((tally.stored, tally.discarded), (1, 2));
-    }
-
-    #[test]
-    fn a_restarted_worker_reusing_an_episode_number_still_discards_the_old_one() {
-        let mut intake = Intake::new(&Sequencing::new());
-        let mut tally = Tally::default();
-        intake.offer(t(0, 0, 0, false), &mut tally, |_| true);
-        intake.offer(t(0, 1, 0, false), &mut tally, |_| true);
-        let mut again = t(0, 2, 0, true);
-        again.step = 1;
-        assert_eq!(
-            intake.offer(again, &mut tally, |_| true),
-            Offer::Committed { transitions: 1 }
-        );
-        assert_eq!(tally.discarded, 2);
+        assert_eq!(stored, vec![(5, 0), (5, 1), (5, 2), (6, 3)]);
+        assert_eq!(tally.stored, 4);
     }
 
     #[test]
@@ -317,7 +216,7 @@ mod tests {
         );
         assert_eq!(
             intake.offer(t(0, 10, 4, true), &mut tally, |_| true),
-            Offer::Committed { transitions: 1 }
+            Offer::Stored
         );
     }
 
@@ -326,7 +225,10 @@ mod tests {
         let mut intake = Intake::new(&Sequencing::new());
         let mut tally = Tally::default();
         intake.offer(t(0, 0, 0, false), &mut tally, |_| true);
-        intake.offer(t(0, 1, 0, true), &mut tally, |x| x.seq != 1);
+        assert_eq!(
+            intake.offer(t(0, 1, 0, true), &mut tally, |_| false),
+            Offer::Rejected
+        );
         assert_eq!((tally.stored, tally.rejected), (1, 1));
         assert_eq!(intake.sequencing().next_seq[0], 2);
         assert_eq!(

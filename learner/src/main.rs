@@ -75,13 +75,12 @@ fn main() -> anyhow::Result<()> {
     let summary = learner::run::run(&cfg, net, compute.device.tch(), &run_dir, resume, stop)
         .context("learner")?;
     println!(
-        "learner done: {} SGD steps, {} transitions stored ({} agent steps), {} rejected, {} duplicates dropped, {} discarded, weights v{}; {:.1} SGD steps/s over {:.0} s",
+        "learner done: {} SGD steps, {} transitions stored ({} agent steps), {} rejected, {} duplicates dropped, weights v{}; {:.1} SGD steps/s over {:.0} s",
         summary.sgd_steps,
         summary.stored,
         summary.agent_steps,
         summary.rejected,
         summary.duplicates,
-        summary.discarded,
         summary.weights_version,
         summary.steps_this_process as f64 / summary.training_secs.max(1e-9),
         summary.training_secs

@@ -66,8 +66,6 @@ pub struct LearnerSummary {
     pub rejected: u64,
     /// Re-sent transitions dropped because they were already stored.
     pub duplicates: u64,
-    /// Transitions of unfinished episodes of dead workers, discarded.
-    pub discarded: u64,
     pub weights_version: u64,
     pub last: Option<UpdateStatsRow>,
     /// Seconds from the first SGD step of this process to the last, and its SGD steps.
@@ -95,18 +93,11 @@ impl From<UpdateStats> for UpdateStatsRow {
     }
 }
 
-/// What the bus thread hands the SGD thread.
-enum ToSgd {
-    Transition(Incoming),
-    /// The bus found this worker's process dead: its unfinished episode is discarded.
-    WorkerDied(u32),
-}
-
 /// What the SGD thread reports after each update (or after storing, while idle).
 struct Progress {
     tally: Tally,
     buffer_len: u64,
-    /// Policy steps the workers spent, stored or staged (the rate limiter's count).
+    /// Policy steps the workers spent and the learner stored (the rate limiter's count).
     agent_steps_taken: u64,
     received_next: [u64; MAX_WORKERS],
     /// Next sequence number after what is durable, per worker.
@@ -154,7 +145,7 @@ pub fn run(
     let mut stats_pub = bus.publisher::<LearnerStats>()?;
     let mut statuses = bus.subscriber::<WorkerStatus>()?;
 
-    let (to_sgd, from_bus) = channel::unbounded::<ToSgd>();
+    let (to_sgd, from_bus) = channel::unbounded::<Incoming>();
     let mut to_sgd = Some(to_sgd);
     let (to_bus, from_sgd) = channel::unbounded::<Progress>();
     let (param_tx, param_rx) = channel::bounded::<Result<usize, String>>(1);
@@ -218,7 +209,7 @@ pub fn run(
                 let h = t.header;
                 if let Some(to_sgd) = &to_sgd {
                     // A send fails only when the SGD thread died; joining it reports why.
-                    let _ = to_sgd.send(ToSgd::Transition(Incoming {
+                    let _ = to_sgd.send(Incoming {
                         worker_id: h.worker_id,
                         seq: h.seq,
                         episode: h.episode,
@@ -228,7 +219,7 @@ pub fn run(
                         flags: h.flags,
                         action: h.action.to_array(),
                         reward: h.reward,
-                    }));
+                    });
                 }
             })?;
             if n > 0 {
@@ -240,14 +231,10 @@ pub fn run(
                     continue;
                 };
                 // A death report of an earlier process of a worker that restarted since is
-                // old news: its episode was discarded when the new process began one.
+                // old news.
                 let current = workers_seen[w].is_none_or(|s| s.pid == status.pid);
-                if state == WorkerState::Dead
-                    && current
-                    && let Some(to_sgd) = &to_sgd
-                {
+                if state == WorkerState::Dead && current {
                     tracing::warn!(worker = w, pid = status.pid, "worker died");
-                    let _ = to_sgd.send(ToSgd::WorkerDied(status.worker_id));
                 }
                 if current || state != WorkerState::Dead {
                     workers_seen[w] = Some(SeenWorker {
@@ -272,7 +259,6 @@ pub fn run(
                         summary.agent_steps = p.tally.agent_steps;
                         summary.rejected = p.tally.rejected;
                         summary.duplicates = p.tally.duplicates;
-                        summary.discarded = p.tally.discarded;
                         buffer_len = p.buffer_len;
                         agent_steps_taken = p.agent_steps_taken;
                         for w in 0..MAX_WORKERS {
@@ -541,7 +527,7 @@ impl Learning {
         Ok(())
     }
 
-    fn take(&mut self, msg: ToSgd) {
+    fn take(&mut self, t: Incoming) {
         let Learning {
             buffer,
             rng,
@@ -549,12 +535,7 @@ impl Learning {
             intake,
             ..
         } = self;
-        match msg {
-            ToSgd::Transition(t) => {
-                intake.offer(t, tally, |t| store(buffer, t, rng));
-            }
-            ToSgd::WorkerDied(w) => intake.worker_died(w, tally),
-        }
+        intake.offer(t, tally, |t| store(buffer, t, rng));
     }
 
     fn progress(
@@ -566,7 +547,7 @@ impl Learning {
         Progress {
             tally: self.tally,
             buffer_len: self.buffer.entries() as u64,
-            agent_steps_taken: self.tally.agent_steps + self.intake.staged_agent_steps(),
+            agent_steps_taken: self.tally.agent_steps,
             received_next: self.intake.received_next(),
             durable_next: self.durable_next,
             stats,
@@ -694,7 +675,7 @@ fn check_same_run(path: &Path, saved: &str, now: &str) -> Result<(), LearnerErro
 
 fn sgd_thread(
     ctx: &SgdContext<'_>,
-    incoming: Receiver<ToSgd>,
+    incoming: Receiver<Incoming>,
     progress: Sender<Progress>,
     param_count: &Sender<Result<usize, String>>,
 ) -> Result<(), LearnerError> {
@@ -724,7 +705,7 @@ fn sgd_thread(
             got += 1;
             l.take(msg);
         }
-        let taken = l.tally.agent_steps + l.intake.staged_agent_steps();
+        let taken = l.tally.agent_steps;
         let ready = l.buffer.len() as u64 >= cfg.sac.training_offset.max(1);
         if ready && limiter.learner_may_update(taken, l.tally.sgd_steps) {
             let stats = l.sgd_step(cfg.sac.batch_size as usize, ctx.device, &mut batch)?;
@@ -760,16 +741,6 @@ fn sgd_thread(
         l.take(msg);
         // The bus thread waits for every stopped worker to be caught up: keep it informed.
         send(l.progress(None, None, true))?;
-    }
-    {
-        let Learning {
-            buffer,
-            rng,
-            tally,
-            intake,
-            ..
-        } = &mut l;
-        intake.commit_all(tally, |t| store(buffer, t, rng));
     }
     l.checkpoint(cfg, &ckpt_path)?;
     send(l.progress(None, None, true))?;
@@ -826,12 +797,12 @@ mod tests {
         }
     }
 
-    fn transition(worker: u32, seq: u64, last: bool) -> ToSgd {
+    fn transition(worker: u32, seq: u64, last: bool) -> Incoming {
         let mut flags = TransitionFlags::default();
         flags.set(TransitionFlags::LAST, last);
         flags.set(TransitionFlags::DONE, last);
         let side = 128 * 128;
-        ToSgd::Transition(Incoming {
+        Incoming {
             worker_id: worker,
             seq,
             episode: 0,
@@ -843,7 +814,7 @@ mod tests {
             flags,
             action: [0.1, -0.2 * seq as f32 / 6.0, 0.3, 0.0, 0.5],
             reward: f32::from(u8::from(last)),
-        })
+        }
     }
 
     fn update(l: &mut Learning) -> UpdateStats {
@@ -890,21 +861,17 @@ mod tests {
         for seq in 0..6 {
             a.take(transition(0, seq, seq == 5));
         }
-        a.take(transition(1, 0, false)); // staged, not in the checkpoint
+        a.take(transition(1, 0, false)); // mid-episode, and stored all the same
         update(&mut a);
         update(&mut a);
         let path = dir.path().join(CHECKPOINT_FILE);
         a.checkpoint(&cfg, &path).unwrap();
-        assert_eq!(a.durable_next[..2], [6, 0]);
+        assert_eq!(a.durable_next[..2], [6, 1]);
 
         ctx.resume = true;
         let mut b = Learning::resumed(&ctx, &path).unwrap();
         assert_eq!(a.tally, b.tally);
-        assert_eq!(
-            b.intake.received_next()[..2],
-            [6, 0],
-            "the staged one is re-sent"
-        );
+        assert_eq!(b.intake.received_next()[..2], [6, 1]);
         let obs = Tensor::rand([2, 2, 128, 128], tch::kind::FLOAT_CPU) * 0.3;
         let act = Tensor::rand([2, 5], tch::kind::FLOAT_CPU) * 2.0 - 1.0;
         let (ma, sa) = a.sac.actor.forward(&obs).unwrap();

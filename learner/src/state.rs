@@ -21,7 +21,7 @@ use crate::checkpoint::{self, CheckpointError};
 pub const CHECKPOINT_FILE: &str = "checkpoint.eqlk";
 
 /// Bumped whenever [`LearnerState`]'s layout changes.
-pub const STATE_FORMAT: u32 = 2;
+pub const STATE_FORMAT: u32 = 3;
 
 /// Per-worker intake bookkeeping that must survive a restart.
 #[derive(
@@ -29,7 +29,7 @@ pub const STATE_FORMAT: u32 = 2;
 )]
 pub struct Sequencing {
     /// The sequence number expected next from each worker: everything below it was stored
-    /// or deliberately discarded (a dead worker's unfinished episode).
+    /// (or rejected as malformed).
     pub next_seq: Vec<u64>,
 }
 
@@ -57,8 +57,6 @@ pub struct Tally {
     pub duplicates: u64,
     /// Arrived ahead of a missing sequence number: dropped, the worker re-sends in order.
     pub out_of_order: u64,
-    /// Of unfinished episodes of workers that died: discarded.
-    pub discarded: u64,
     /// Newest weights version published.
     pub weights_version: u64,
 }

@@ -95,7 +95,7 @@ fn a_learner_killed_mid_run_resumes_and_nothing_is_lost_or_duplicated() {
     let run_dir = dir.path().display().to_string();
     let mut learner = learner(&config, &run_dir);
     let mut workers = [worker(&config, "0"), worker(&config, "1")];
-    // Two checkpoints in (12 of 60 SGD steps), then a crash: the unfinished episodes are not
+    // Two checkpoints in (12 of 60 SGD steps), then a crash: the newest transitions are not
     // durable yet, and transitions keep arriving until the kill.
     for _ in 0..2 {
         line(&mut learner, "checkpoint written", 240);
@@ -122,12 +122,11 @@ fn a_learner_killed_mid_run_resumes_and_nothing_is_lost_or_duplicated() {
         produced,
         "zero lost, zero duplicated: {done}"
     );
-    assert_eq!(number_before(&done, "discarded"), 0, "{done}");
     tests::reap(&run);
 }
 
 #[test]
-fn a_killed_worker_is_discarded_mid_episode_and_rejoins() {
+fn a_killed_worker_rejoins_and_its_unfinished_episode_is_kept() {
     let dir = tempfile::tempdir().unwrap();
     let run = tests::unique_run("rejoin");
     let config = write_config(dir.path(), &run, 40);
@@ -143,17 +142,24 @@ fn a_killed_worker_is_discarded_mid_episode_and_rejoins() {
     let mut again = worker(&config, "0");
     let done = line(&mut learner, "learner done", 300);
     let later = sent(&mut again) + sent(&mut w1);
-    assert_eq!(number_before(&done, "SGD steps"), 40);
-    assert!(
-        number_before(&done, "discarded") > 0,
-        "the unfinished episode: {done}"
-    );
-    assert!(
-        number_before(&done, "transitions stored") >= later,
-        "{done}"
-    );
     let log = format!("{:?}{}", again.seen, again.stderr());
     assert!(log.contains("rejoining the run"), "{log}");
+    // The new process goes on at the number after the last one the learner received of the
+    // dead one; everything below it was stored, the unfinished episode included.
+    let first_life: u64 = log
+        .split("next_seq=")
+        .nth(1)
+        .and_then(|rest| {
+            let digits: String = rest.chars().take_while(char::is_ascii_digit).collect();
+            digits.parse().ok()
+        })
+        .unwrap_or_else(|| panic!("no next_seq in the rejoin message: {log}"));
+    assert_eq!(number_before(&done, "SGD steps"), 40);
+    assert_eq!(
+        number_before(&done, "transitions stored"),
+        first_life + later,
+        "zero lost: {done}"
+    );
     tests::reap(&run);
 }
 
