@@ -251,7 +251,7 @@ fn layers_name_the_field_type_they_expected() {
 }
 
 #[test]
-fn he_initialisation_keeps_the_activation_scale() {
+fn the_initialisation_is_e2cnns_unit_filter_norm() {
     let _rng = rng_lock();
     tch::manual_seed(3);
     let group = Group::Dihedral(4);
@@ -268,10 +268,10 @@ fn he_initialisation_keeps_the_activation_scale() {
         )
         .unwrap();
         let y = conv.forward(&x).unwrap();
-        // Expanded-filter entry variance is 2 / (c_in k²): check it, then the signal.
+        // Expanded-filter entry variance is 1 / (c_in k²): check it, then the signal.
         let filter = conv.expand_filter().unwrap();
         let var = filter.square().mean(Kind::Float).double_value(&[]);
-        let target = 2.0 / (ty.size() as f64 * 9.0);
+        let target = 1.0 / (ty.size() as f64 * 9.0);
         assert!(
             (var / target - 1.0).abs() < 0.35,
             "layer {i}: filter variance {var} vs {target}"
@@ -279,14 +279,15 @@ fn he_initialisation_keeps_the_activation_scale() {
         x = ReLU::new(&out).unwrap().forward(&y).unwrap();
         ty = out;
     }
-    // Within a factor 30 of the input's 1 after six layers (measured 2.5–19 across runs: the
-    // weights come from torch's global generator, shared with tests running in parallel).
-    // Equivariant filters share entries, so the non-zero mean of ReLU outputs adds up more than
-    // for a plain conv; a per-layer scale error of 2 would still give 64 or 1/64 and fail.
+    // Unit-norm filters keep the pre-activation scale and each ReLU halves the second moment,
+    // so six layers take the input's 1 to about 1/64; equivariant filters share entries, and
+    // the non-zero mean of ReLU outputs adds up (measured 0.035 alone; torch's global
+    // generator is shared with tests running in parallel, so other draws). He's factor 2 per
+    // layer gives 64 times as much (2.5–19 measured) and fails, as would a factor 2 too small.
     let ms = x.tensor().square().mean(Kind::Float).double_value(&[]);
     println!("second moment after 6 D4 layers: {ms:.3}");
     assert!(
-        (1.0 / 30.0..30.0).contains(&ms),
+        (0.01..1.0).contains(&ms),
         "second moment after 6 layers {ms}"
     );
 }

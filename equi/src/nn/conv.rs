@@ -128,8 +128,13 @@ pub struct R2Conv {
 }
 
 impl R2Conv {
-    /// Solves (or fetches) the kernel bases and creates the parameters with the generalized He
-    /// initialisation: each expanded filter entry gets variance 2 / (c_in · k²).
+    /// Solves (or fetches) the kernel bases and creates the parameters as e2cnn's generalized
+    /// He initialisation (the reference's `initialize=True`) scales them: each expanded filter
+    /// entry gets variance 1 / (c_in · k²), so every output channel's filter has expected
+    /// squared norm 1. (e2cnn draws each coefficient with variance 1 / (input irrep types ×
+    /// basis elements of that type) on basis filters of unit norm per output row, which sums
+    /// to the same.) Plain He's 2 / (c_in · k²) compounds over the nine layers to outputs
+    /// 3–30× the reference's at the start: a far-from-uniform first policy and Q of ±0.5.
     pub fn new(
         p: &nn::Path,
         in_type: &FieldType,
@@ -163,7 +168,7 @@ impl R2Conv {
                 let n = out_count * in_count * len;
                 if n > 0 {
                     // Orthonormal basis: E‖filter block‖² = var · len over out·in·k² entries.
-                    let var = 2.0 * (out_dim * in_dim) as f64 / (c_in * len as f64);
+                    let var = (out_dim * in_dim) as f64 / (c_in * len as f64);
                     inits.push(Tensor::f_randn([n], (Kind::Float, device))? * var.sqrt());
                 }
                 row.push(Block {
