@@ -47,6 +47,11 @@ pub use fingers::{Fingers, add_goal_patch};
 /// Points higher than the gripper minus this are removed (spec §4.2 step 2), metres.
 pub const CROP_BELOW_GRIPPER_M: f32 = 0.01;
 
+/// ... but never below this height above the floor (the reference's max(gripper_z − 0.01,
+/// 0.05)): an object a low gripper is about to grasp stays in view, instead of the whole map
+/// going flat once the fingers are near the table. Metres.
+pub const CROP_FLOOR_M: f32 = 0.05;
+
 /// The side in pixels the reference's resolution is defined for: a view of `view_m` metres has
 /// pixels of `view_m / 128` metres whatever the side (142-pixel maps see a wider area).
 pub const REFERENCE_SIDE: usize = 128;
@@ -74,6 +79,9 @@ pub struct View {
     pub side: usize,
     /// Pixel size, metres.
     pub resolution_m: f32,
+    /// Height of the floor (table or bin floor) in the frame of the points, metres: the crop
+    /// keeps [`CROP_FLOOR_M`] above it in view.
+    pub floor_z: f32,
 }
 
 impl View {
@@ -83,7 +91,19 @@ impl View {
         View {
             side,
             resolution_m: view_m / REFERENCE_SIDE as f32,
+            floor_z: 0.0,
         }
+    }
+
+    /// The same view over a floor at `floor_z` (the default is 0, the simulator's table).
+    pub fn with_floor(self, floor_z: f32) -> Self {
+        View { floor_z, ..self }
+    }
+
+    /// Points above this height are removed from a map taken with the gripper at height
+    /// `gripper_z` (spec §4.2 step 2): what is above the fingers, except near the floor.
+    pub fn crop_height(&self, gripper_z: f32) -> f32 {
+        (gripper_z - CROP_BELOW_GRIPPER_M).max(self.floor_z + CROP_FLOOR_M)
     }
 
     /// The centre pixel index on each axis, where the gripper is.
@@ -122,9 +142,10 @@ impl View {
 
 /// Projects world points top-down onto `view` around the gripper at `gripper` (x, y, z).
 ///
-/// Returns row-major depths `gripper_z − z` of each pixel's highest point; points higher than
-/// `gripper_z − CROP_BELOW_GRIPPER_M` are dropped, and pixels no point reached take the value of
-/// the nearest pixel that one did ([`fill_holes`]).
+/// Returns row-major depths `gripper_z − z` of each pixel's highest point, at least 0; points
+/// higher than [`View::crop_height`] are dropped, and pixels no point reached take the value of
+/// the nearest pixel that one did ([`fill_holes`]). (The reference clips depths below 0 when it
+/// stores them but acts on them unclipped; clipping here keeps training and acting alike.)
 pub fn project_points(
     view: &View,
     gripper: [f32; 3],
@@ -141,7 +162,7 @@ pub fn project_sparse(
     gripper: [f32; 3],
     points: impl IntoIterator<Item = [f32; 3]>,
 ) -> Vec<f32> {
-    let crop = gripper[2] - CROP_BELOW_GRIPPER_M;
+    let crop = view.crop_height(gripper[2]);
     let mut top = vec![f32::NEG_INFINITY; view.len()];
     for [x, y, z] in points {
         if z.is_nan() || z > crop {
@@ -155,7 +176,7 @@ pub fn project_sparse(
     top.into_iter()
         .map(|z| {
             if z.is_finite() {
-                gripper[2] - z
+                (gripper[2] - z).max(0.0)
             } else {
                 f32::NAN
             }
@@ -241,6 +262,31 @@ mod tests {
         assert_eq!(v.pixel_of(0.2, 0.0), None);
         let (dx, dy) = v.pixel_offset(74, 59);
         assert!((dx - 10.0 * r).abs() < 1e-7 && (dy + 5.0 * r).abs() < 1e-7);
+    }
+
+    #[test]
+    fn a_low_gripper_still_sees_what_stands_near_the_floor() {
+        let v = View::new(0.3, 8);
+        let r = v.resolution_m;
+        // Fingers 1.5 cm above the table of a 5 cm block: the block's top is above them.
+        let g = [0.0, 0.0, 0.015];
+        let pts = [[0.0, 0.0, 0.05], [r, 0.0, 0.0], [0.0, 0.0, 0.08]];
+        let d = project_points(&v, g, pts).unwrap();
+        assert_eq!(d[4 * 8 + 4], 0.0, "the block, clipped at depth 0");
+        assert!((d[5 * 8 + 4] - 0.015).abs() < 1e-6, "the table");
+        assert_eq!(v.crop_height(0.015), CROP_FLOOR_M);
+        assert!((v.crop_height(0.2) - 0.19).abs() < 1e-6);
+        // The floor rule follows the floor: a bin floor 10 cm below the frame's zero.
+        let bin = v.with_floor(-0.1);
+        assert!((bin.crop_height(-0.085) - (-0.05)).abs() < 1e-6);
+        let d = project_points(
+            &bin,
+            [0.0, 0.0, -0.085],
+            [[0.0, 0.0, -0.05], [r, 0.0, -0.1]],
+        )
+        .unwrap();
+        assert_eq!(d[4 * 8 + 4], 0.0);
+        assert!((d[5 * 8 + 4] - 0.015).abs() < 1e-6);
     }
 
     #[test]

@@ -298,7 +298,11 @@ pub fn fuse_scene(
             }
         }
     }
-    Ok(heightmap::project_points(view, gripper, cloud)?)
+    Ok(heightmap::project_points(
+        &view.with_floor(crop.floor_z),
+        gripper,
+        cloud,
+    )?)
 }
 
 #[cfg(test)]

@@ -117,6 +117,8 @@ impl BinMap {
         let view = View {
             side,
             resolution_m: extent_m / side as f32,
+            // The map's own crop (`fuse`) keeps everything below its ceiling.
+            floor_z: f32::NEG_INFINITY,
         };
         BinMap {
             center,

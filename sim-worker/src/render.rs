@@ -31,13 +31,13 @@ const CAMERA_FOV_RAD: f32 = 1.15;
 /// Orthographic ray-cast depth below the gripper at `gripper`, row-major.
 pub fn raycast(scene: &Scene, view: &View, gripper: [f32; 3]) -> Vec<f32> {
     let query = scene.query();
-    let top = gripper[2] - heightmap::CROP_BELOW_GRIPPER_M;
+    let top = view.crop_height(gripper[2]);
     let mut depth = Vec::with_capacity(view.len());
     for row in 0..view.side {
         for col in 0..view.side {
             let (dx, dy) = view.pixel_offset(row, col);
             let z = scene.surface_z(&query, gripper[0] + dx, gripper[1] + dy, top);
-            depth.push(gripper[2] - z);
+            depth.push((gripper[2] - z).max(0.0));
         }
     }
     depth
