@@ -11,8 +11,10 @@
 
 use actor::Env;
 use anyhow::Context;
-use schemas::{Action, RunConfig, Task};
+use schemas::{Action, Task};
 use sim_worker::{SimConfig, SimEnv};
+
+mod checkpoint;
 
 const USAGE: &str = "usage: critic_map CHECKPOINT BLOCK_DX_CM BLOCK_DY_CM [DESCENT_STEPS]";
 
@@ -23,20 +25,12 @@ fn main() -> anyhow::Result<()> {
     let (ox, oy): (f32, f32) = (args[1].parse()?, args[2].parse()?);
     let descent: usize = args.get(3).map_or(Ok(3), |s| s.parse())?;
 
-    let state = learner::state::LearnerState::load(&checkpoint)?;
-    let cfg = RunConfig::from_toml_str(&state.config_toml, &checkpoint)?;
+    let checkpoint::Nets { cfg, actor, critic } = checkpoint::load(&checkpoint)?;
     anyhow::ensure!(
         cfg.env.task == Task::BlockPicking,
         "the checkpoint is of {}, this probe places a Block Picking block",
         cfg.env.task
     );
-    let net = actor::worker::net_config(&cfg)?;
-    let mut critic_vs = tch::nn::VarStore::new(tch::Device::Cpu);
-    let critic = equi::models::critic(&critic_vs.root(), &net)?;
-    equi::params::load_flat(&mut critic_vs, &state.critic)?;
-    let mut actor_vs = tch::nn::VarStore::new(tch::Device::Cpu);
-    let actor = equi::models::actor(&actor_vs.root(), &net)?;
-    equi::params::load_flat(&mut actor_vs, &state.actor)?;
 
     let mut env = SimEnv::new(SimConfig::new(cfg.env.task));
     env.reset(1)?;

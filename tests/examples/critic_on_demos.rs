@@ -9,22 +9,15 @@
 
 use actor::Env;
 use anyhow::Context;
-use schemas::RunConfig;
 use sim_worker::{SimConfig, SimEnv};
+
+mod checkpoint;
 
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let checkpoint = std::path::PathBuf::from(args.first().context("usage: CHECKPOINT [N]")?);
     let episodes: u64 = args.get(1).map_or(Ok(3), |s| s.parse())?;
-    let state = learner::state::LearnerState::load(&checkpoint)?;
-    let cfg = RunConfig::from_toml_str(&state.config_toml, &checkpoint)?;
-    let net = actor::worker::net_config(&cfg)?;
-    let mut critic_vs = tch::nn::VarStore::new(tch::Device::Cpu);
-    let critic = equi::models::critic(&critic_vs.root(), &net)?;
-    equi::params::load_flat(&mut critic_vs, &state.critic)?;
-    let mut actor_vs = tch::nn::VarStore::new(tch::Device::Cpu);
-    let actor = equi::models::actor(&actor_vs.root(), &net)?;
-    equi::params::load_flat(&mut actor_vs, &state.actor)?;
+    let checkpoint::Nets { cfg, actor, critic } = checkpoint::load(&checkpoint)?;
     let q = |x: &tch::Tensor, a: &[f32]| -> anyhow::Result<f64> {
         let a = tch::Tensor::from_slice(a).view([1, 5]);
         let (q1, q2) = tch::no_grad(|| critic.forward(x, &a))?;
