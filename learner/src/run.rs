@@ -97,8 +97,6 @@ impl From<UpdateStats> for UpdateStatsRow {
 struct Progress {
     tally: Tally,
     buffer_len: u64,
-    /// Policy steps the workers spent and the learner stored (the rate limiter's count).
-    agent_steps_taken: u64,
     received_next: [u64; MAX_WORKERS],
     /// Next sequence number after what is durable, per worker.
     durable_next: [u64; MAX_WORKERS],
@@ -187,7 +185,6 @@ pub fn run(
         let (mut last_steps, mut sgd_rate) = ((0u64, Instant::now()), 0.0f32);
         let mut last_stats: Option<UpdateStats> = None;
         let mut buffer_len = 0u64;
-        let mut agent_steps_taken = 0u64;
         let mut dirty = true;
         let mut finished = false;
         let mut training_done = false;
@@ -196,10 +193,10 @@ pub fn run(
         let mut first_update: Option<(Instant, u64)> = None;
         let run_id = bus.run_id();
         // Stamped here: workers judge the learner's liveness by the counter's age.
-        let rate_counter = |s: &LearnerSummary, taken: u64| RateCounter {
+        let rate_counter = |s: &LearnerSummary| RateCounter {
             stamp: schemas::Stamp::now(run_id),
             sgd_steps: s.sgd_steps,
-            env_steps_stored: taken,
+            env_steps_stored: s.agent_steps,
             weights_version: s.weights_version,
             incarnation,
         };
@@ -260,7 +257,6 @@ pub fn run(
                         summary.rejected = p.tally.rejected;
                         summary.duplicates = p.tally.duplicates;
                         buffer_len = p.buffer_len;
-                        agent_steps_taken = p.agent_steps_taken;
                         for w in 0..MAX_WORKERS {
                             ack.next_seq[w] = p.received_next[w];
                             ack.highest_stored_seq[w] =
@@ -290,7 +286,7 @@ pub fn run(
                         if p.done && !training_done {
                             training_done = true;
                             // The final counter tells the workers the run is over.
-                            counter.set(rate_counter(&summary, agent_steps_taken))?;
+                            counter.set(rate_counter(&summary))?;
                             last_arrival = Instant::now();
                         }
                     }
@@ -303,7 +299,7 @@ pub fn run(
             }
             // 3. Counters, acks, stats.
             if dirty || n > 0 || last_report.elapsed() >= Duration::from_millis(250) {
-                counter.set(rate_counter(&summary, agent_steps_taken))?;
+                counter.set(rate_counter(&summary))?;
                 acks.send(ack)?;
                 dirty = false;
             }
@@ -330,7 +326,7 @@ pub fn run(
                     buffer_len,
                     weights_version: summary.weights_version,
                     sgd_steps_per_s: sgd_rate,
-                    update_to_data: summary.sgd_steps as f32 / (agent_steps_taken.max(1)) as f32,
+                    update_to_data: summary.sgd_steps as f32 / (summary.agent_steps.max(1)) as f32,
                     critic_loss: s.critic_loss as f32,
                     actor_loss: s.actor_loss as f32,
                     alpha_loss: s.alpha_loss as f32,
@@ -367,7 +363,7 @@ pub fn run(
                 to_sgd = None;
             }
             if finished {
-                counter.set(rate_counter(&summary, agent_steps_taken))?;
+                counter.set(rate_counter(&summary))?;
                 acks.send(ack)?;
                 return match sgd.join() {
                     Ok(Ok(())) => Ok(summary),
@@ -547,7 +543,6 @@ impl Learning {
         Progress {
             tally: self.tally,
             buffer_len: self.buffer.entries() as u64,
-            agent_steps_taken: self.tally.agent_steps,
             received_next: self.intake.received_next(),
             durable_next: self.durable_next,
             stats,
@@ -705,9 +700,8 @@ fn sgd_thread(
             got += 1;
             l.take(msg);
         }
-        let taken = l.tally.agent_steps;
         let ready = l.buffer.len() as u64 >= cfg.sac.training_offset.max(1);
-        if ready && limiter.learner_may_update(taken, l.tally.sgd_steps) {
+        if ready && limiter.learner_may_update(l.tally.agent_steps, l.tally.sgd_steps) {
             let stats = l.sgd_step(cfg.sac.batch_size as usize, ctx.device, &mut batch)?;
             let step = l.tally.sgd_steps;
             let publish =

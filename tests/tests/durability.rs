@@ -77,6 +77,20 @@ fn worker(config: &str, id: &str) -> Proc {
     )
 }
 
+/// `s` without its ANSI escape sequences (ESC [ … m).
+fn without_ansi(s: &str) -> String {
+    let mut out = String::with_capacity(s.len());
+    let mut chars = s.chars();
+    while let Some(c) = chars.next() {
+        if c == '\u{1b}' {
+            chars.by_ref().find(|&c| c == 'm');
+        } else {
+            out.push(c);
+        }
+    }
+    out
+}
+
 fn sent(w: &mut Proc) -> u64 {
     let summary = line(w, "transitions sent", 240);
     assert!(
@@ -142,7 +156,8 @@ fn a_killed_worker_rejoins_and_its_unfinished_episode_is_kept() {
     let mut again = worker(&config, "0");
     let done = line(&mut learner, "learner done", 300);
     let later = sent(&mut again) + sent(&mut w1);
-    let log = format!("{:?}{}", again.seen, again.stderr());
+    // tracing colours the fields: read them without the escape sequences.
+    let log = without_ansi(&format!("{}\n{}", again.seen.join("\n"), again.stderr()));
     assert!(log.contains("rejoining the run"), "{log}");
     // The new process goes on at the number after the last one the learner received of the
     // dead one; everything below it was stored, the unfinished episode included.
