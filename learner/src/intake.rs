@@ -21,9 +21,6 @@ use crate::state::{Sequencing, Tally};
 pub struct Incoming {
     pub worker_id: u32,
     pub seq: u64,
-    pub episode: u64,
-    /// Step index inside the episode (from 1).
-    pub step: u32,
     pub obs: Vec<f32>,
     pub next_obs: Vec<f32>,
     pub flags: TransitionFlags,
@@ -115,14 +112,12 @@ impl Intake {
 mod tests {
     use super::*;
 
-    fn t(worker: u32, seq: u64, episode: u64, last: bool) -> Incoming {
+    fn t(worker: u32, seq: u64, last: bool) -> Incoming {
         let mut flags = TransitionFlags::default();
         flags.set(TransitionFlags::LAST, last);
         Incoming {
             worker_id: worker,
             seq,
-            episode,
-            step: seq as u32 + 1,
             obs: vec![0.1; 4],
             next_obs: vec![0.1; 4],
             flags,
@@ -143,7 +138,7 @@ mod tests {
             })
         };
         assert_eq!(
-            offer(&mut intake, t(0, 0, 0, false), &mut tally),
+            offer(&mut intake, t(0, 0, false), &mut tally),
             Offer::Stored
         );
         assert_eq!(
@@ -152,25 +147,19 @@ mod tests {
             "stored before its episode ends"
         );
         assert_eq!(
-            offer(&mut intake, t(0, 0, 0, false), &mut tally),
+            offer(&mut intake, t(0, 0, false), &mut tally),
             Offer::Duplicate
         );
         assert_eq!(
-            offer(&mut intake, t(0, 2, 0, true), &mut tally),
+            offer(&mut intake, t(0, 2, true), &mut tally),
             Offer::OutOfOrder
         );
+        assert_eq!(offer(&mut intake, t(1, 0, true), &mut tally), Offer::Stored);
         assert_eq!(
-            offer(&mut intake, t(1, 0, 0, true), &mut tally),
+            offer(&mut intake, t(0, 1, false), &mut tally),
             Offer::Stored
         );
-        assert_eq!(
-            offer(&mut intake, t(0, 1, 0, false), &mut tally),
-            Offer::Stored
-        );
-        assert_eq!(
-            offer(&mut intake, t(0, 2, 0, true), &mut tally),
-            Offer::Stored
-        );
+        assert_eq!(offer(&mut intake, t(0, 2, true), &mut tally), Offer::Stored);
         assert_eq!(stored, vec![(0, 0), (1, 0), (0, 1), (0, 2)]);
         assert_eq!(
             (
@@ -190,17 +179,17 @@ mod tests {
         let mut tally = Tally::default();
         let mut stored = Vec::new();
         for s in 0..3 {
-            intake.offer(t(2, s, 5, false), &mut tally, |x| {
-                stored.push((x.episode, x.seq));
+            intake.offer(t(2, s, false), &mut tally, |x| {
+                stored.push(x.seq);
                 true
             });
         }
-        // The worker died after three steps of episode 5; its next life goes on at number 3.
-        intake.offer(t(2, 3, 6, true), &mut tally, |x| {
-            stored.push((x.episode, x.seq));
+        // The worker died three steps into an episode; its next life goes on at number 3.
+        intake.offer(t(2, 3, true), &mut tally, |x| {
+            stored.push(x.seq);
             true
         });
-        assert_eq!(stored, vec![(5, 0), (5, 1), (5, 2), (6, 3)]);
+        assert_eq!(stored, vec![0, 1, 2, 3]);
         assert_eq!(tally.stored, 4);
     }
 
@@ -211,11 +200,11 @@ mod tests {
         let mut intake = Intake::new(&seq);
         let mut tally = Tally::default();
         assert_eq!(
-            intake.offer(t(0, 9, 3, true), &mut tally, |_| true),
+            intake.offer(t(0, 9, true), &mut tally, |_| true),
             Offer::Duplicate
         );
         assert_eq!(
-            intake.offer(t(0, 10, 4, true), &mut tally, |_| true),
+            intake.offer(t(0, 10, true), &mut tally, |_| true),
             Offer::Stored
         );
     }
@@ -224,15 +213,15 @@ mod tests {
     fn rejected_transitions_are_counted_and_accounted_for() {
         let mut intake = Intake::new(&Sequencing::new());
         let mut tally = Tally::default();
-        intake.offer(t(0, 0, 0, false), &mut tally, |_| true);
+        intake.offer(t(0, 0, false), &mut tally, |_| true);
         assert_eq!(
-            intake.offer(t(0, 1, 0, true), &mut tally, |_| false),
+            intake.offer(t(0, 1, true), &mut tally, |_| false),
             Offer::Rejected
         );
         assert_eq!((tally.stored, tally.rejected), (1, 1));
         assert_eq!(intake.sequencing().next_seq[0], 2);
         assert_eq!(
-            intake.offer(t(99, 0, 0, true), &mut tally, |_| true),
+            intake.offer(t(99, 0, true), &mut tally, |_| true),
             Offer::UnknownWorker
         );
     }

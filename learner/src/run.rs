@@ -209,8 +209,6 @@ pub fn run(
                     let _ = to_sgd.send(Incoming {
                         worker_id: h.worker_id,
                         seq: h.seq,
-                        episode: h.episode,
-                        step: h.step,
                         obs: t.obs.to_vec(),
                         next_obs: t.next_obs.to_vec(),
                         flags: h.flags,
@@ -799,8 +797,6 @@ mod tests {
         Incoming {
             worker_id: worker,
             seq,
-            episode: 0,
-            step: seq as u32 + 1,
             obs: (0..side)
                 .map(|i| (i % 97) as f32 * 0.003 + seq as f32 * 0.01)
                 .collect(),
