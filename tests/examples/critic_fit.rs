@@ -30,10 +30,18 @@ struct Args {
     /// `[2·states, 2, 128, 128]`, `<path>.off` `[2·states, 2]`), to fit another critic on them.
     #[arg(long)]
     dump: Option<String>,
-    /// `land` (the default: where the step lands), `offset` (‖block offset‖ only: the encoder)
-    /// or `action` (‖(dx, dy)‖² only: the action's path).
-    #[arg(long, default_value = "land")]
-    target: String,
+    #[arg(long, value_enum, default_value_t = Target::Land)]
+    target: Target,
+}
+
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum Target {
+    /// 1 − ‖block offset − dpos·(dx, dy)‖ / 10 cm: where the step lands.
+    Land,
+    /// ‖block offset‖ / 10 cm only: the encoder.
+    Offset,
+    /// ‖(dx, dy)‖² / 2 only: the action's path.
+    Action,
 }
 
 fn main() -> anyhow::Result<()> {
@@ -69,23 +77,19 @@ fn main() -> anyhow::Result<()> {
         std::fs::write(format!("{path}.obs"), bytes(&x)?)?;
         std::fs::write(format!("{path}.off"), bytes(&off)?)?;
     }
-    let kind = args.target.clone();
     let target = |idx: &Tensor, a: &Tensor| {
         let norm = |t: Tensor| {
             t.square()
                 .sum_dim_intlist([1i64].as_slice(), true, Kind::Float)
         };
-        match kind.as_str() {
-            "offset" => return norm(off.index_select(0, idx)).sqrt() / 0.1,
-            "action" => return norm(a.narrow(1, 1, 2)) * 0.5,
-            _ => {}
+        match args.target {
+            Target::Offset => norm(off.index_select(0, idx)).sqrt() / 0.1,
+            Target::Action => norm(a.narrow(1, 1, 2)) * 0.5,
+            Target::Land => {
+                let land = a.narrow(1, 1, 2) * 0.05;
+                1.0 - norm(off.index_select(0, idx) - land).sqrt() / 0.1
+            }
         }
-        let land = a.narrow(1, 1, 2) * 0.05;
-        let miss = (off.index_select(0, idx) - land)
-            .square()
-            .sum_dim_intlist([1i64].as_slice(), true, Kind::Float)
-            .sqrt();
-        1.0 - miss / 0.1
     };
     let eval = |first: i64| -> anyhow::Result<(f64, f64)> {
         let idx = Tensor::arange_start(first, first + n, (Kind::Int64, tch::Device::Cpu));
