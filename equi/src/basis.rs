@@ -1,22 +1,29 @@
 //! Steerable kernel bases: every k×k kernel K with K(g·x) = ρ_out(g) K(x) ρ_in(g)⁻¹.
 //!
-//! The kernel's entries are expanded on a harmonic basis of the plane — Gaussian rings
-//! exp(−(|x| − r)²/2σ²) times cos(mφ), sin(mφ) up to a per-ring maximum frequency — on which
-//! each group element acts by a known matrix Λ(g). The constraint is then linear in the
-//! coefficients W: Σ_m W_m Λ(g)_{mn} = ρ_out(g) W_n ρ_in(g)⁻¹ for the group's generators. Its
-//! null space (an eigen-decomposition of the stacked constraint's Gram matrix, i.e. its
-//! SVD) gives the analytic basis, which is sampled on the k×k grid and orthonormalised there
-//! (dropping kernels that collapse when sampled). Angular harmonics with m > 0 are set to 0 at
-//! the origin, where they have no value. Each (ρ_in, ρ_out, rings) case is solved once per
-//! process and cached.
+//! Both representations are split into irreps ([`Rep::irrep_decomposition`]), and the kernels
+//! are built between irreps, as e2cnn builds them: on a harmonic basis of the plane — Gaussian
+//! rings exp(−(|x| − r)²/2σ²) times cos(mφ), sin(mφ) up to a per-ring maximum frequency — each
+//! group element acts by a known matrix Λ(g), so the constraint is linear in the coefficients
+//! W: Σ_m W_m Λ(g)_{mn} = ψ_out(g) W_n ψ_in(g)⁻¹ for the group's generators. It does not mix
+//! harmonics; its null space for each (irrep pair, ring, frequency) gives one to four basis
+//! kernels, which are sampled on the k×k grid (angular harmonics with m > 0 are 0 at the
+//! origin, where they have no value), moved into the representations' bases and scaled to
+//! e2cnn's norm. Each (ρ_in, ρ_out, rings) case is solved once per process and cached.
+//!
+//! Why e2cnn's elements and not any basis of the same span: the parameters are coefficients
+//! on it, and Adam adapts each coefficient's step to its own gradient. With one coefficient
+//! per (irrep pair, ring, frequency), how the critic's output turns with the action's (dx, dy)
+//! has coefficients of its own; an orthonormalised span (this crate's first basis) mixed every
+//! harmonic into every coefficient, and its critic took 5–10× more steps to learn what a
+//! translation does (`tests --example critic_fit`, docs/BENCHMARKS.md).
 //!
 //! The basis must be the same in every process: the networks' parameters are coefficients on
 //! it, trained in the learner and used by workers that may run on another machine or another
 //! number of threads. An eigen-solver returns an arbitrary orthonormal basis of a degenerate
-//! eigenspace — LAPACK's choice changes with the thread count — so neither the null space's
-//! eigenvectors nor an SVD of the sampled kernels is used as the basis. Both are replaced by
-//! [`canonical_basis`]: Gram–Schmidt, in index order, on the columns of the subspace's
-//! orthogonal projector, which is unique.
+//! eigenspace — LAPACK's choice changes with the thread count — so the null space's
+//! eigenvectors are replaced by [`canonical_basis`]: Gram–Schmidt, in index order, on the
+//! columns of the subspace's orthogonal projector, which is unique. The irrep decomposition
+//! is written down, not solved for.
 //!
 //! ```
 //! use equi::basis::KernelBasis;
@@ -33,6 +40,11 @@ use tch::{Kind, Tensor};
 
 use crate::error::{EquiError, Result};
 use crate::group::{Element, Rep};
+
+/// Which basis the networks' coefficients are on: bumped whenever the kernels change, so saved
+/// weights of another basis are refused ([`crate::params::load_safetensors`]). 1 was the
+/// orthonormalised span (before 2026-12-18), 2 e2cnn's per-irrep elements.
+pub const BASIS_VERSION: i64 = 2;
 
 /// One Gaussian ring of the harmonic basis.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -60,16 +72,28 @@ pub fn default_rings(k: usize) -> Vec<Ring> {
     rings
 }
 
-/// An orthonormal basis of equivariant k×k kernels from a field of `rho_in` to one of `rho_out`.
+/// A basis of the equivariant k×k kernels from a field of `rho_in` to one of `rho_out`, made of
+/// e2cnn's elements: each maps one input irrep (of `rho_in`'s irrep decomposition) to one
+/// output irrep copy through one harmonic of one ring, has squared norm dim ψ_out, and is
+/// orthogonal to the elements of other irrep pairs.
 #[derive(Debug)]
 pub struct KernelBasis {
     pub rho_in: Rep,
     pub rho_out: Rep,
     pub kernel_size: usize,
-    /// Row-major `[len, dim_out, dim_in, k, k]`, each basis kernel of unit Frobenius norm and
-    /// orthogonal to the others.
+    /// Row-major `[len, dim_out, dim_in, k, k]`, in the representations' own bases.
     pub data: Vec<f64>,
-    len: usize,
+    /// What each kernel connects, in `data`'s order.
+    pub elements: Vec<BasisElement>,
+}
+
+/// The irreps one basis kernel connects (what e2cnn's initialisation counts).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct BasisElement {
+    /// The position of the output irrep in `rho_out.irrep_decomposition()`.
+    pub out_copy: usize,
+    pub out_irrep: Rep,
+    pub in_irrep: Rep,
 }
 
 type Key = (Rep, Rep, usize, Vec<(u64, u64, u32)>);
@@ -172,11 +196,11 @@ impl KernelBasis {
 
     /// The number of basis kernels.
     pub fn len(&self) -> usize {
-        self.len
+        self.elements.len()
     }
 
     pub fn is_empty(&self) -> bool {
-        self.len == 0
+        self.elements.is_empty()
     }
 
     /// The basis as a `[len, dim_out, dim_in, k, k]` float tensor.
@@ -187,7 +211,7 @@ impl KernelBasis {
             self.kernel_size as i64,
         );
         Ok(Tensor::from_slice(&self.data)
-            .f_reshape([self.len as i64, o, i, k, k])?
+            .f_reshape([self.len() as i64, o, i, k, k])?
             .to_kind(Kind::Float))
     }
 
@@ -203,25 +227,160 @@ impl KernelBasis {
                 "kernel size {k}: only odd sizes have a centre pixel"
             )));
         }
-        let group = rho_in.group;
         let (di, dout) = (rho_in.dim(), rho_out.dim());
         let h = harmonics(rings);
-        let nh = h.len();
-        let n = dout * di * nh;
+        let phi = sample_harmonics(&h, rings, k);
+        let kk = k * k;
+        let d = dout * di * kk;
+        let ins = rho_in.irrep_decomposition();
         let _guard = tch::no_grad_guard();
+        let mut data = Vec::new();
+        let mut elements = Vec::new();
+        let mut pair_cache: HashMap<(Rep, Rep), Vec<(Vec<usize>, Vec<f64>)>> = HashMap::new();
+        for (out_copy, (psi_o, qo)) in rho_out.irrep_decomposition().iter().enumerate() {
+            for (psi_i, qi) in &ins {
+                let (po, pi) = (psi_o.dim(), psi_i.dim());
+                let kernels = match pair_cache.get(&(*psi_i, *psi_o)) {
+                    Some(k) => k,
+                    None => {
+                        let solved = irrep_kernels(*psi_i, *psi_o, &h)?;
+                        pair_cache.entry((*psi_i, *psi_o)).or_insert(solved)
+                    }
+                };
+                for (harm, w) in kernels {
+                    // The irrep-space kernel on the grid, E[o', i', p] = Σ_t w[o', i', t] φ_t(p),
+                    // then in the representations' bases: K = Q_out E Q_inᵀ.
+                    let mut e = vec![0.0; po * pi * kk];
+                    for (oi, e_oi) in e.chunks_exact_mut(kk).enumerate() {
+                        for (t, &m) in harm.iter().enumerate() {
+                            let c = w[oi * harm.len() + t];
+                            for (x, f) in e_oi.iter_mut().zip(&phi[m * kk..(m + 1) * kk]) {
+                                *x += c * f;
+                            }
+                        }
+                    }
+                    let mut kern = vec![0.0; d];
+                    for o in 0..dout {
+                        for i in 0..di {
+                            let out = &mut kern[(o * di + i) * kk..(o * di + i + 1) * kk];
+                            for a in 0..po {
+                                for b in 0..pi {
+                                    let c = qo[o * po + a] * qi[i * pi + b];
+                                    if c == 0.0 {
+                                        continue;
+                                    }
+                                    let src = &e[(a * pi + b) * kk..(a * pi + b + 1) * kk];
+                                    for (x, y) in out.iter_mut().zip(src) {
+                                        *x += c * y;
+                                    }
+                                }
+                            }
+                        }
+                    }
+                    // e2cnn's normalisation: squared norm dim ψ_out (1 per output row).
+                    let norm = kern.iter().map(|x| x * x).sum::<f64>().sqrt();
+                    if norm < COLLAPSED {
+                        continue; // a harmonic with no value on this grid
+                    }
+                    let scale = (po as f64).sqrt() / norm;
+                    data.extend(kern.iter().map(|x| x * scale));
+                    elements.push(BasisElement {
+                        out_copy,
+                        out_irrep: *psi_o,
+                        in_irrep: *psi_i,
+                    });
+                }
+            }
+        }
+        let len = elements.len();
+        if len > 0 {
+            // Distinct harmonics can coincide on a coarse grid: the elements must stay a basis.
+            let t = mat(&data, len, d)?;
+            let evals = Vec::<f64>::try_from(&t.f_matmul(&t.tr())?.f_linalg_eigvalsh("L")?)?;
+            let (lo, hi) = evals
+                .iter()
+                .fold((f64::MAX, 0.0f64), |(lo, hi), &v| (lo.min(v), hi.max(v)));
+            if lo < 1e-8 * hi {
+                return Err(EquiError::Unsupported(format!(
+                    "kernel basis {rho_in} → {rho_out}, {k}×{k}: harmonics alias on the grid \
+                     (Gram eigenvalues {lo:.1e} … {hi:.1e}); use fewer frequencies per ring"
+                )));
+            }
+        }
+        Ok(KernelBasis {
+            rho_in,
+            rho_out,
+            kernel_size: k,
+            data,
+            elements,
+        })
+    }
+}
 
-        // Unknown W[o, i, m] at (o·di + i)·nh + m. For each generator:
-        // A_g = I ⊗ I ⊗ Λᵀ − ρ_out ⊗ ρ_in⁻ᵀ ⊗ I, and W is in the null space of Σ A_gᵀ A_g.
-        let mut gram = Tensor::zeros([n as i64, n as i64], (Kind::Double, tch::Device::Cpu));
-        for g in group.generators() {
-            let lam = mat(&harmonic_action(&h, &g), nh, nh)?;
-            let ro = mat(&rho_out.matrix(&g), dout, dout)?;
-            // ρ orthogonal: ρ⁻ᵀ = ρ.
-            let ri = mat(&rho_in.matrix(&g), di, di)?;
-            let eye_o = Tensor::eye(dout as i64, (Kind::Double, tch::Device::Cpu));
-            let eye_i = Tensor::eye(di as i64, (Kind::Double, tch::Device::Cpu));
-            let eye_h = Tensor::eye(nh as i64, (Kind::Double, tch::Device::Cpu));
-            let a = kron3(&eye_o, &eye_i, &lam.tr().contiguous()) - kron3(&ro, &ri, &eye_h);
+/// Below this norm a sampled basis kernel counts as zero on the grid.
+const COLLAPSED: f64 = 1e-6;
+
+/// The harmonics sampled on the k×k grid, row-major `[nh, k·k]`: φ_m(row, col) at
+/// (a, b) = (row − c, col − c), angle atan2(b, a).
+fn sample_harmonics(h: &[(usize, u32, bool)], rings: &[Ring], k: usize) -> Vec<f64> {
+    let c = (k as f64 - 1.0) / 2.0;
+    let mut phi = vec![0.0; h.len() * k * k];
+    for row in 0..k {
+        for col in 0..k {
+            let (a, b) = (row as f64 - c, col as f64 - c);
+            let r = (a * a + b * b).sqrt();
+            let psi = b.atan2(a);
+            for (m, &(ring, freq, is_sin)) in h.iter().enumerate() {
+                let Ring { radius, sigma, .. } = rings[ring];
+                let radial = (-(r - radius).powi(2) / (2.0 * sigma * sigma)).exp();
+                let angular = if r < 1e-9 {
+                    // No angle at the origin: only frequency 0 has a value there.
+                    if freq == 0 { 1.0 } else { 0.0 }
+                } else if is_sin {
+                    (f64::from(freq) * psi).sin()
+                } else {
+                    (f64::from(freq) * psi).cos()
+                };
+                phi[m * k * k + row * k + col] = radial * angular;
+            }
+        }
+    }
+    phi
+}
+
+/// The equivariant kernels from irrep ψ_in to irrep ψ_out, one harmonic (ring, frequency) at a
+/// time: `(harmonic indices into h, coefficients W[o', i', t])`, row-major `[dψ_out, dψ_in,
+/// t]`, orthonormal within each harmonic. The constraint Σ_t' W_t' Λ(g)_{t't} = ψ_out(g) W_t
+/// ψ_in(g)⁻¹ does not mix harmonics, so its null space is the sum of theirs.
+fn irrep_kernels(
+    psi_in: Rep,
+    psi_out: Rep,
+    h: &[(usize, u32, bool)],
+) -> Result<Vec<(Vec<usize>, Vec<f64>)>> {
+    let (di, dout) = (psi_in.dim(), psi_out.dim());
+    let cpu = (Kind::Double, tch::Device::Cpu);
+    let mut kernels = Vec::new();
+    let mut first = 0;
+    while first < h.len() {
+        let (ring, freq, _) = h[first];
+        let harm: Vec<usize> = (first..h.len())
+            .take_while(|&m| (h[m].0, h[m].1) == (ring, freq))
+            .collect();
+        first += harm.len();
+        let sub: Vec<(usize, u32, bool)> = harm.iter().map(|&m| h[m]).collect();
+        let nt = sub.len();
+        let n = dout * di * nt;
+        // Unknown W[o', i', t] at (o'·di + i')·nt + t; A_g = I ⊗ I ⊗ Λᵀ − ψ_out ⊗ ψ_in⁻ᵀ ⊗ I
+        // (ψ orthogonal: ψ⁻ᵀ = ψ), and W is in the null space of Σ A_gᵀ A_g.
+        let mut gram = Tensor::zeros([n as i64, n as i64], cpu);
+        for g in psi_in.group.generators() {
+            let lam = mat(&harmonic_action(&sub, &g), nt, nt)?;
+            let ro = mat(&psi_out.matrix(&g), dout, dout)?;
+            let ri = mat(&psi_in.matrix(&g), di, di)?;
+            let eye_o = Tensor::eye(dout as i64, cpu);
+            let eye_i = Tensor::eye(di as i64, cpu);
+            let eye_t = Tensor::eye(nt as i64, cpu);
+            let a = kron3(&eye_o, &eye_i, &lam.tr().contiguous()) - kron3(&ro, &ri, &eye_t);
             gram += a.tr().f_matmul(&a)?;
         }
         let (evals, evecs) = gram.f_linalg_eigh("L")?;
@@ -233,76 +392,16 @@ impl KernelBasis {
             .map(|(i, _)| i as i64)
             .collect();
         if keep.is_empty() {
-            return Ok(KernelBasis {
-                rho_in,
-                rho_out,
-                kernel_size: k,
-                data: Vec::new(),
-                len: 0,
-            });
+            continue;
         }
         let q = keep.len();
         let null = evecs.f_index_select(1, &Tensor::from_slice(&keep))?; // [n, q]
         let projector = Vec::<f64>::try_from(&null.f_matmul(&null.tr())?.f_reshape([-1])?)?;
-        let null = canonical_basis(&projector, n, q); // q rows of length n
-        let null = mat(&null, q, n)?.tr(); // [n, q]
-
-        // Sample the harmonics on the grid: φ[m, p] for the k² grid points p = (row, col).
-        let c = (k as f64 - 1.0) / 2.0;
-        let mut phi = vec![0.0; nh * k * k];
-        for row in 0..k {
-            for col in 0..k {
-                let (a, b) = (row as f64 - c, col as f64 - c);
-                let r = (a * a + b * b).sqrt();
-                let psi = b.atan2(a);
-                for (m, &(ring, freq, is_sin)) in h.iter().enumerate() {
-                    let Ring { radius, sigma, .. } = rings[ring];
-                    let radial = (-(r - radius).powi(2) / (2.0 * sigma * sigma)).exp();
-                    let angular = if r < 1e-9 {
-                        // No angle at the origin: only frequency 0 has a value there.
-                        if freq == 0 { 1.0 } else { 0.0 }
-                    } else if is_sin {
-                        (f64::from(freq) * psi).sin()
-                    } else {
-                        (f64::from(freq) * psi).cos()
-                    };
-                    phi[m * k * k + row * k + col] = radial * angular;
-                }
-            }
+        for w in canonical_basis(&projector, n, q).chunks_exact(n) {
+            kernels.push((harm.clone(), w.to_vec()));
         }
-        let phi = mat(&phi, nh, k * k)?;
-        // kernels[q, o, i, p] = Σ_m W[o, i, m, q] φ[m, p]
-        let w = null
-            .f_reshape([(dout * di) as i64, nh as i64, q as i64])?
-            .f_permute([2, 0, 1])?;
-        let d = dout * di * k * k;
-        let sampled = w.f_matmul(&phi)?.f_reshape([q as i64, d as i64])?;
-        // The sampled kernels' span, through its projector Sᵀ (S Sᵀ)⁺ S: kernels that
-        // collapse on the grid (singular values below 1e-6 of the largest) are dropped.
-        let (sq, u) = sampled.f_matmul(&sampled.tr())?.f_linalg_eigh("L")?;
-        let sq: Vec<f64> = Vec::<f64>::try_from(&sq)?;
-        let smax = sq.iter().copied().fold(0.0, f64::max).sqrt();
-        let kept: Vec<i64> = sq
-            .iter()
-            .enumerate()
-            .filter(|(_, v)| v.max(0.0).sqrt() > 1e-6 * smax.max(1e-12))
-            .map(|(i, _)| i as i64)
-            .collect();
-        let rank = kept.len();
-        let kept_t = Tensor::from_slice(&kept);
-        let sigma = Tensor::from_slice(&sq).f_index_select(0, &kept_t)?.sqrt();
-        let u = u.f_index_select(1, &kept_t)?;
-        let rows = u.tr().f_matmul(&sampled)? / sigma.unsqueeze(1); // orthonormal, [rank, d]
-        let projector = Vec::<f64>::try_from(&rows.tr().f_matmul(&rows)?.f_reshape([-1])?)?;
-        let data = canonical_basis(&projector, d, rank);
-        Ok(KernelBasis {
-            rho_in,
-            rho_out,
-            kernel_size: k,
-            data,
-            len: rank,
-        })
     }
+    Ok(kernels)
 }
 
 /// An orthonormal basis of the `rank`-dimensional subspace whose orthogonal projector is the
@@ -447,15 +546,23 @@ mod tests {
     }
 
     #[test]
-    fn bases_are_orthonormal() {
+    fn elements_have_e2cnns_norm_and_irrep_pairs_are_orthogonal() {
         let d4 = Group::Dihedral(4);
         for (i, o) in [(d4.trivial(), d4.regular()), (d4.regular(), d4.regular())] {
             let b = KernelBasis::get(i, o, 3).unwrap();
             let t = Tensor::from_slice(&b.data).reshape([b.len() as i64, -1]);
-            let gram = t.matmul(&t.tr());
-            let eye = Tensor::eye(b.len() as i64, (Kind::Double, tch::Device::Cpu));
-            let err = (gram - eye).abs().max().double_value(&[]);
-            assert!(err < 1e-10, "{err}");
+            let gram = Vec::<f64>::try_from(t.matmul(&t.tr()).reshape([-1])).unwrap();
+            let n = b.len();
+            for (x, ex) in b.elements.iter().enumerate() {
+                let want = ex.out_irrep.dim() as f64;
+                assert!((gram[x * n + x] - want).abs() < 1e-10, "{i}->{o} {x}");
+                for (y, ey) in b.elements.iter().enumerate() {
+                    let other_pair = ex.out_copy != ey.out_copy || ex.in_irrep != ey.in_irrep;
+                    if other_pair {
+                        assert!(gram[x * n + y].abs() < 1e-10, "{i}->{o} {x},{y}");
+                    }
+                }
+            }
         }
     }
 

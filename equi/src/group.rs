@@ -430,6 +430,47 @@ impl Rep {
         }
     }
 
+    /// ρ as an orthogonal direct sum of irreps: `(ψ, Q)` pairs with ρ(g) Q = Q ψ(g), each Q a
+    /// row-major `dim × ψ.dim()` isometry, the columns of all of them together an orthonormal
+    /// basis. An irrep is its own; the regular representation's is its Fourier decomposition,
+    /// written down rather than solved for so that it is the same in every process: a copy of
+    /// ψ is h ↦ √(dψ/|G|) ψ(h) e_w, for each w of a real-type irrep (all of D_N's) and for
+    /// w = 0 only of C_N's two-dimensional irreps (their e₁ copy is a rotation of the e₀ one).
+    pub fn irrep_decomposition(&self) -> Vec<(Rep, Vec<f64>)> {
+        if self.kind != RepKind::Regular {
+            let d = self.dim();
+            let eye = (0..d * d)
+                .map(|i| if i / d == i % d { 1.0 } else { 0.0 })
+                .collect();
+            return vec![(*self, eye)];
+        }
+        let Some(elements) = self.group.elements() else {
+            return Vec::new();
+        };
+        let order = elements.len();
+        let mut copies = Vec::new();
+        for psi in self.group.irreps() {
+            let dp = psi.dim();
+            let n_copies = if dp == 2 && !self.group.has_flip() {
+                1
+            } else {
+                dp
+            };
+            let scale = (dp as f64 / order as f64).sqrt();
+            for w in 0..n_copies {
+                let mut q = vec![0.0; order * dp];
+                for (h, e) in elements.iter().enumerate() {
+                    let m = psi.matrix(e);
+                    for a in 0..dp {
+                        q[h * dp + a] = scale * m[a * dp + w];
+                    }
+                }
+                copies.push((psi, q));
+            }
+        }
+        copies
+    }
+
     /// An orthonormal basis (as rows, each of length `dim`) of the vectors every ρ(g) fixes:
     /// where a bias may live.
     pub fn invariant_basis(&self) -> Vec<Vec<f64>> {
@@ -531,6 +572,49 @@ mod tests {
                         let rhs = matmul(&rep.matrix(a), &rep.matrix(b), d);
                         for (x, y) in lhs.iter().zip(&rhs) {
                             assert!((x - y).abs() < 1e-12, "{g} {rep}");
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn the_regular_rep_decomposes_into_its_irreps() {
+        for g in finite_groups() {
+            let reg = g.regular();
+            let d = reg.dim();
+            let copies = reg.irrep_decomposition();
+            // Q = [Q₁ | Q₂ | …] is square and orthogonal.
+            let width: usize = copies.iter().map(|(psi, _)| psi.dim()).sum();
+            assert_eq!(width, d, "{g}");
+            let col = |c: usize| -> Vec<f64> {
+                let mut at = c;
+                for (psi, q) in &copies {
+                    if at < psi.dim() {
+                        return (0..d).map(|r| q[r * psi.dim() + at]).collect();
+                    }
+                    at -= psi.dim();
+                }
+                unreachable!()
+            };
+            for a in 0..d {
+                for b in 0..d {
+                    let dot: f64 = col(a).iter().zip(col(b)).map(|(x, y)| x * y).sum();
+                    let want = if a == b { 1.0 } else { 0.0 };
+                    assert!((dot - want).abs() < 1e-12, "{g}: columns {a}, {b}: {dot}");
+                }
+            }
+            // ρ(g) Q = Q ψ(g) for every element and copy.
+            for e in g.elements().unwrap() {
+                let rho = reg.matrix(&e);
+                for (psi, q) in &copies {
+                    let (dp, m) = (psi.dim(), psi.matrix(&e));
+                    for r in 0..d {
+                        for c in 0..dp {
+                            let lhs: f64 = (0..d).map(|k| rho[r * d + k] * q[k * dp + c]).sum();
+                            let rhs: f64 = (0..dp).map(|k| q[r * dp + k] * m[k * dp + c]).sum();
+                            assert!((lhs - rhs).abs() < 1e-12, "{g} {psi}");
                         }
                     }
                 }

@@ -2,6 +2,9 @@
 //! the flat `f32` vector published over the bus, and target-network updates.
 //!
 //! The flat layout is every variable of the store, sorted by name, each flattened row-major.
+//! A safetensors file also holds [`BASIS_TENSOR`], the kernel basis its coefficients are on,
+//! so that weights trained on another basis are refused instead of silently meaning other
+//! filters.
 //!
 //! ```
 //! let vs = tch::nn::VarStore::new(tch::Device::Cpu);
@@ -20,6 +23,9 @@ use tch::nn::VarStore;
 use tch::{Kind, Tensor};
 
 use crate::error::{EquiError, Result};
+
+/// The safetensors entry that names the kernel basis ([`crate::basis::BASIS_VERSION`]).
+pub const BASIS_TENSOR: &str = "equi.kernel_basis_version";
 
 /// (name, shape) of every variable, in flat-vector order.
 pub fn layout(vs: &VarStore) -> Vec<(String, Vec<i64>)> {
@@ -101,20 +107,38 @@ pub fn soft_update(target: &mut VarStore, source: &VarStore, tau: f64) -> Result
     Ok(())
 }
 
-/// Writes the store as safetensors (names as in the store, e.g. `actor.enc.conv1.weight`).
+/// Writes the store as safetensors (names as in the store, e.g. `actor.enc.conv1.weight`,
+/// and [`BASIS_TENSOR`]).
 pub fn save_safetensors(vs: &VarStore, path: &Path) -> Result<()> {
     let vars = sorted(vs);
-    let named: Vec<(&str, Tensor)> = vars
+    let mut named: Vec<(&str, Tensor)> = vars
         .iter()
         .map(|(n, t)| (n.as_str(), t.detach().to_device(tch::Device::Cpu)))
         .collect();
+    named.push((
+        BASIS_TENSOR,
+        Tensor::from_slice(&[crate::basis::BASIS_VERSION]),
+    ));
     Tensor::write_safetensors(&named, path)?;
     Ok(())
 }
 
 /// Loads a safetensors file written by [`save_safetensors`] into a store of the same model.
 pub fn load_safetensors(vs: &mut VarStore, path: &Path) -> Result<()> {
-    let file = Tensor::read_safetensors(path)?;
+    let mut file = Tensor::read_safetensors(path)?;
+    let version = file
+        .iter()
+        .position(|(n, _)| n == BASIS_TENSOR)
+        .map(|i| file.swap_remove(i).1.int64_value(&[0]));
+    if version != Some(crate::basis::BASIS_VERSION) {
+        let found = version.map_or("1 (no version entry)".to_string(), |v| v.to_string());
+        return Err(EquiError::ParamLayout(format!(
+            "{}: weights on kernel basis {found}, this build's are on basis {}: \
+             the coefficients would mean other filters; retrain, or use the build that wrote it",
+            path.display(),
+            crate::basis::BASIS_VERSION
+        )));
+    }
     let vars = vs.variables();
     if file.len() != vars.len() {
         return Err(EquiError::ParamLayout(format!(

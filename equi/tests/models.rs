@@ -300,6 +300,17 @@ fn parameters_round_trip_through_safetensors_and_the_flat_vector() {
             .unwrap()
             .allclose(&before, 1e-6, 1e-6, false)
     );
+    // Weights without the basis entry (the first basis wrote none) are refused by name.
+    let old = dir.join("old-basis.safetensors");
+    let named: Vec<(String, tch::Tensor)> = vs.variables().into_iter().collect();
+    tch::Tensor::write_safetensors(&named, &old).unwrap();
+    let err = params::load_safetensors(&mut vs2, &old)
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("kernel basis 1") && err.contains("retrain"),
+        "{err}"
+    );
     std::fs::remove_dir_all(&dir).unwrap();
 
     let (mut vs4, actor4) = build();

@@ -20,8 +20,9 @@ use crate::checkpoint::{self, CheckpointError};
 /// The file a run folder's checkpoint lives in.
 pub const CHECKPOINT_FILE: &str = "checkpoint.eqlk";
 
-/// Bumped whenever [`LearnerState`]'s layout changes.
-pub const STATE_FORMAT: u32 = 3;
+/// Bumped whenever [`LearnerState`]'s layout changes, or what its network parameters mean (4:
+/// the kernel basis became e2cnn's per-irrep elements, `equi::basis::BASIS_VERSION` 2).
+pub const STATE_FORMAT: u32 = 4;
 
 /// Per-worker intake bookkeeping that must survive a restart.
 #[derive(

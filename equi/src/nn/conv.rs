@@ -1,5 +1,6 @@
 //! `R2Conv`: the steerable convolution between two field types.
 
+use std::collections::HashMap;
 use std::sync::Mutex;
 
 use tch::{Kind, Tensor, nn};
@@ -128,13 +129,14 @@ pub struct R2Conv {
 }
 
 impl R2Conv {
-    /// Solves (or fetches) the kernel bases and creates the parameters as e2cnn's generalized
-    /// He initialisation (the reference's `initialize=True`) scales them: each expanded filter
-    /// entry gets variance 1 / (c_in · k²), so every output channel's filter has expected
-    /// squared norm 1. (e2cnn draws each coefficient with variance 1 / (input irrep types ×
-    /// basis elements of that type) on basis filters of unit norm per output row, which sums
-    /// to the same.) Plain He's 2 / (c_in · k²) compounds over the nine layers to outputs
-    /// 3–30× the reference's at the start: a far-from-uniform first policy and Q of ±0.5.
+    /// Solves (or fetches) the kernel bases and creates the parameters with e2cnn's generalized
+    /// He initialisation (the reference's `initialize=True`): a coefficient from input irrep
+    /// type ψ to output irrep copy o has variance 1 / (n_o · c_{ψ,o}), where n_o counts the
+    /// input irrep types that reach o and c_{ψ,o} the basis kernels from ψ to o over all input
+    /// fields. On kernels of squared norm dim ψ_out, every output channel's filter then has
+    /// expected squared norm 1, with each input irrep type getting an equal share of it.
+    /// Plain He's 2 / fan-in compounds over the nine layers to outputs 3–30× the reference's
+    /// at the start: a far-from-uniform first policy and Q of ±0.5.
     pub fn new(
         p: &nn::Path,
         in_type: &FieldType,
@@ -150,14 +152,32 @@ impl R2Conv {
         let k = config.kernel_size;
         let in_groups = group_by_rep(in_type);
         let out_groups = group_by_rep(out_type);
-        let c_in = in_type.size() as f64;
+        let bases = out_groups
+            .iter()
+            .map(|og| {
+                in_groups
+                    .iter()
+                    .map(|ig| KernelBasis::get(ig.rep, og.rep, k))
+                    .collect::<Result<Vec<_>>>()
+            })
+            .collect::<Result<Vec<_>>>()?;
         let mut blocks = Vec::with_capacity(out_groups.len());
         let mut inits: Vec<Tensor> = Vec::new();
         let mut offset = 0i64;
-        for og in &out_groups {
+        for (og, og_bases) in out_groups.iter().zip(&bases) {
+            // e2cnn's counts for each output irrep copy: basis kernels per input irrep type.
+            let mut counts: HashMap<(usize, Rep), f64> = HashMap::new();
+            for (ig, basis) in in_groups.iter().zip(og_bases) {
+                for e in &basis.elements {
+                    *counts.entry((e.out_copy, e.in_irrep)).or_default() += ig.count as f64;
+                }
+            }
+            let mut types: HashMap<usize, f64> = HashMap::new();
+            for (out_copy, _) in counts.keys() {
+                *types.entry(*out_copy).or_default() += 1.0;
+            }
             let mut row = Vec::with_capacity(in_groups.len());
-            for ig in &in_groups {
-                let basis = KernelBasis::get(ig.rep, og.rep, k)?;
+            for (ig, basis) in in_groups.iter().zip(og_bases) {
                 let len = basis.len() as i64;
                 let (out_count, in_count) = (og.count as i64, ig.count as i64);
                 let (out_dim, in_dim) = (og.rep.dim() as i64, ig.rep.dim() as i64);
@@ -167,9 +187,17 @@ impl R2Conv {
                     .to_device(device);
                 let n = out_count * in_count * len;
                 if n > 0 {
-                    // Orthonormal basis: E‖filter block‖² = var · len over out·in·k² entries.
-                    let var = (out_dim * in_dim) as f64 / (c_in * len as f64);
-                    inits.push(Tensor::f_randn([n], (Kind::Float, device))? * var.sqrt());
+                    let std: Vec<f32> = basis
+                        .elements
+                        .iter()
+                        .map(|e| {
+                            let c = counts[&(e.out_copy, e.in_irrep)] * types[&e.out_copy];
+                            (1.0 / c.sqrt()) as f32
+                        })
+                        .collect();
+                    let std = Tensor::from_slice(&std).to_device(device);
+                    let w = Tensor::f_randn([out_count, in_count, len], (Kind::Float, device))?;
+                    inits.push((w * std).f_reshape([n])?);
                 }
                 row.push(Block {
                     out_count,
