@@ -236,7 +236,7 @@ impl KernelBasis {
         let _guard = tch::no_grad_guard();
         let mut data = Vec::new();
         let mut elements = Vec::new();
-        let mut pair_cache: HashMap<(Rep, Rep), Vec<(Vec<usize>, Vec<f64>)>> = HashMap::new();
+        let mut pair_cache: HashMap<(Rep, Rep), Vec<IrrepKernel>> = HashMap::new();
         for (out_copy, (psi_o, qo)) in rho_out.irrep_decomposition().iter().enumerate() {
             for (psi_i, qi) in &ins {
                 let (po, pi) = (psi_o.dim(), psi_i.dim());
@@ -247,7 +247,11 @@ impl KernelBasis {
                         pair_cache.entry((*psi_i, *psi_o)).or_insert(solved)
                     }
                 };
-                for (harm, w) in kernels {
+                for IrrepKernel {
+                    harmonics: harm,
+                    coefficients: w,
+                } in kernels
+                {
                     // The irrep-space kernel on the grid, E[o', i', p] = Σ_t w[o', i', t] φ_t(p),
                     // then in the representations' bases: K = Q_out E Q_inᵀ.
                     let mut e = vec![0.0; po * pi * kk];
@@ -348,15 +352,19 @@ fn sample_harmonics(h: &[(usize, u32, bool)], rings: &[Ring], k: usize) -> Vec<f
     phi
 }
 
+/// One equivariant kernel between two irreps, on the harmonics of one (ring, frequency).
+#[derive(Debug)]
+struct IrrepKernel {
+    /// The harmonics it uses (cos, and sin for frequencies > 0), as indices into the list.
+    harmonics: Vec<usize>,
+    /// W[o', i', t], row-major `[dψ_out, dψ_in, harmonics]`.
+    coefficients: Vec<f64>,
+}
+
 /// The equivariant kernels from irrep ψ_in to irrep ψ_out, one harmonic (ring, frequency) at a
-/// time: `(harmonic indices into h, coefficients W[o', i', t])`, row-major `[dψ_out, dψ_in,
-/// t]`, orthonormal within each harmonic. The constraint Σ_t' W_t' Λ(g)_{t't} = ψ_out(g) W_t
+/// time, orthonormal within each. The constraint Σ_t' W_t' Λ(g)_{t't} = ψ_out(g) W_t
 /// ψ_in(g)⁻¹ does not mix harmonics, so its null space is the sum of theirs.
-fn irrep_kernels(
-    psi_in: Rep,
-    psi_out: Rep,
-    h: &[(usize, u32, bool)],
-) -> Result<Vec<(Vec<usize>, Vec<f64>)>> {
+fn irrep_kernels(psi_in: Rep, psi_out: Rep, h: &[(usize, u32, bool)]) -> Result<Vec<IrrepKernel>> {
     let (di, dout) = (psi_in.dim(), psi_out.dim());
     let cpu = (Kind::Double, tch::Device::Cpu);
     let mut kernels = Vec::new();
@@ -398,7 +406,10 @@ fn irrep_kernels(
         let null = evecs.f_index_select(1, &Tensor::from_slice(&keep))?; // [n, q]
         let projector = Vec::<f64>::try_from(&null.f_matmul(&null.tr())?.f_reshape([-1])?)?;
         for w in canonical_basis(&projector, n, q).chunks_exact(n) {
-            kernels.push((harm.clone(), w.to_vec()));
+            kernels.push(IrrepKernel {
+                harmonics: harm.clone(),
+                coefficients: w.to_vec(),
+            });
         }
     }
     Ok(kernels)

@@ -20,6 +20,11 @@ fn run_sim_trains_over_the_bus_with_two_workers_and_evaluates() {
             .map(String::from)
             .collect();
     args.extend(tests::short_run_sets(2));
+    // SACfD over prioritized replay, so the system tests cover it too (run_robot runs plain
+    // SAC, the quick preset's).
+    for set in ["sac.algorithm=\"sacfd\"", "buffer.sampling=\"prioritized\""] {
+        args.extend(["--set".into(), set.into()]);
+    }
     args.extend(["--bin-dir".into(), bin_dir.display().to_string()]);
     args.extend(["--runs-dir".into(), runs.path().display().to_string()]);
     let (status, out) = tests::run_script("deploy/run-sim.sh", &args, 240);
