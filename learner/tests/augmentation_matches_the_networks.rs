@@ -123,16 +123,26 @@ fn the_networks_see_and_produce_the_translation() {
     let critic = EquiCritic::new(&(vs.root() / "critic"), group, 8, false).unwrap();
     let actor = EquiActor::new(&(vs.root() / "actor"), group, 8, false).unwrap();
     let s = state(&depth_image(), 0.0);
-    let a = Tensor::from_slice(&[0.3f32, 0.9, -0.4, 0.1, -0.6]).view([1, 5]);
-    let b = Tensor::from_slice(&[0.3f32, -0.4, 0.9, 0.1, -0.6]).view([1, 5]);
-    let (qa, _) = critic.forward(&s, &a).unwrap();
-    let (qb, _) = critic.forward(&s, &b).unwrap();
-    let dq = rel_err(&qa, &qb);
+    // Q over 16 directions of (dx, dy) at one length, the rest of the action fixed: its spread
+    // (one pair of directions can give nearly the same Q by chance; a ρ₁ field mapped to zero
+    // gives rounding-level spread for all of them).
+    let q: Vec<f64> = (0..16)
+        .map(|i| {
+            let (s_, c_) = (f64::from(i) * std::f64::consts::PI / 8.0).sin_cos();
+            let a = [0.3, 0.9 * c_ as f32, 0.9 * s_ as f32, 0.1, -0.6];
+            let a = Tensor::from_slice(&a).view([1, 5]);
+            critic.forward(&s, &a).unwrap().0.double_value(&[0, 0])
+        })
+        .collect();
+    let (lo, hi) = q
+        .iter()
+        .fold((f64::MAX, f64::MIN), |(lo, hi), &v| (lo.min(v), hi.max(v)));
+    let dq = (hi - lo) / q.iter().map(|v| v.abs()).fold(0.0, f64::max);
     let (mean, _) = actor.forward(&s).unwrap();
     let xy = mean.narrow(1, 1, 2).abs().max().double_value(&[]);
     let rest = mean.narrow(1, 3, 2).abs().max().double_value(&[]);
     println!(
-        "critic: rel. change of Q with (dx, dy) {dq:.3e}; actor |mean xy| {xy:.3e}, |mean z θ| {rest:.3e}"
+        "critic: rel. spread of Q over (dx, dy) directions {dq:.3e}; actor |mean xy| {xy:.3e}, |mean z θ| {rest:.3e}"
     );
     assert!(dq > 1e-3, "Q hardly depends on (dx, dy): {dq}");
     assert!(
