@@ -34,6 +34,7 @@
 //! ```
 
 use std::collections::HashMap;
+use std::collections::hash_map::Entry;
 use std::sync::{Arc, Mutex, OnceLock};
 
 use tch::{Kind, Tensor};
@@ -92,7 +93,6 @@ pub struct KernelBasis {
 pub struct BasisElement {
     /// The position of the output irrep in `rho_out.irrep_decomposition()`.
     pub out_copy: usize,
-    pub out_irrep: Rep,
     pub in_irrep: Rep,
 }
 
@@ -240,47 +240,13 @@ impl KernelBasis {
         for (out_copy, (psi_o, qo)) in rho_out.irrep_decomposition().iter().enumerate() {
             for (psi_i, qi) in &ins {
                 let (po, pi) = (psi_o.dim(), psi_i.dim());
-                let kernels = match pair_cache.get(&(*psi_i, *psi_o)) {
-                    Some(k) => k,
-                    None => {
-                        let solved = irrep_kernels(*psi_i, *psi_o, &h)?;
-                        pair_cache.entry((*psi_i, *psi_o)).or_insert(solved)
-                    }
+                let kernels = match pair_cache.entry((*psi_i, *psi_o)) {
+                    Entry::Occupied(e) => e.into_mut(),
+                    Entry::Vacant(e) => e.insert(irrep_kernels(*psi_i, *psi_o, &h)?),
                 };
-                for IrrepKernel {
-                    harmonics: harm,
-                    coefficients: w,
-                } in kernels
-                {
-                    // The irrep-space kernel on the grid, E[o', i', p] = Σ_t w[o', i', t] φ_t(p),
-                    // then in the representations' bases: K = Q_out E Q_inᵀ.
-                    let mut e = vec![0.0; po * pi * kk];
-                    for (oi, e_oi) in e.chunks_exact_mut(kk).enumerate() {
-                        for (t, &m) in harm.iter().enumerate() {
-                            let c = w[oi * harm.len() + t];
-                            for (x, f) in e_oi.iter_mut().zip(&phi[m * kk..(m + 1) * kk]) {
-                                *x += c * f;
-                            }
-                        }
-                    }
-                    let mut kern = vec![0.0; d];
-                    for o in 0..dout {
-                        for i in 0..di {
-                            let out = &mut kern[(o * di + i) * kk..(o * di + i + 1) * kk];
-                            for a in 0..po {
-                                for b in 0..pi {
-                                    let c = qo[o * po + a] * qi[i * pi + b];
-                                    if c == 0.0 {
-                                        continue;
-                                    }
-                                    let src = &e[(a * pi + b) * kk..(a * pi + b + 1) * kk];
-                                    for (x, y) in out.iter_mut().zip(src) {
-                                        *x += c * y;
-                                    }
-                                }
-                            }
-                        }
-                    }
+                for kernel in kernels.iter() {
+                    let e = kernel.sample(&phi, kk);
+                    let kern = embed(&e, (qo, dout, po), (qi, di, pi), kk);
                     // e2cnn's normalisation: squared norm dim ψ_out (1 per output row).
                     let norm = kern.iter().map(|x| x * x).sum::<f64>().sqrt();
                     if norm < COLLAPSED {
@@ -290,7 +256,6 @@ impl KernelBasis {
                     data.extend(kern.iter().map(|x| x * scale));
                     elements.push(BasisElement {
                         out_copy,
-                        out_irrep: *psi_o,
                         in_irrep: *psi_i,
                     });
                 }
@@ -359,6 +324,47 @@ struct IrrepKernel {
     harmonics: Vec<usize>,
     /// W[o', i', t], row-major `[dψ_out, dψ_in, harmonics]`.
     coefficients: Vec<f64>,
+}
+
+impl IrrepKernel {
+    /// The kernel on the grid, E[o', i', p] = Σ_t W[o', i', t] φ_t(p), row-major
+    /// `[dψ_out · dψ_in, kk]`, from the sampled harmonics `phi` (`[nh, kk]`).
+    fn sample(&self, phi: &[f64], kk: usize) -> Vec<f64> {
+        let nt = self.harmonics.len();
+        let mut e = vec![0.0; self.coefficients.len() / nt * kk];
+        for (oi, e_oi) in e.chunks_exact_mut(kk).enumerate() {
+            for (t, &m) in self.harmonics.iter().enumerate() {
+                let c = self.coefficients[oi * nt + t];
+                for (x, f) in e_oi.iter_mut().zip(&phi[m * kk..(m + 1) * kk]) {
+                    *x += c * f;
+                }
+            }
+        }
+        e
+    }
+}
+
+/// An irrep-space kernel `e` (`[dψ_out · dψ_in, kk]`) in the representations' bases,
+/// K = Q_out E Q_inᵀ (`[dim_out · dim_in, kk]`); each side is (Q row-major `dim × dψ`, dim, dψ).
+fn embed(
+    e: &[f64],
+    (qo, dout, po): (&[f64], usize, usize),
+    (qi, di, pi): (&[f64], usize, usize),
+    kk: usize,
+) -> Vec<f64> {
+    let mut kern = vec![0.0; dout * di * kk];
+    for (oi, out) in kern.chunks_exact_mut(kk).enumerate() {
+        let (o, i) = (oi / di, oi % di);
+        for (ab, src) in e.chunks_exact(kk).enumerate() {
+            let c = qo[o * po + ab / pi] * qi[i * pi + ab % pi];
+            if c != 0.0 {
+                for (x, y) in out.iter_mut().zip(src) {
+                    *x += c * y;
+                }
+            }
+        }
+    }
+    kern
 }
 
 /// The equivariant kernels from irrep ψ_in to irrep ψ_out, one harmonic (ring, frequency) at a
@@ -564,8 +570,9 @@ mod tests {
             let t = Tensor::from_slice(&b.data).reshape([b.len() as i64, -1]);
             let gram = Vec::<f64>::try_from(t.matmul(&t.tr()).reshape([-1])).unwrap();
             let n = b.len();
+            let outs = o.irrep_decomposition();
             for (x, ex) in b.elements.iter().enumerate() {
-                let want = ex.out_irrep.dim() as f64;
+                let want = outs[ex.out_copy].0.dim() as f64;
                 assert!((gram[x * n + x] - want).abs() < 1e-10, "{i}->{o} {x}");
                 for (y, ey) in b.elements.iter().enumerate() {
                     let other_pair = ex.out_copy != ey.out_copy || ex.in_irrep != ey.in_irrep;
