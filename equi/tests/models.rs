@@ -51,8 +51,11 @@ fn check_models(group: Group, dtheta_sign: bool, kind: Kind) {
     let mut vs = VarStore::new(Device::Cpu);
     let actor = EquiActor::new(&(vs.root() / "actor"), group, 8, dtheta_sign).unwrap();
     let critic = EquiCritic::new(&(vs.root() / "critic"), group, 8, dtheta_sign).unwrap();
-    // Random biases and weights of a trained-looking scale.
-    for (_, mut v) in vs.variables() {
+    // Random biases and weights of a trained-looking scale, drawn in name order (the store's
+    // map order changes from run to run, and with it which variable got which draw).
+    let mut vars: Vec<(String, Tensor)> = vs.variables().into_iter().collect();
+    vars.sort_by(|a, b| a.0.cmp(&b.0));
+    for (_, mut v) in vars {
         let _ = tch::no_grad(|| v.g_add_(&(v.randn_like() * 0.05)));
     }
     vs.set_kind(kind);
@@ -87,7 +90,16 @@ fn check_models(group: Group, dtheta_sign: bool, kind: Kind) {
     let g = group.element_at_angle(false, std::f64::consts::FRAC_PI_2);
     let (gmean, _) = actor.forward(&transform_image(&s, &g).unwrap()).unwrap();
     let turned = Tensor::cat(&[mean.narrow(1, 2, 1).neg(), mean.narrow(1, 1, 1)], 1);
-    assert!(rel_err(&gmean.narrow(1, 1, 2), &turned) <= EXACT);
+    // At the scale of the whole mean, as above: C4's (dx, dy) mean can be ~1e-5 of it.
+    let err = (gmean.narrow(1, 1, 2) - &turned)
+        .abs()
+        .max()
+        .double_value(&[]);
+    let scale = mean.abs().max().double_value(&[]);
+    assert!(
+        err <= EXACT * scale,
+        "{group}: turned (dx, dy) off by {err:.1e}"
+    );
 }
 
 #[test]
