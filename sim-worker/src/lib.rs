@@ -303,18 +303,23 @@ impl SimEnv {
         }
     }
 
-    /// False once an object has left the workspace (strictly inside for Block Picking, within
-    /// 5 cm for the others; spec §4.3 "validity" without the reference's precedence bug).
+    /// False once an object that is not held has left the workspace (strictly inside for Block
+    /// Picking, within 5 cm for the others; spec §4.3 "validity" without the reference's
+    /// precedence bug). The held object is exempt, as in every reference `isSimValid`: the
+    /// gripper is clipped to the workspace, and a block held at its edge sticks out of it.
     fn valid(&self) -> bool {
         let margin = match self.cfg.task {
             Task::BlockPicking => 0.0,
             _ => 0.05,
         };
         let ws = &self.cfg.workspace;
+        let held = self.scene.held_object();
         (0..self.scene.objects().len()).all(|i| {
-            self.scene
-                .object_pose(i)
-                .is_some_and(|p| ws.contains(p.position, margin))
+            Some(i) == held
+                || self
+                    .scene
+                    .object_pose(i)
+                    .is_some_and(|p| ws.contains(p.position, margin))
         })
     }
 

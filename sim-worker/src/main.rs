@@ -239,19 +239,28 @@ impl Env for Traced<'_> {
                 [0, 1, 2].map(|i| 100.0 * (g[i] - o.position[i]))
             });
             println!(
-                "  t {:2}  p {:+.2} dx {:+.2} dy {:+.2} dz {:+.2} dθ {:+.2}  gripper−object {:+5.1} {:+5.1} {:+5.1} cm  yaw {:+4.0}°  holding {}  r {}",
+                "  t {:2}  p {:+.2} dx {:+.2} dy {:+.2} dz {:+.2} dθ {:+.2}  gripper {:4.1} {:+5.1} {:4.1} cm  −object {:+5.1} {:+5.1} {:+5.1} cm  yaw {:+4.0}°  holding {}  r {}{}",
                 self.env.steps(),
                 a.p,
                 a.dx,
                 a.dy,
                 a.dz,
                 a.dtheta,
+                100.0 * g[0],
+                100.0 * g[1],
+                100.0 * g[2],
                 rel[0],
                 rel[1],
                 rel[2],
                 yaw.to_degrees(),
                 u8::from(step.obs.holding),
-                step.reward
+                step.reward,
+                match (step.done, step.success, step.timeout) {
+                    (false, ..) => "",
+                    (true, true, _) => "  (success)",
+                    (true, false, true) => "  (time-out)",
+                    (true, false, false) => "  (invalid: an object left the workspace)",
+                }
             );
         }
         Ok(step)

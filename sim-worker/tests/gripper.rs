@@ -198,6 +198,44 @@ fn an_object_leaving_the_workspace_ends_the_episode_without_reward() {
 }
 
 #[test]
+fn a_held_block_may_stick_out_of_the_workspace_while_it_is_lifted() {
+    // Gripped 1.5 cm off-centre and carried to the y = 0.15 edge above the tray: the gripper is
+    // clipped to the workspace, the block's centre ends up beyond it.
+    let mut env = picking_with_block_at(0.45, 0.09, 0.0);
+    // From home (0.45, 0, 0.2), open, down to (0.45, 0.075, 0.025); close; lift to 0.145,
+    // clear of the tray's rim and just below the success height.
+    let down = [
+        act(1.0, 0.0, 1.0, -1.0, 0.0),
+        act(1.0, 0.0, 0.5, -1.0, 0.0),
+        act(1.0, 0.0, 0.0, -1.0, 0.0),
+        act(1.0, 0.0, 0.0, -0.5, 0.0),
+        act(-1.0, 0.0, 0.0, 0.0, 0.0),
+        act(-1.0, 0.0, 0.0, 1.0, 0.0),
+        act(-1.0, 0.0, 0.0, 1.0, 0.0),
+        act(-1.0, 0.0, 0.0, 0.4, 0.0),
+    ];
+    for a in down {
+        let s = env.step(a).unwrap();
+        assert!(!s.done);
+    }
+    let (g, _) = env.scene().gripper_pose();
+    assert!(env.scene().held_object().is_some(), "holding at {g:?}");
+    // Two steps toward +y: the gripper stops at 0.15, the block does not.
+    for _ in 0..2 {
+        let s = env.step(act(-1.0, 0.0, 1.0, 0.0, 0.0)).unwrap();
+        assert!(!s.done, "a held block never invalidates the scene");
+    }
+    let block = env.scene().object_pose(0).unwrap().position;
+    let (g, _) = env.scene().gripper_pose();
+    assert!(
+        block[1] > 0.155,
+        "the block is past the edge: {block:?}, gripper {g:?}"
+    );
+    let s = env.step(act(-1.0, 0.0, 0.0, 1.0, 0.0)).unwrap();
+    assert!(s.done && s.success, "and the lift succeeds there");
+}
+
+#[test]
 fn episodes_time_out_after_50_steps_with_zero_reward() {
     let mut env = SimEnv::new(SimConfig::new(Task::BlockPushing));
     env.reset(8).unwrap();
