@@ -2,7 +2,8 @@
 //!
 //! For each network (D4 at n_hidden 64, 16, 8; C8 at 64; the CNN baseline) and each compute
 //! mode (fp32 or bf16 convolutions, NCHW or channels-last, dense or oneDNN inference), times
-//! actor and critic forward + backward at batch 64 on 2×128×128, and greedy actor inference
+//! actor and critic forward + backward at batch 64 on 2×128×128, the critic's action gradient
+//! alone (what the SAC actor step needs of it), and greedy actor inference
 //! at batch 1 with cached filters (and how far its actions are from the plain fp32 path's);
 //! then checks each mode still trains (a short critic regression).
 //!
@@ -146,9 +147,9 @@ fn main() -> Result<()> {
         args.threads, args.batch, args.reps
     );
     println!(
-        "| network | params actor/critic | mode | actor fwd+bwd ms | critic fwd+bwd ms | actor infer b1 ms (cached) | infer max abs diff vs fp32 | trains (loss ratio) |"
+        "| network | params actor/critic | mode | actor fwd+bwd ms | critic fwd+bwd ms | critic dQ/da, encoder without graph ms | actor infer b1 ms (cached) | infer max abs diff vs fp32 | trains (loss ratio) |"
     );
-    println!("|---|---|---|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|---|---|");
     let s = obs(args.batch);
     let a = Tensor::rand([args.batch, 5], (Kind::Float, Device::Cpu)) * 2.0 - 1.0;
     let s1 = obs(1);
@@ -176,7 +177,7 @@ fn main() -> Result<()> {
         let mut diffs = vec![0f64; net_modes.len()];
         // Round-robin over the modes, keeping each one's minimum: other processes on a shared
         // machine then slow every mode alike instead of whichever ran during a burst.
-        let mut best = vec![[f64::INFINITY; 3]; net_modes.len()];
+        let mut best = vec![[f64::INFINITY; 4]; net_modes.len()];
         for rep in 0..=args.reps {
             for (k, &(_, compute)) in net_modes.iter().enumerate() {
                 actor.set_compute(compute);
@@ -188,6 +189,14 @@ fn main() -> Result<()> {
                 })?;
                 let critic_ms = time_ms(|| {
                     let (q1, q2) = critic.forward(&s, &a)?;
+                    (q1 + q2).mean(Kind::Float).backward();
+                    Ok(())
+                })?;
+                // What the SAC actor step needs of the critic: Q's gradient in the action.
+                let action_grad_ms = time_ms(|| {
+                    let h = tch::no_grad(|| critic.encode(&s))?;
+                    let a = a.detach().set_requires_grad(true);
+                    let (q1, q2) = critic.q(&h, &a)?;
                     (q1 + q2).mean(Kind::Float).backward();
                     Ok(())
                 })?;
@@ -206,11 +215,16 @@ fn main() -> Result<()> {
                 // Rep 0 is the warm-up.
                 if rep > 0 {
                     let b = &mut best[k];
-                    *b = [b[0].min(actor_ms), b[1].min(critic_ms), b[2].min(infer_ms)];
+                    *b = [
+                        b[0].min(actor_ms),
+                        b[1].min(critic_ms),
+                        b[2].min(action_grad_ms),
+                        b[3].min(infer_ms),
+                    ];
                 }
             }
         }
-        for ((&(mode_name, compute), [actor_ms, critic_ms, infer_ms]), diff) in
+        for ((&(mode_name, compute), [actor_ms, critic_ms, grad_ms, infer_ms]), diff) in
             net_modes.iter().zip(best).zip(diffs)
         {
             let ratio = if args.no_train_check {
@@ -223,7 +237,7 @@ fn main() -> Result<()> {
                 format!("{:.3}", trains(&cfg8, compute)?)
             };
             println!(
-                "| {label} | {counts} | {mode_name} | {actor_ms:.0} | {critic_ms:.0} | {infer_ms:.2} | {diff:.1e} | {ratio} |"
+                "| {label} | {counts} | {mode_name} | {actor_ms:.0} | {critic_ms:.0} | {grad_ms:.0} | {infer_ms:.2} | {diff:.1e} | {ratio} |"
             );
         }
     }

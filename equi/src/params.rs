@@ -43,7 +43,9 @@ pub fn num_parameters(vs: &VarStore) -> i64 {
     vs.variables().values().map(|t| t.numel() as i64).sum()
 }
 
-fn sorted(vs: &VarStore) -> Vec<(String, Tensor)> {
+/// Every variable with its name, in name order: the store's own map order differs from run to
+/// run, so anything that walks the variables (a flat vector, random draws in a test) uses this.
+pub fn variables_by_name(vs: &VarStore) -> Vec<(String, Tensor)> {
     let mut vars: Vec<(String, Tensor)> = vs.variables().into_iter().collect();
     vars.sort_by(|a, b| a.0.cmp(&b.0));
     vars
@@ -51,7 +53,7 @@ fn sorted(vs: &VarStore) -> Vec<(String, Tensor)> {
 
 /// Every variable, in [`layout`] order, as one `f32` vector.
 pub fn to_flat(vs: &VarStore) -> Result<Vec<f32>> {
-    let vars = sorted(vs);
+    let vars = variables_by_name(vs);
     if vars.is_empty() {
         return Ok(Vec::new());
     }
@@ -69,7 +71,7 @@ pub fn to_flat(vs: &VarStore) -> Result<Vec<f32>> {
 
 /// Writes a vector from [`to_flat`] back (converting to each variable's kind and device).
 pub fn load_flat(vs: &mut VarStore, flat: &[f32]) -> Result<()> {
-    let vars = sorted(vs);
+    let vars = variables_by_name(vs);
     let total: i64 = vars.iter().map(|(_, t)| t.numel() as i64).sum();
     if total != flat.len() as i64 {
         return Err(EquiError::ParamLayout(format!(
@@ -110,7 +112,7 @@ pub fn soft_update(target: &mut VarStore, source: &VarStore, tau: f64) -> Result
 /// Writes the store as safetensors (names as in the store, e.g. `actor.enc.conv1.weight`,
 /// and [`BASIS_TENSOR`]).
 pub fn save_safetensors(vs: &VarStore, path: &Path) -> Result<()> {
-    let vars = sorted(vs);
+    let vars = variables_by_name(vs);
     let mut named: Vec<(&str, Tensor)> = vars
         .iter()
         .map(|(n, t)| (n.as_str(), t.detach().to_device(tch::Device::Cpu)))

@@ -105,7 +105,7 @@ fn r2conv_is_equivariant_to_90_degree_turns_and_flips() {
                     let p = vs.root() / format!("c{i}{o}{k}{pad}");
                     let conv = R2Conv::new(&p, ti, to, R2ConvConfig::new(k, pad)).unwrap();
                     // A non-zero bias too, so its placement is tested.
-                    for (_, mut v) in vs.variables() {
+                    for (_, mut v) in equi::params::variables_by_name(&vs) {
                         let _ = tch::no_grad(|| v.normal_(0.0, 1.0));
                     }
                     let x = random(ti, 9);

@@ -52,11 +52,12 @@ fn check_models(group: Group, dtheta_sign: bool, kind: Kind) {
     let actor = EquiActor::new(&(vs.root() / "actor"), group, 8, dtheta_sign).unwrap();
     let critic = EquiCritic::new(&(vs.root() / "critic"), group, 8, dtheta_sign).unwrap();
     // Random biases and weights of a trained-looking scale, drawn in name order (the store's
-    // map order changes from run to run, and with it which variable got which draw).
-    let mut vars: Vec<(String, Tensor)> = vs.variables().into_iter().collect();
-    vars.sort_by(|a, b| a.0.cmp(&b.0));
-    for (_, mut v) in vars {
-        let _ = tch::no_grad(|| v.g_add_(&(v.randn_like() * 0.05)));
+    // map order changes from run to run, and with it which variable got which draw). Biases
+    // at the features' scale: larger ones can switch a whole narrow layer off (C4's first has
+    // one field), and a dead network is trivially invariant.
+    for (name, mut v) in equi::params::variables_by_name(&vs) {
+        let scale = if name.ends_with("bias") { 0.002 } else { 0.05 };
+        let _ = tch::no_grad(|| v.g_add_(&(v.randn_like() * scale)));
     }
     vs.set_kind(kind);
     let s = obs(2).to_kind(kind);
@@ -90,7 +91,6 @@ fn check_models(group: Group, dtheta_sign: bool, kind: Kind) {
     let g = group.element_at_angle(false, std::f64::consts::FRAC_PI_2);
     let (gmean, _) = actor.forward(&transform_image(&s, &g).unwrap()).unwrap();
     let turned = Tensor::cat(&[mean.narrow(1, 2, 1).neg(), mean.narrow(1, 1, 1)], 1);
-    // At the scale of the whole mean, as above: C4's (dx, dy) mean can be ~1e-5 of it.
     let err = (gmean.narrow(1, 1, 2) - &turned)
         .abs()
         .max()
@@ -99,6 +99,14 @@ fn check_models(group: Group, dtheta_sign: bool, kind: Kind) {
     assert!(
         err <= EXACT * scale,
         "{group}: turned (dx, dy) off by {err:.1e}"
+    );
+    // An equivariant head may map the ρ₁ output to ~0 and pass every check above.
+    let xy = mean.narrow(1, 1, 2).abs().max().double_value(&[]);
+    println!("{group}: |mean (dx, dy)| {xy:.1e}, |mean| {scale:.1e}");
+    // (On this noise image ρ₁ is weak: 4e-3 of the mean for D8, 1e-2 for C4.)
+    assert!(
+        xy > 1e-3 * scale,
+        "{group}: the (dx, dy) mean is ~0: {xy:.1e} of {scale:.1e}"
     );
 }
 
@@ -368,6 +376,56 @@ fn soft_update_moves_the_target_by_tau() {
     }
     target.copy(&vs).unwrap();
     assert_eq!(params::to_flat(&target).unwrap(), src);
+}
+
+#[test]
+fn the_action_gradient_needs_no_graph_through_the_critic_encoder() {
+    // The SAC actor step differentiates Q through the action only, on features encoded
+    // without a graph: that must be the gradient of the whole forward pass.
+    let _rng = rng_lock();
+    tch::manual_seed(11);
+    let vs = VarStore::new(Device::Cpu);
+    let s = obs(3);
+    for arch in [
+        Architecture::Equivariant(Group::Dihedral(4)),
+        Architecture::Cnn,
+        Architecture::Ferm,
+    ] {
+        let cfg = NetConfig {
+            arch,
+            n_hidden: 8,
+            dtheta_sign: false,
+            compute: equi::nn::Compute::default(),
+        };
+        let critic = models::critic(&(vs.root() / format!("{arch:?}")), &cfg).unwrap();
+        let grad = |split: bool| {
+            let a =
+                (Tensor::rand([3, 5], tch::kind::FLOAT_CPU) * 2.0 - 1.0).set_requires_grad(true);
+            let (q1, q2) = if split {
+                let h = tch::no_grad(|| critic.encode(&s)).unwrap();
+                critic.q(&h, &a).unwrap()
+            } else {
+                critic.forward(&s, &a).unwrap()
+            };
+            let q = q1.minimum(&q2).sum(Kind::Float);
+            let g = Tensor::run_backward(&[&q], &[&a], false, false);
+            (q.detach(), g[0].shallow_clone())
+        };
+        tch::manual_seed(5);
+        let (q_whole, g_whole) = grad(false);
+        tch::manual_seed(5);
+        let (q_split, g_split) = grad(true);
+        assert!(rel_err(&q_split, &q_whole) <= 1e-6, "{arch:?}: Q differs");
+        assert!(
+            g_whole.abs().max().double_value(&[]) > 0.0,
+            "{arch:?}: Q depends on the action"
+        );
+        assert!(
+            rel_err(&g_split, &g_whole) <= 1e-5,
+            "{arch:?}: dQ/da differs by {}",
+            rel_err(&g_split, &g_whole)
+        );
+    }
 }
 
 #[test]

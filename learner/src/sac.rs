@@ -201,10 +201,13 @@ impl<A: SacActor + ?Sized, C: SacCritic + ?Sized> Sac<A, C> {
         critic_loss.backward();
         self.critic_opt.step();
 
-        // 2. actor (gradients that reach the critic here are cleared by its next zero_grad)
+        // 2. actor (gradients that reach the critic here are cleared by its next zero_grad).
+        // The critic's encoder does not see the action, so its features need no graph: the
+        // actor's gradient is the same, without a backward pass through the encoder.
         let sample = self.actor.sample(&b.obs)?;
         let (a, logp) = (sample.action, sample.log_prob);
-        let (q1, q2) = self.critic.forward(&b.obs, &a)?;
+        let features = tch::no_grad(|| self.critic.encode(&b.obs))?;
+        let (q1, q2) = self.critic.q(&features, &a)?;
         let mut actor_loss = (&alpha * &logp - q1.minimum(&q2)).mean(Kind::Float);
         if h.demo_weight > 0.0 {
             // SACfD (spec §2.1): pull the sampled action toward the expert's on expert samples.
@@ -279,9 +282,13 @@ mod tests {
     }
 
     impl SacCritic for MlpCritic {
-        fn forward(&self, obs: &Tensor, action: &Tensor) -> equi::Result<(Tensor, Tensor)> {
+        fn encode(&self, obs: &Tensor) -> equi::Result<Tensor> {
+            Ok(obs.flatten(1, -1))
+        }
+
+        fn q(&self, h: &Tensor, action: &Tensor) -> equi::Result<(Tensor, Tensor)> {
             use tch::nn::Module;
-            let x = Tensor::cat(&[obs.flatten(1, -1), action.shallow_clone()], 1);
+            let x = Tensor::cat(&[h.shallow_clone(), action.shallow_clone()], 1);
             Ok((self.q1.forward(&x), self.q2.forward(&x)))
         }
     }

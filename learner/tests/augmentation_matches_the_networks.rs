@@ -61,7 +61,8 @@ fn a_quarter_turn_augmentation_keeps_q_and_turns_the_policy() {
     let group = Group::Dihedral(4);
     let critic = EquiCritic::new(&(vs.root() / "critic"), group, 8, false).unwrap();
     let actor = EquiActor::new(&(vs.root() / "actor"), group, 8, false).unwrap();
-    for (_, mut v) in vs.variables() {
+    // In name order, so that every run draws the same weights.
+    for (_, mut v) in equi::params::variables_by_name(&vs) {
         let _ = tch::no_grad(|| v.g_add_(&(v.randn_like() * 0.05)));
     }
     let depth = depth_image();

@@ -189,13 +189,20 @@ impl CnnCritic {
 }
 
 impl SacCritic for CnnCritic {
-    fn forward(&self, obs: &Tensor, action: &Tensor) -> Result<(Tensor, Tensor)> {
-        check_action("CnnCritic", action)?;
-        let h = self.encoder.forward(obs)?;
-        let a = action.to_kind(h.kind());
-        let x = Tensor::f_cat(&[h, a], 1)?;
-        Ok((self.q1.forward(&x)?, self.q2.forward(&x)?))
+    fn encode(&self, obs: &Tensor) -> Result<Tensor> {
+        self.encoder.forward(obs)
     }
+
+    fn q(&self, h: &Tensor, action: &Tensor) -> Result<(Tensor, Tensor)> {
+        check_action("CnnCritic", action)?;
+        mlp_heads(&self.q1, &self.q2, h, action)
+    }
+}
+
+/// The twin MLP heads on `[features, action]`.
+fn mlp_heads(q1: &Mlp, q2: &Mlp, h: &Tensor, action: &Tensor) -> Result<(Tensor, Tensor)> {
+    let x = Tensor::f_cat(&[h.shallow_clone(), action.to_kind(h.kind())], 1)?;
+    Ok((q1.forward(&x)?, q2.forward(&x)?))
 }
 
 /// FERM feature dimension.
@@ -305,11 +312,12 @@ impl FermCritic {
 }
 
 impl SacCritic for FermCritic {
-    fn forward(&self, obs: &Tensor, action: &Tensor) -> Result<(Tensor, Tensor)> {
+    fn encode(&self, obs: &Tensor) -> Result<Tensor> {
+        self.encoder.forward(obs, false)
+    }
+
+    fn q(&self, h: &Tensor, action: &Tensor) -> Result<(Tensor, Tensor)> {
         check_action("FermCritic", action)?;
-        let h = self.encoder.forward(obs, false)?;
-        let a = action.to_kind(h.kind());
-        let x = Tensor::f_cat(&[h, a], 1)?;
-        Ok((self.q1.forward(&x)?, self.q2.forward(&x)?))
+        mlp_heads(&self.q1, &self.q2, h, action)
     }
 }

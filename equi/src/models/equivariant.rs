@@ -312,16 +312,19 @@ impl EquiCritic {
 }
 
 impl SacCritic for EquiCritic {
-    fn forward(&self, obs: &Tensor, action: &Tensor) -> Result<(Tensor, Tensor)> {
-        check_action("EquiCritic", action)?;
+    fn encode(&self, obs: &Tensor) -> Result<Tensor> {
         let h = self.encoder.forward(obs)?.into_tensor();
-        let h = h.to_kind(wide_kind(h.kind()));
+        Ok(h.to_kind(wide_kind(h.kind())))
+    }
+
+    fn q(&self, h: &Tensor, action: &Tensor) -> Result<(Tensor, Tensor)> {
+        check_action("EquiCritic", action)?;
         let b = action.size()[0];
         let a = action.to_kind(h.kind());
         let inv = Tensor::f_cat(&[a.f_narrow(1, 0, 1)?, a.f_narrow(1, 3, 2)?], 1)?;
         let joint = Tensor::f_cat(
             &[
-                h,
+                h.shallow_clone(),
                 inv.f_reshape([b, 3, 1, 1])?,
                 a.f_narrow(1, 1, 2)?.f_reshape([b, 2, 1, 1])?,
             ],

@@ -128,10 +128,19 @@ pub trait SacActor: Send + std::fmt::Debug {
     fn set_compute(&self, _compute: Compute) {}
 }
 
-/// The twin Q functions of SAC.
+/// The twin Q functions of SAC: an image encoder that does not see the action, then the Q
+/// heads on its features and the action.
 pub trait SacCritic: Send + std::fmt::Debug {
+    /// The encoder's features of `obs` (what [`SacCritic::q`] reads).
+    fn encode(&self, obs: &Tensor) -> Result<Tensor>;
+
+    /// (Q1, Q2), each `[batch, 1]`, from [`SacCritic::encode`]'s features and the action.
+    fn q(&self, features: &Tensor, action: &Tensor) -> Result<(Tensor, Tensor)>;
+
     /// (Q1, Q2), each `[batch, 1]`.
-    fn forward(&self, obs: &Tensor, action: &Tensor) -> Result<(Tensor, Tensor)>;
+    fn forward(&self, obs: &Tensor, action: &Tensor) -> Result<(Tensor, Tensor)> {
+        self.q(&self.encode(obs)?, action)
+    }
 
     /// Precision and layout of the convolutions (equivariant networks; the CNN baselines
     /// ignore it).
