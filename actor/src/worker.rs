@@ -7,8 +7,9 @@
 //! - **Acting**: stochastic actions from the newest actor weights. Weights are swapped only
 //!   between steps, never in the middle of one.
 //! - **Rate limit** (simulation): the worker waits while it is ahead of the learner's SGD
-//!   steps by more than its share of the update-to-data ratio allows. The robot never waits
-//!   for SGD.
+//!   steps by more than its share of the update-to-data ratio allows, and acts only with the
+//!   newest published weights; with the policy's noise seeded, one worker's run is the same
+//!   on every try (same seed, same run). The robot never waits for SGD.
 //! - **Nothing lost** (DESIGN §6): every transition is numbered and kept in a bounded outbox
 //!   until the learner's acknowledgement says a checkpoint holds it. When the learner's
 //!   counter goes stale the worker holds still; when a restarted learner appears (a new
@@ -52,6 +53,10 @@ pub struct WorkerConfig {
     pub update_to_data: f64,
     /// Env steps a worker may run ahead of its share of the learner's updates.
     pub max_lead: u64,
+    /// The learner publishes weights every this many SGD steps (`[run] weights_every`). A
+    /// rate-limited worker acts only with the newest published, so that a run is the same
+    /// whatever the timing: same seed, same run.
+    pub weights_every: u64,
     /// The learner stops at this many SGD steps; the worker stops with it.
     pub max_train_steps: u64,
     /// How long to wait for the learner's first weights or for a vanished learner.
@@ -400,6 +405,8 @@ struct Follower {
     incarnation: u64,
     /// Which learner the weights in use came from.
     policy_incarnation: u64,
+    /// The learner's SGD step when the weights in use were taken.
+    policy_sgd_step: u64,
     /// Waiting for the first weights of that learner.
     need_weights: bool,
     /// Waiting for its first acknowledgement, to re-send what it lacks.
@@ -443,6 +450,7 @@ impl Follower {
             if h.incarnation != self.policy_incarnation || h.version > self.policy.version() {
                 self.policy.load(h.version, w.params())?;
                 self.policy_incarnation = h.incarnation;
+                self.policy_sgd_step = h.sgd_step;
                 streamer.weights_version = self.policy.version();
                 summary.weights_swaps += 1;
                 if h.incarnation == self.incarnation {
@@ -623,13 +631,15 @@ pub fn run_worker<E: Env>(
         "expert phase done"
     );
 
-    // Acting with the newest weights.
+    // Acting with the newest weights; the policy's noise is torch's global generator.
+    tch::manual_seed(cfg.seed as i64);
     let mut f = Follower {
         counter: bus.counter_watch()?,
         weights: bus.weights_subscriber()?,
         policy: NetPolicy::new(&cfg.net, cfg.device)?,
         incarnation: 0,
         policy_incarnation: 0,
+        policy_sgd_step: 0,
         need_weights: true,
         need_resend: true,
         sgd_steps: 0,
@@ -667,6 +677,7 @@ pub fn run_worker<E: Env>(
                     && f.policy.version() > 0
                     && streamer.outbox.len() < streamer.outbox_capacity
                     && may_step(cfg, streamer.agent_steps, f.sgd_steps)
+                    && newest_weights(cfg, f.policy_sgd_step, f.sgd_steps)
                 {
                     break;
                 }
@@ -733,6 +744,14 @@ fn may_step(cfg: &WorkerConfig, agent_steps: u64, sgd_steps: u64) -> bool {
     }
     let share = sgd_steps as f64 / (cfg.update_to_data * f64::from(cfg.workers.max(1)));
     (agent_steps as f64) < share + cfg.max_lead as f64
+}
+
+/// Whether weights taken at SGD step `policy_sgd_step` are the newest published by a learner at
+/// `sgd_steps`. The learner publishes weights before the counter, but the two are separate
+/// services: this keeps a rate-limited worker's actions independent of delivery order. The
+/// robot never waits.
+fn newest_weights(cfg: &WorkerConfig, policy_sgd_step: u64, sgd_steps: u64) -> bool {
+    cfg.update_to_data <= 0.0 || policy_sgd_step >= sgd_steps - sgd_steps % cfg.weights_every.max(1)
 }
 
 /// Why a configuration names networks this build cannot make.

@@ -131,3 +131,35 @@ fn a_worker_that_keeps_dying_stops_the_run_with_its_log() {
         "it evaluated anyway:\n{out}"
     );
 }
+
+/// Same seed, same run: the worker acts only with the newest published weights, so neither
+/// the actions nor the learner's batches depend on timing, and two runs end with the same
+/// actor bit for bit.
+#[test]
+fn two_runs_with_one_seed_train_the_same_actor() {
+    let bin_dir = tests::binary("learner").parent().unwrap().to_owned();
+    let actor = |runs: &std::path::Path| {
+        let mut args: Vec<String> = "1 --preset quick --steps 30 --eval 1 --curve 0 --seed 3"
+            .split_whitespace()
+            .map(String::from)
+            .collect();
+        args.extend(tests::short_run_sets(2));
+        args.extend(["--bin-dir".into(), bin_dir.display().to_string()]);
+        args.extend(["--runs-dir".into(), runs.display().to_string()]);
+        let (status, out) = tests::run_script("deploy/run-sim.sh", &args, 240);
+        assert!(status.success(), "run-sim.sh failed: {status}\n{out}");
+        let dir = tests::the_run_dir(
+            runs,
+            "block_picking__sac-equi-d4__3__",
+            &["actor.safetensors"],
+        );
+        std::fs::read(dir.join("actor.safetensors")).unwrap()
+    };
+    let (a, b) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    let first = actor(a.path());
+    let second = actor(b.path());
+    assert!(
+        first == second,
+        "two runs of seed 3 trained different actors"
+    );
+}
