@@ -191,7 +191,7 @@ impl SimArm {
 
     /// The object between the fingers (both fingers touch it), by the scene's contact test.
     pub fn held_object(&self) -> Option<usize> {
-        self.scene.held_object()
+        self.scene.gripped_object()
     }
 
     fn step_fingers(&mut self, command: Option<FingerCommand>) {
@@ -313,7 +313,7 @@ impl Physics for SimArm {
     }
 
     fn slip(&mut self) -> bool {
-        let Some(i) = self.scene.held_object() else {
+        let Some(i) = self.scene.gripped_object() else {
             return false;
         };
         let Some(pose) = self.scene.object_pose(i) else {

@@ -525,21 +525,34 @@ impl Scene {
         }
     }
 
-    /// The object held between the fingers: the first one that both fingers touch with a
-    /// horizontal contact (|n_z| < 0.2, spec §4.1 holding flag; we ask for one contact per
-    /// finger, not any two contact points).
+    /// The object the reference calls held (spec §4.1): the first one with at least two
+    /// horizontal contact points (|n_z| < 0.2) on the fingers, counted over both. One finger
+    /// pressed flat against a side already makes two, as in pybullet, so a finger that
+    /// touches the block while the gripper descends half open sets the flag.
     pub fn held_object(&self) -> Option<usize> {
-        self.objects.iter().position(|o| {
-            self.gripper.finger_colliders.iter().all(|f| {
-                self.world
-                    .narrow_phase
-                    .contact_pair(*f, o.collider)
-                    .is_some_and(|pair| {
-                        pair.manifolds().iter().any(|m| {
-                            m.data.normal.z.abs() < 0.2 && m.points.iter().any(|p| p.dist < 1e-3)
-                        })
-                    })
-            })
+        (0..self.objects.len()).find(|&i| self.finger_contacts(i).iter().sum::<usize>() >= 2)
+    }
+
+    /// The object both fingers touch from the side: between the fingers, as a real
+    /// gripper's object detection would report it (the fake robot's notion of held).
+    pub fn gripped_object(&self) -> Option<usize> {
+        (0..self.objects.len()).find(|&i| self.finger_contacts(i).iter().all(|&n| n > 0))
+    }
+
+    /// Horizontal (|n_z| < 0.2) contact points between each finger and object `i`.
+    fn finger_contacts(&self, i: usize) -> [usize; 2] {
+        let o = &self.objects[i];
+        self.gripper.finger_colliders.map(|f| {
+            self.world
+                .narrow_phase
+                .contact_pair(f, o.collider)
+                .map_or(0, |pair| {
+                    pair.manifolds()
+                        .iter()
+                        .filter(|m| m.data.normal.z.abs() < 0.2)
+                        .map(|m| m.points.iter().filter(|p| p.dist < 1e-3).count())
+                        .sum()
+                })
         })
     }
 

@@ -120,7 +120,7 @@ fn the_finger_drawing_matches_the_measured_aperture_and_yaw() {
 }
 
 #[test]
-fn the_holding_flag_is_set_only_while_both_fingers_grip_the_block() {
+fn the_holding_flag_is_set_while_the_fingers_grip_the_block() {
     let mut env = picking();
     env.scene_mut().place_object(0, [0.45, 0.0, 0.0255], 0.0);
     env.scene_mut().settle_objects(240);
@@ -140,13 +140,38 @@ fn the_holding_flag_is_set_only_while_both_fingers_grip_the_block() {
         .step(Action::from_array([1.0, 0.0, 0.0, 0.0, 0.0]))
         .unwrap();
     assert!(!s.obs.holding, "opened again");
-    // Closing beside the block (one finger could touch it, never both): not holding.
+    // Closing beside the block, off the closing axis (no finger touches it): not holding.
     env.scene_mut().place_object(0, [0.45, 0.07, 0.0255], 0.0);
     env.scene_mut().settle_objects(240);
     let s = env
         .step(Action::from_array([-1.0, 0.0, 0.0, 0.0, 0.0]))
         .unwrap();
     assert!(!s.obs.holding);
+}
+
+/// The reference counts horizontal contact points over both fingers (spec §4.1), so one
+/// finger pressed against a side is "holding" already.
+#[test]
+fn one_finger_pressed_against_the_block_sets_the_holding_flag() {
+    let mut env = picking();
+    // 1 cm off centre along the closing axis (x at yaw 0): the +x finger meets it first.
+    env.scene_mut().place_object(0, [0.46, 0.0, 0.0255], 0.0);
+    env.scene_mut().settle_objects(240);
+    for dz in [-1.0, -1.0, -1.0, -0.5] {
+        let s = env
+            .step(Action::from_array([1.0, 0.0, 0.0, dz, 0.0]))
+            .unwrap();
+        assert!(!s.obs.holding, "open around the block: not holding");
+    }
+    // Fingers to ±3.4 cm: the +x one touches the block's face at +3.5 cm, the −x one
+    // stays 2 cm from the other face.
+    let s = env
+        .step(Action::from_array([0.7, 0.0, 0.0, 0.0, 0.0]))
+        .unwrap();
+    assert!(s.obs.holding, "one finger against its side");
+    let (g, _) = env.scene().gripper_pose();
+    let b = env.scene().object_pose(0).unwrap().position;
+    assert!(b[0] - g[0] > 0.008, "the block was not centred: {:?}", b);
 }
 
 #[test]
