@@ -783,6 +783,38 @@ pub fn net_config(cfg: &schemas::RunConfig) -> Result<NetConfig, UnsupportedMode
     Ok(NetConfig {
         arch,
         n_hidden: i64::from(cfg.network.n_hidden),
+        dtheta_sign: cfg.network.dtheta_sign,
         ..NetConfig::default()
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// dθ of the greedy action on a random observation and on its mirror image.
+    fn dtheta_and_mirrored(dtheta_sign: bool) -> (f64, f64) {
+        let mut cfg = schemas::RunConfig::default();
+        cfg.network.n_hidden = 8;
+        cfg.network.dtheta_sign = dtheta_sign;
+        let net = net_config(&cfg).unwrap();
+        tch::manual_seed(3);
+        let vs = VarStore::new(tch::Device::Cpu);
+        let actor = equi::models::actor(&vs.root(), &net).unwrap();
+        let obs = Tensor::rand([1, 2, 128, 128], (Kind::Float, tch::Device::Cpu));
+        let dtheta = |x: &Tensor| actor.greedy(x).unwrap().double_value(&[0, 4]);
+        (dtheta(&obs), dtheta(&obs.flip([2])))
+    }
+
+    #[test]
+    fn network_dtheta_sign_makes_the_rotation_flip_in_a_mirror_image() {
+        let (d, m) = dtheta_and_mirrored(true);
+        assert!(d.abs() > 1e-3, "dθ {d} is too small to tell");
+        assert!((d + m).abs() < 1e-4, "dθ {d}, mirrored {m}");
+        let (d, m) = dtheta_and_mirrored(false);
+        assert!(
+            (d - m).abs() < 1e-4,
+            "the reference's invariant dθ: {d}, mirrored {m}"
+        );
+    }
 }

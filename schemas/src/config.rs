@@ -227,6 +227,10 @@ pub struct NetworkConfig {
     pub group: Group,
     /// Width `n_hidden` (64 in both reference branches).
     pub n_hidden: u32,
+    /// Let dθ change sign under the group's reflections, as a rotation's direction does in a
+    /// mirror image. The reference keeps it invariant (false), so a dihedral policy cannot
+    /// turn toward the block's yaw in both a state and its mirror image.
+    pub dtheta_sign: bool,
 }
 
 impl Default for NetworkConfig {
@@ -235,6 +239,7 @@ impl Default for NetworkConfig {
             model: Model::Equi,
             group: Group::D4,
             n_hidden: 64,
+            dtheta_sign: false,
         }
     }
 }
