@@ -110,6 +110,10 @@ pub fn run_episode<E: Env, P: Policy>(
     })
 }
 
+/// The first evaluation episode's reset seed: episode E resets with this + E, disjoint from
+/// the training episodes' seeds.
+pub const EVAL_SEED: u64 = 1_000_000;
+
 /// A greedy (or stochastic) evaluation's tally: what `sim-worker eval` and `robot-worker eval`
 /// print and write to `eval.json`.
 #[derive(Clone, Debug, Default, PartialEq)]

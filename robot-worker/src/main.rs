@@ -181,7 +181,7 @@ fn eval(
         let s = actor::run_episode(
             &mut env,
             &mut policy,
-            1_000_000 + u64::from(e),
+            actor::EVAL_SEED + u64::from(e),
             cfg.env.max_episode_steps,
             cfg.sac.gamma,
             true,

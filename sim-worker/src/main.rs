@@ -43,7 +43,7 @@ enum Command {
         #[arg(long, default_value_t = 50)]
         episodes: u32,
         /// First episode seed (evaluation seeds are disjoint from training's).
-        #[arg(long, default_value_t = 1_000_000)]
+        #[arg(long, default_value_t = actor::EVAL_SEED)]
         seed: u64,
         /// Write the result as JSON here.
         #[arg(long)]

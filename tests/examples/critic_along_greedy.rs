@@ -18,8 +18,6 @@ use sim_worker::{SimConfig, SimEnv};
 mod checkpoint;
 
 const USAGE: &str = "usage: critic_along_greedy CHECKPOINT EVAL_EPISODE";
-/// `sim-worker eval`'s first episode seed: episode E of an evaluation resets with this + E.
-const EVAL_SEED: u64 = 1_000_000;
 
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().skip(1).collect();
@@ -31,16 +29,17 @@ fn main() -> anyhow::Result<()> {
         side: cfg.env.heightmap_size as usize,
         ..SimConfig::new(cfg.env.task)
     });
-    let mut obs = env.reset(EVAL_SEED + episode)?;
+    let mut obs = env.reset(actor::EVAL_SEED + episode)?;
     println!(
         "  t   z cm  hold  Δyaw°  |Δxy| cm   greedy p    dz  |  Q(greedy)  Q(p=-1)  Q(p=+1)  Q(dz=-1)  Q(dz=+1)"
     );
     for t in 1..=cfg.env.max_episode_steps {
         let x = actor::worker::obs_tensor(&obs, tch::Device::Cpu);
         let greedy = Vec::<f32>::try_from(tch::no_grad(|| actor.greedy(&x))?.reshape([-1]))?;
-        let q = |i: usize, v: f32| -> anyhow::Result<f64> {
+        // min(Q1, Q2) of the greedy action with component `swap.0` set to `swap.1`.
+        let q = |swap: Option<(usize, f32)>| -> anyhow::Result<f64> {
             let mut a = greedy.clone();
-            if i < a.len() {
+            if let Some((i, v)) = swap {
                 a[i] = v;
             }
             let a = tch::Tensor::from_slice(&a).view([1, 5]);
@@ -59,11 +58,11 @@ fn main() -> anyhow::Result<()> {
             u8::from(obs.holding),
             greedy[0],
             greedy[3],
-            q(usize::MAX, 0.0)?,
-            q(0, -1.0)?,
-            q(0, 1.0)?,
-            q(3, -1.0)?,
-            q(3, 1.0)?,
+            q(None)?,
+            q(Some((0, -1.0)))?,
+            q(Some((0, 1.0)))?,
+            q(Some((3, -1.0)))?,
+            q(Some((3, 1.0)))?,
         );
         let a: [f32; 5] = greedy.as_slice().try_into()?;
         let step = env.step(Action::from_array(a))?;
