@@ -256,7 +256,7 @@ fn onednn_inference_gives_the_same_actions_and_stays_equivariant() {
     };
     let mean = infer(fp32);
     assert!(rel_err(&mean, &dense(Compute::default())) < 1e-5);
-    let bf16 = models::FAST_COMPUTE;
+    let bf16 = models::BF16_COMPUTE;
     assert!(bf16.onednn);
     let dense_bf16 = dense(Compute {
         onednn: false,
@@ -601,4 +601,16 @@ fn default_bf16_models_are_equivariant_to_bf16_precision() {
     println!("bf16 vs fp32 critic: {:.2e}", rel_err(&q1, &q32));
     assert!(rel_err(&q1, &q32) > 1e-5);
     assert!(worst < 3.9e-3, "{worst}");
+}
+
+/// bf16 trained ~10× slower than fp32 on an AVX2-only CPU (it is emulated there), so the
+/// default asks for it only on a GPU or a CPU that computes it natively.
+#[test]
+fn fast_compute_uses_bf16_only_where_it_is_native() {
+    assert_eq!(models::fast_compute(Device::Cuda(0)), models::BF16_COMPUTE);
+    let cpu = models::fast_compute(Device::Cpu);
+    #[cfg(target_arch = "x86_64")]
+    assert_eq!(cpu.bf16, std::arch::is_x86_feature_detected!("avx512bf16"));
+    assert!(cpu.channels_last && cpu.onednn);
+    assert_eq!(NetConfig::default().compute, cpu);
 }

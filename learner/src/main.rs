@@ -56,18 +56,20 @@ fn main() -> anyhow::Result<()> {
     }
     let request = args.device.parse().context("--device")?;
     let compute = learner::Compute::new(request, args.threads).context("choosing the device")?;
-    let net = actor::worker::net_config(&cfg)?;
+    let mut net = actor::worker::net_config(&cfg)?;
+    net.compute = equi::models::fast_compute(compute.device.tch());
     std::fs::create_dir_all(&run_dir).with_context(|| format!("creating {}", run_dir.display()))?;
     learner::checkpoint::replace_file(&run_dir.join("config.toml"), cfg.to_toml().as_bytes())
         .context("writing the effective config")?;
     println!(
-        "learner for run '{}': {} {} n_hidden {}, device {:?}, {} threads, {} SGD steps",
+        "learner for run '{}': {} {} n_hidden {}, device {:?}, {} threads, {} convolutions, {} SGD steps",
         cfg.run.name,
         cfg.network.model,
         cfg.network.group,
         cfg.network.n_hidden,
         compute.device.tch(),
         compute.threads,
+        if net.compute.bf16 { "bf16" } else { "fp32" },
         cfg.run.max_train_steps
     );
     let stop = actor::stop_on_signals();

@@ -64,21 +64,51 @@ pub struct NetConfig {
     /// reference keeps it invariant (false).
     pub dtheta_sign: bool,
     /// Precision and layout of the equivariant encoder's convolutions (the heads stay fp32).
-    /// The default, bf16 + channels-last with oneDNN inference, was the fastest on the
-    /// development CPU (AMX) at n_hidden 64 and trains like fp32 (`examples/equi_bench.rs`;
-    /// oneDNN cut batch-1 inference ~6× against dense bf16 channels-last). Outputs differ
-    /// from fp32 by bf16 rounding (~4e-3 relative); equivariance to 90° turns and flips still
-    /// holds to 1e-4 (they permute pixels, and rounding is pointwise). `Compute::default()`
-    /// is plain fp32.
+    /// The default is [`fast_compute`] on the CPU: bf16 where this CPU computes it natively,
+    /// fp32 where it would be emulated (~10× slower), channels-last and oneDNN inference
+    /// either way. `Compute::default()` is plain fp32 NCHW.
     pub compute: Compute,
 }
 
-/// The default [`NetConfig::compute`].
-pub const FAST_COMPUTE: Compute = Compute {
+/// bf16 convolutions in channels-last, oneDNN inference: the fastest where bf16 is native
+/// (AMX on the development CPU, n_hidden 64: `examples/equi_bench.rs`; oneDNN cut batch-1
+/// inference ~6× against dense bf16 channels-last). Outputs differ from fp32 by bf16 rounding
+/// (~4e-3 relative); equivariance to 90° turns and flips still holds to 1e-4 (they permute
+/// pixels, and rounding is pointwise).
+pub const BF16_COMPUTE: Compute = Compute {
     bf16: true,
     channels_last: true,
     onednn: true,
 };
+
+/// fp32 convolutions in channels-last, oneDNN inference: the fastest on a CPU without native
+/// bf16 (on an AVX2-only AMD EPYC, bf16 trained 10× slower than this; docs/BENCHMARKS.md).
+pub const FP32_COMPUTE: Compute = Compute {
+    bf16: false,
+    channels_last: true,
+    onednn: true,
+};
+
+/// The fastest compute on `device`: bf16 on a CUDA GPU and on a CPU with native bf16
+/// (AVX512-BF16, which every AMX CPU also has), fp32 on any other CPU.
+pub fn fast_compute(device: tch::Device) -> Compute {
+    if device.is_cuda() || cpu_has_native_bf16() {
+        BF16_COMPUTE
+    } else {
+        FP32_COMPUTE
+    }
+}
+
+fn cpu_has_native_bf16() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx512bf16")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
 
 impl Default for NetConfig {
     fn default() -> Self {
@@ -86,7 +116,7 @@ impl Default for NetConfig {
             arch: Architecture::Equivariant(Group::Dihedral(4)),
             n_hidden: 64,
             dtheta_sign: false,
-            compute: FAST_COMPUTE,
+            compute: fast_compute(tch::Device::Cpu),
         }
     }
 }
