@@ -54,7 +54,7 @@ fn run_robot_trains_over_the_fake_ur5_with_cameras_on_the_bus() {
 
     let dir = tests::the_run_dir(
         &runs.path().join("runs"),
-        "block_picking__sac-equi-d4__3__robot-",
+        "block_picking__sacfd-equi-d4__3__robot-",
         &[
             "config.toml",
             "robot.toml",

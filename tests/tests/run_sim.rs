@@ -20,9 +20,9 @@ fn run_sim_trains_over_the_bus_with_two_workers_and_evaluates() {
             .map(String::from)
             .collect();
     args.extend(tests::short_run_sets(2));
-    // SACfD over prioritized replay, so the system tests cover it too (run_robot runs plain
-    // SAC, the quick preset's).
-    for set in ["sac.algorithm=\"sacfd\"", "buffer.sampling=\"prioritized\""] {
+    // Plain SAC over uniform replay (the paper's method), so the system tests cover it too
+    // (run_robot runs the quick preset's SACfD over prioritized replay).
+    for set in ["sac.algorithm=\"sac\"", "buffer.sampling=\"uniform\""] {
         args.extend(["--set".into(), set.into()]);
     }
     args.extend(["--bin-dir".into(), bin_dir.display().to_string()]);
@@ -32,7 +32,7 @@ fn run_sim_trains_over_the_bus_with_two_workers_and_evaluates() {
 
     let dir = tests::the_run_dir(
         runs.path(),
-        "block_picking__sacfd-equi-d4__7__",
+        "block_picking__sac-equi-d4__7__",
         &[
             "config.toml",
             "actor.safetensors",
