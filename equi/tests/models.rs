@@ -562,21 +562,21 @@ fn bf16_and_channels_last_match_fp32_and_still_train() {
     }
 }
 
-/// The default compute (bf16 encoder convolutions) changes outputs by bf16 rounding (~1e-3)
+/// bf16 encoder convolutions (the default where the CPU has bf16) change outputs by bf16 rounding (~1e-3)
 /// but stays equivariant to 90° turns and flips to bf16 precision: those permute pixels
 /// exactly, but a convolution sums a turned image's products in another order, so an f32
 /// accumulator can round to the other side of a bf16 step now and then (one bf16 step is
 /// 2⁻⁸ ≈ 3.9e-3 relative; measured 1e-7 to 4e-4 with different bases).
 #[test]
-fn default_bf16_models_are_equivariant_to_bf16_precision() {
+fn bf16_models_are_equivariant_to_bf16_precision() {
     let _rng = rng_lock();
     tch::manual_seed(13);
     let cfg = NetConfig {
         arch: Architecture::Equivariant(Group::Dihedral(4)),
         n_hidden: 8,
+        compute: models::BF16_COMPUTE,
         ..Default::default()
     };
-    assert!(cfg.compute.bf16 && cfg.compute.channels_last);
     let vs = VarStore::new(Device::Cpu);
     let actor = models::actor(&(vs.root() / "actor"), &cfg).unwrap();
     let critic = models::critic(&(vs.root() / "critic"), &cfg).unwrap();
