@@ -150,7 +150,7 @@ fn two_runs_with_one_seed_train_the_same_actor() {
         assert!(status.success(), "run-sim.sh failed: {status}\n{out}");
         let dir = tests::the_run_dir(
             runs,
-            "block_picking__sac-equi-d4__3__",
+            "block_picking__sacfd-equi-d4__3__",
             &["actor.safetensors"],
         );
         std::fs::read(dir.join("actor.safetensors")).unwrap()
