@@ -562,8 +562,8 @@ fn bf16_and_channels_last_match_fp32_and_still_train() {
     }
 }
 
-/// bf16 encoder convolutions (the default where the CPU has bf16) change outputs by bf16 rounding (~1e-3)
-/// but stays equivariant to 90° turns and flips to bf16 precision: those permute pixels
+/// bf16 encoder convolutions (the default where the CPU has bf16) change outputs by bf16
+/// rounding (~1e-3) but stay equivariant to 90° turns and flips to bf16 precision: those permute pixels
 /// exactly, but a convolution sums a turned image's products in another order, so an f32
 /// accumulator can round to the other side of a bf16 step now and then (one bf16 step is
 /// 2⁻⁸ ≈ 3.9e-3 relative; measured 1e-7 to 4e-4 with different bases).
