@@ -44,6 +44,10 @@ struct Args {
     /// Skip the training check (30 Adam steps per mode at n_hidden 8).
     #[arg(long)]
     no_train_check: bool,
+    /// Leave glibc's allocator as it is, instead of `equi::device::keep_freed_cpu_memory`
+    /// (what the learner does): the baseline of its speed-up.
+    #[arg(long)]
+    default_malloc: bool,
 }
 
 fn time_ms(f: impl FnOnce() -> Result<()>) -> Result<f64> {
@@ -109,6 +113,7 @@ fn trains(cfg: &NetConfig, compute: Compute) -> Result<f64> {
 
 fn main() -> Result<()> {
     let args = Args::parse();
+    let kept = !args.default_malloc && equi::device::keep_freed_cpu_memory();
     tch::set_num_threads(args.threads);
     tch::manual_seed(0);
     let nets: Vec<(String, NetConfig)> = [
@@ -143,8 +148,15 @@ fn main() -> Result<()> {
         .collect::<Result<_>>()?;
 
     println!(
-        "threads {}, batch {}, minimum of {} round-robin reps (+1 warm-up)",
-        args.threads, args.batch, args.reps
+        "threads {}, batch {}, minimum of {} round-robin reps (+1 warm-up), {}",
+        args.threads,
+        args.batch,
+        args.reps,
+        if kept {
+            "freed tensor memory kept (keep_freed_cpu_memory)"
+        } else {
+            "the allocator's defaults"
+        }
     );
     println!(
         "| network | params actor/critic | mode | actor fwd+bwd ms | critic fwd+bwd ms | critic dQ/da, encoder without graph ms | actor infer b1 ms (cached) | infer max abs diff vs fp32 | trains (loss ratio) |"

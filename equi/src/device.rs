@@ -112,10 +112,55 @@ pub fn load_cuda_library() -> Result<(), DeviceError> {
         .clone()
 }
 
+/// Makes glibc keep the memory of freed CPU tensors for the next ones instead of handing it
+/// back to the kernel, and returns whether every setting took (false off glibc).
+///
+/// By default glibc unmaps each large block when it is freed and trims the heap's free top, so
+/// every SGD step pays page faults to zero fresh pages for its activations: a third of the
+/// learner's CPU time was kernel time. Call it once, before the first tensor and before other
+/// threads allocate. On an AVX2 CPU a D4 n_hidden 16 forward+backward at batch 64 then ran
+/// 1.2-1.4x faster, and whole SGD steps on the learner's thread ~1.3x (docs/BENCHMARKS.md),
+/// for a few hundred MiB more resident memory.
+pub fn keep_freed_cpu_memory() -> bool {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    {
+        const MIB: libc::c_int = 1 << 20;
+        // 32 MiB is the largest fixed mmap threshold glibc accepts; blocks above it are still
+        // mapped, the pad and the trim threshold keep the rest in the heap. One arena: the
+        // heaps glibc gives other threads (the learner's SGD thread) are capped at 64 MiB and
+        // grow and shrink at every step.
+        let settings = [
+            (libc::M_ARENA_MAX, 1),
+            (libc::M_MMAP_THRESHOLD, 32 * MIB),
+            (libc::M_TOP_PAD, 256 * MIB),
+            (libc::M_TRIM_THRESHOLD, 1024 * MIB),
+        ];
+        // SAFETY: mallopt only changes allocator parameters; it validates the value itself.
+        settings
+            .iter()
+            .all(|&(param, value)| unsafe { libc::mallopt(param, value) } == 1)
+    }
+    #[cfg(not(all(target_os = "linux", target_env = "gnu")))]
+    {
+        false
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use tch::{Kind, Tensor};
+
+    #[test]
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    fn glibc_takes_every_memory_setting() {
+        assert!(keep_freed_cpu_memory());
+        // Still allocating and freeing tensors larger than the mmap threshold afterwards.
+        for _ in 0..3 {
+            let t = Tensor::ones([9 << 20], (Kind::Float, tch::Device::Cpu));
+            assert_eq!(t.sum(Kind::Float).double_value(&[]), f64::from(9 << 20));
+        }
+    }
 
     #[test]
     fn requests_parse_and_unknown_ones_are_named() {

@@ -34,7 +34,13 @@ pub struct Compute {
 impl Compute {
     /// Resolves `request`; `threads = 0` means every core: under the update-to-data limit
     /// the simulated workers wait while SGD runs, so the learner is what needs the cores.
+    /// Freed CPU tensor memory is kept for reuse ([`equi::device::keep_freed_cpu_memory`]).
     pub fn new(request: DeviceRequest, threads: usize) -> Result<Self, DeviceError> {
+        if !equi::device::keep_freed_cpu_memory() {
+            tracing::info!(
+                "the C allocator kept its defaults (not glibc?): freed tensor memory goes back to the system, CPU updates are slower"
+            );
+        }
         let device = Device::resolve(request)?;
         let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
         let threads = if threads == 0 { cores } else { threads };
