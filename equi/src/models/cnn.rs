@@ -103,11 +103,13 @@ impl ConvStack {
         check_obs("CNN encoder", obs)?;
         let mut x = obs.shallow_clone();
         for (i, c) in self.convs.iter().enumerate() {
-            x = c.forward(&x)?.f_relu()?;
-            // Pools after conv1–4 (128 → 8) and after conv6 (6 → 3).
+            x = c.forward(&x)?;
+            // Pools after conv1–4 (128 → 8) and after conv6 (6 → 3), before the ReLU: the two
+            // commute, and the ReLU then sees a quarter of the values.
             if i < 4 || i == 5 {
                 x = x.f_max_pool2d([2, 2], [2, 2], [0, 0], [1, 1], false)?;
             }
+            x = x.f_relu()?;
         }
         Ok(x.f_flatten(1, 3)?)
     }

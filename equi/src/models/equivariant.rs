@@ -71,29 +71,34 @@ pub fn hidden_type(group: Group, n: usize) -> Result<FieldType> {
     }
 }
 
-/// conv → nonlinearity (ReLU, or the gate for SO(2)/O(2)) and the conv's output type.
+/// conv → nonlinearity (ReLU, or the gate for SO(2)/O(2)), with a 2×2 max pool when `pool`
+/// (pointwise on regular fields, by norm otherwise).
 fn conv_block(
     p: &nn::Path,
     in_type: &FieldType,
     out: &FieldType,
     config: R2ConvConfig,
+    pool: bool,
 ) -> Result<Vec<Box<dyn EquivariantModule>>> {
+    let mut block: Vec<Box<dyn EquivariantModule>> = Vec::new();
     if out.is_permutation() {
-        let conv = R2Conv::new(p, in_type, out, config)?;
-        Ok(vec![Box::new(conv), Box::new(ReLU::new(out)?)])
+        block.push(Box::new(R2Conv::new(p, in_type, out, config)?));
+        // Pointwise ReLU and max pooling commute on regular fields: pooling first is the same
+        // function with a quarter of the ReLU work.
+        if pool {
+            block.push(Box::new(PointwiseMaxPool::new(out, 2)?));
+        }
+        block.push(Box::new(ReLU::new(out)?));
     } else {
+        // Gates do not commute with the norm pool: it pools the gated fields.
         let gate = GatedNonLinearity::new(&(p / "gate"), out)?;
-        let conv = R2Conv::new(p, in_type, gate.in_type(), config)?;
-        Ok(vec![Box::new(conv), Box::new(gate)])
+        block.push(Box::new(R2Conv::new(p, in_type, gate.in_type(), config)?));
+        block.push(Box::new(gate));
+        if pool {
+            block.push(Box::new(NormMaxPool::new(out, 2)));
+        }
     }
-}
-
-fn max_pool(ty: &FieldType) -> Result<Box<dyn EquivariantModule>> {
-    Ok(if ty.is_permutation() {
-        Box::new(PointwiseMaxPool::new(ty, 2)?)
-    } else {
-        Box::new(NormMaxPool::new(ty, 2))
-    })
+    Ok(block)
 }
 
 /// `EquivariantEncoder128` (and its SO(2)/O(2) versions): 2 trivial fields on 128×128 →
@@ -119,10 +124,13 @@ impl EquiEncoder {
         for (i, &(mult, pad, pool)) in LAYERS.iter().enumerate() {
             let out = hidden_type(group, (mult * n_hidden / 8) as usize)?;
             let name = p / format!("conv{}", i + 1);
-            layers.extend(conv_block(&name, &ty, &out, R2ConvConfig::new(3, pad))?);
-            if pool {
-                layers.push(max_pool(&out)?);
-            }
+            layers.extend(conv_block(
+                &name,
+                &ty,
+                &out,
+                R2ConvConfig::new(3, pad),
+                pool,
+            )?);
             ty = out;
         }
         Ok(EquiEncoder {
@@ -260,7 +268,13 @@ impl QHead {
     fn new(p: &nn::Path, in_type: &FieldType, n_hidden: i64) -> Result<QHead> {
         let group = in_type.group();
         let hidden = hidden_type(group, n_hidden as usize)?;
-        let mut layers = conv_block(&(p / "conv1"), in_type, &hidden, R2ConvConfig::new(1, 0))?;
+        let mut layers = conv_block(
+            &(p / "conv1"),
+            in_type,
+            &hidden,
+            R2ConvConfig::new(1, 0),
+            false,
+        )?;
         let pool: Box<dyn EquivariantModule> = if hidden.is_permutation() {
             Box::new(GroupPooling::new(&hidden)?)
         } else {
