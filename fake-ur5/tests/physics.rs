@@ -242,10 +242,17 @@ fn block_in_bowl_rewards_the_simulated_block_resting_in_the_bowl() {
 
 /// Runs the expert until the episode ends; the steps taken and the last step.
 fn expert_episode(
+    fake: &robot_worker::fake::FakeUr5,
     env: &mut robot_worker::env::RobotEnv<robot_worker::fake::cameras::FakeCameras>,
 ) -> (u32, actor::Step) {
     for t in 1..=50 {
-        let a = env.expert_action().expect("the expert has a plan");
+        let Some(a) = env.expert_action() else {
+            panic!(
+                "step {t}: the expert has no plan; block at {:?}, held {:?}",
+                object(fake, 0),
+                fake_ur5::with_arm(fake, |a| a.held_object()).unwrap()
+            );
+        };
         let s = env.step(a).unwrap();
         if s.done {
             return (t, s);
@@ -263,7 +270,7 @@ fn the_pushing_expert_pushes_the_simulated_block_onto_its_goal() {
         let b = object(&fake, 0);
         let d = (b[0] - f64::from(goal[0])).hypot(b[1] - f64::from(goal[1]));
         assert!(d > 0.08, "the block starts {d} m from the goal");
-        let (steps, s) = expert_episode(&mut env);
+        let (steps, s) = expert_episode(&fake, &mut env);
         eprintln!("pushing expert: {steps} steps");
         assert!(
             s.success && s.reward == 1.0,
@@ -280,11 +287,10 @@ fn the_pushing_expert_pushes_the_simulated_block_onto_its_goal() {
     });
 }
 
-// Flaky, about 1 run in 4 even on a quiet machine: the fake runs against the wall clock, and
-// the bowl expert sometimes finds no plan in the observation it gets. Set aside until the
-// fake can be stepped deterministically (robot-worker issue); run with `-- --ignored`.
+// Without the settle wait after a release (`env.release_settle_s`) it failed 4 runs of 4 on a
+// 2-core EPYC: the cameras saw the block in mid-air over the bowl, so no success, and then no
+// plan; with the wait it passed 10 of 10.
 #[test]
-#[ignore = "flaky (~1 in 4): the bowl expert sometimes has no plan on the wall-clock fake"]
 fn the_bowl_expert_drops_the_simulated_block_into_the_bowl() {
     with_timeout(240, || {
         let (fake, mut env) = env(Task::BlockInBowl, 8);
@@ -294,7 +300,7 @@ fn the_bowl_expert_drops_the_simulated_block_into_the_bowl() {
             (block[0] - bowl[0]).hypot(block[1] - bowl[1]) > 0.12,
             "starts beside it"
         );
-        let (steps, s) = expert_episode(&mut env);
+        let (steps, s) = expert_episode(&fake, &mut env);
         eprintln!("bowl expert: {steps} steps");
         assert!(
             s.success && s.reward == 1.0,

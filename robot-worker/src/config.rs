@@ -154,6 +154,9 @@ pub struct EnvSection {
     pub pick_success_z: f64,
     /// Longest wait for a new frame of each camera, seconds.
     pub camera_timeout_s: f64,
+    /// After a step that lets go of a held object (opened over the bowl, or it slipped), the
+    /// wait before the cameras look, so that they see it landed: a 15 cm drop takes 0.18 s.
+    pub release_settle_s: f64,
     /// A placed object lands within ± this of the other bin's centre, metres.
     pub place_jitter_m: f64,
     /// A bin is empty when fewer than `empty_pixels` pixels of the map over its centre are
@@ -418,6 +421,7 @@ impl RobotConfig {
             10.0,
             false,
         )?;
+        in_range("env.release_settle_s", e.release_settle_s, 0.0, 2.0, false)?;
         in_range("env.place_jitter_m", e.place_jitter_m, 0.0, 0.1, false)?;
         in_range("env.empty_height_m", e.empty_height_m, 0.005, 0.2, false)?;
         int_range("env.empty_pixels", e.empty_pixels.into(), 1, 10_000)?;
@@ -510,6 +514,11 @@ impl RobotConfig {
     /// The longest wait for a camera frame.
     pub fn camera_timeout(&self) -> Duration {
         secs(self.env.camera_timeout_s)
+    }
+
+    /// The wait for a let-go object to land before the cameras look.
+    pub fn release_settle(&self) -> Duration {
+        secs(self.env.release_settle_s)
     }
 
     /// The wrist-3 limit in radians.
@@ -608,6 +617,10 @@ mod tests {
             ),
             ("env.floor_z", Box::new(|c| c.env.floor_z = 0.0)),
             ("env.max_steps", Box::new(|c| c.env.max_steps = 0)),
+            (
+                "env.release_settle_s",
+                Box::new(|c| c.env.release_settle_s = -0.1),
+            ),
             (
                 "env.place_jitter_m",
                 Box::new(|c| c.env.place_jitter_m = 0.2),

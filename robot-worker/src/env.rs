@@ -156,6 +156,8 @@ pub struct RobotEnv<C: CameraSource> {
     active_bin: usize,
     steps: u32,
     over: bool,
+    /// Whether the last step ended holding an object.
+    held: bool,
     seen: Option<Seen>,
     /// Where the expert last saw the object: x, y and its top z, metres.
     expert_target: Option<[f64; 3]>,
@@ -202,6 +204,7 @@ impl<C: CameraSource> RobotEnv<C> {
             active_bin: 0,
             steps: 0,
             over: true,
+            held: false,
             seen: None,
             expert_target: None,
             expert_yaw: 0.0,
@@ -536,6 +539,7 @@ impl<C: CameraSource> Env for RobotEnv<C> {
         self.restrict_to_active_bin();
         self.steps = 0;
         self.over = false;
+        self.held = false;
         self.expert_target = None;
         self.expert_rng = SplitMix(seed ^ 0x0e4e_7e47_5eed_0000);
         self.plan = Plan::Idle;
@@ -565,6 +569,12 @@ impl<C: CameraSource> Env for RobotEnv<C> {
             // Read once more after the lift: a slip turns OBJ 2 into 3.
             holding = self.robot.gripper().is_holding()?;
         }
+        if self.held && !holding {
+            // Seen in the air, a dropped block is neither in the bowl nor anywhere the
+            // experts could plan from: let it land first.
+            std::thread::sleep(self.cfg.release_settle());
+        }
+        self.held = holding;
         let obs = self.observe(holding)?;
         let success = self.task_success(holding, m.state.tcp_pose[2])?;
         let mut reward = if success { 1.0 } else { 0.0 };
