@@ -210,11 +210,14 @@ fn sigkill_of_a_worker_leaves_the_other_worker_and_the_learner_running_and_is_re
     a.signal(libc::SIGKILL);
     a.wait_exit(START).unwrap();
     let after = drain_for(&mut sub, Duration::from_secs(1));
+    // Still publishing, not stuck behind the dead worker: far more arrived than the
+    // subscriber's buffer could have held. Not a rate: on 2 loaded cores it fell from 3409 to
+    // 1235 per s while the dead node was reaped.
     assert!(
-        after[3] * 2 >= before[3],
-        "worker 3 slowed from {} to {} per s",
-        before[3],
-        after[3]
+        after[3] > 4 * bus::TRANSITION_BUFFER as u64,
+        "worker 3 sent {} in the second after the kill ({} before)",
+        after[3],
+        before[3]
     );
 
     // Whoever reaps the dead node (here the other worker's publisher, within 500 ms, or

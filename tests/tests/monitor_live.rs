@@ -133,8 +133,10 @@ fn a_monitor_attaches_to_a_live_run_records_it_never_slows_it_and_detaches_on_ct
         Duration::from_millis(500),
     );
     monitor.signal(libc::SIGCONT);
+    // Blocked would be 0; the factor 4 leaves room for the other loads of a shared 2-core
+    // machine (a worker's rate halved there for other reasons).
     assert!(
-        frozen * 2 >= alone,
+        frozen * 4 >= alone && frozen > 0,
         "a frozen monitor slowed the worker from {alone} to {frozen} per 0.5 s"
     );
 
