@@ -1,5 +1,6 @@
 //! How often the robot worker's experts succeed against the physics-backed fake UR5: for
-//! each task, `--episodes` fresh layouts (seeds 100, 101, ...), one expert episode each.
+//! each task, `--episodes` fresh layouts (seeds 100, 101, ..., or from `--first-seed`), one
+//! expert episode each; `--trace` prints every step.
 //!
 //! `cargo run --release -p fake-ur5 --example expert_success -- --episodes 5`
 //! (`EXPERT_DEBUG=1` prints the scene and the bin map's bowl when an expert has no plan).
@@ -25,9 +26,15 @@ struct Args {
     /// Tasks to run (default: block_picking, block_pushing, block_in_bowl).
     #[arg(long, value_delimiter = ',')]
     tasks: Vec<Task>,
+    /// The first layout's seed.
+    #[arg(long, default_value_t = 100)]
+    first_seed: u64,
+    /// Print every step: the TCP, the expert's action, the reward, the objects.
+    #[arg(long)]
+    trace: bool,
 }
 
-fn episode(task: Task, seed: u64) -> anyhow::Result<(bool, u32)> {
+fn episode(task: Task, seed: u64, trace: bool) -> anyhow::Result<(bool, u32)> {
     let mut base = RobotConfig::from_toml_str(include_str!("../../deploy/robot.toml"))
         .context("parsing deploy/robot.toml")?;
     base.motion.tool_speed_m_s = MAX_TOOL_SPEED_M_S;
@@ -74,6 +81,21 @@ fn episode(task: Task, seed: u64) -> anyhow::Result<(bool, u32)> {
             return Ok((false, t));
         };
         let s = env.step(a)?;
+        if trace {
+            let tcp = env.robot().arm().state()?.tcp_pose;
+            let objs = fake_ur5::with_arm(&fake, |a| {
+                (0..a.scene().objects().len())
+                    .filter_map(|i| a.scene().object_pose(i))
+                    .map(|p| p.position.map(|v| (v * 1000.0).round() / 1000.0))
+                    .collect::<Vec<_>>()
+            });
+            let tcp: Vec<_> = tcp.iter().map(|v| (v * 1000.0).round() / 1000.0).collect();
+            eprintln!(
+                "seed {seed} step {t}: {:?} -> tcp {tcp:?}, reward {}, objects {objs:?}",
+                a.decode(),
+                s.reward
+            );
+        }
         if s.done {
             return Ok((s.success, t));
         }
@@ -97,8 +119,9 @@ fn main() -> anyhow::Result<()> {
         let mut wins = 0;
         let mut steps = Vec::new();
         for k in 0..args.episodes {
+            let seed = args.first_seed + k;
             let (ok, n) =
-                episode(task, 100 + k).with_context(|| format!("{task} seed {}", 100 + k))?;
+                episode(task, seed, args.trace).with_context(|| format!("{task} seed {seed}"))?;
             wins += u32::from(ok);
             steps.push(if ok {
                 n.to_string()

@@ -1,8 +1,9 @@
 //! The robot worker against the physics-backed fake UR5: a closed grasp holds the block
 //! through a lift and `OBJ` says so, a grasp of nothing reads `OBJ 3`, pressing on the block
 //! is a protective stop that the worker recovers from, the expert picks the block in a full
-//! Block Picking episode and the reset drops it into the other bin, and Block Pushing's and
-//! Block in Bowl's rewards come from the simulated block's place. One test binary: each link
+//! Block Picking episode and the reset drops it into the other bin, Block Pushing's and
+//! Block in Bowl's rewards come from the simulated block's place, and every expert succeeds
+//! (Clutter Grasping's in four piles). One test binary: each link
 //! of a libtorch binary costs a minute on a small machine.
 #![allow(clippy::unwrap_used)]
 
@@ -284,6 +285,25 @@ fn the_pushing_expert_pushes_the_simulated_block_onto_its_goal() {
             b[2] < env.config().env.floor_z + 0.03,
             "on the floor: {b:?}"
         );
+    });
+}
+
+// Before the grasp was planned on the highest object's own top face, kept inside the
+// workspace and checked for the fingertips' reach, the expert failed in each of these four
+// layouts (7 of seeds 100–111 succeeded): it grasped between two objects, pushed down at the
+// workspace's floor for the rest of the episode, or rested a finger on a neighbour.
+#[test]
+fn the_clutter_expert_lifts_an_object_out_of_the_pile_in_four_layouts() {
+    with_timeout(400, || {
+        for seed in [100, 103, 104, 109] {
+            let (fake, mut env) = env(Task::ClutterGrasping, seed);
+            env.reset(seed).unwrap();
+            let (steps, s) = expert_episode(&fake, &mut env);
+            eprintln!("clutter expert, seed {seed}: {steps} steps");
+            assert!(s.success, "seed {seed}: {steps} steps, reward {}", s.reward);
+            let held = fake_ur5::with_arm(&fake, |a| a.held_object()).unwrap();
+            assert!(held.is_some(), "seed {seed}: the fake holds nothing");
+        }
     });
 }
 

@@ -26,10 +26,11 @@
 //!   the bins swap; if both are empty the reset waits (up to [`HUMAN_WAIT`], warning every
 //!   few seconds) for a human to put the objects back, then fails with `BinsEmpty`.
 //! - **Experts** ([`actor::Env::expert_action`]): Block Picking and Clutter Grasping go over
-//!   the highest object, turned square with its top face (Block Picking) or to a seeded
-//!   random yaw (Clutter Grasping, redrawn after a protective stop), down with the fingers
-//!   open, close and lift; Block Pushing and Block
-//!   in Bowl follow the reference's waypoints planned on the bin map ([`crate::expert`]).
+//!   the highest object's top face ([`crate::grasp::top_face`]), turned square with it (Block
+//!   Picking) or to the first yaw from a seeded random one whose open fingers clear the
+//!   neighbours (Clutter Grasping, [`crate::grasp::clearest_yaw`], redrawn after a protective
+//!   stop), down with the fingers open, close and lift; Block Pushing and Block in Bowl follow
+//!   the reference's waypoints planned on the bin map ([`crate::expert`]).
 //! - **Never waits on SGD**: the `Env` talks only to the robot and the cameras; the learner's
 //!   weights and transitions go through the actor's outbox (the bus), not through here.
 //!
@@ -58,6 +59,7 @@ use crate::camera::{
 };
 use crate::config::RobotConfig;
 use crate::expert::{self, Plan, Waypoint};
+use crate::grasp;
 use crate::gripper::{GripperError, STROKE_M};
 use crate::reward::{self, BinMap, GripperPose};
 use crate::robot::{Robot, RobotError};
@@ -70,6 +72,8 @@ pub const FINGERS: Fingers = Fingers {
     thickness_m: 0.015,
     width_m: 0.02,
 };
+/// How many yaws Clutter Grasping's expert weighs ([`grasp::clearest_yaw`]): π/8 apart.
+const CLUTTER_YAWS: usize = 8;
 /// The penalty of a protective stop (paper §5).
 pub const PROTECTIVE_STOP_PENALTY: f32 = 0.1;
 /// Block Pushing's goal patch: 22 reference pixels wide, 2 cm deeper (spec §4.3, as the sim).
@@ -161,6 +165,12 @@ pub struct RobotEnv<C: CameraSource> {
     seen: Option<Seen>,
     /// Where the expert last saw the object: x, y and its top z, metres.
     expert_target: Option<[f64; 3]>,
+    /// After the fingers closed on nothing: how high the picking expert goes, open, before it
+    /// looks again (the gripper hides the object from the cameras lower down).
+    expert_retry_z: Option<f64>,
+    /// The picking expert's last step down: the TCP height it started from and how far down it
+    /// asked to go. One that got less than half as far pressed on something.
+    expert_descent: Option<(f64, f64)>,
     /// The yaw the picking expert grasps with, radians (base +z).
     expert_yaw: f64,
     /// The picking expert's random choices (Clutter Grasping's yaw), from the reset seed.
@@ -207,6 +217,8 @@ impl<C: CameraSource> RobotEnv<C> {
             held: false,
             seen: None,
             expert_target: None,
+            expert_retry_z: None,
+            expert_descent: None,
             expert_yaw: 0.0,
             expert_rng: SplitMix(0),
             goal: None,
@@ -541,6 +553,8 @@ impl<C: CameraSource> Env for RobotEnv<C> {
         self.over = false;
         self.held = false;
         self.expert_target = None;
+        self.expert_retry_z = None;
+        self.expert_descent = None;
         self.expert_rng = SplitMix(seed ^ 0x0e4e_7e47_5eed_0000);
         self.plan = Plan::Idle;
         Ok(obs)
@@ -582,6 +596,8 @@ impl<C: CameraSource> Env for RobotEnv<C> {
             reward -= PROTECTIVE_STOP_PENALTY;
             // The experts pressed on something: look again (and, for clutter, turn).
             self.expert_target = None;
+            self.expert_retry_z = None;
+            self.expert_descent = None;
             self.plan = Plan::Idle;
         }
         let timeout = !success && self.steps >= self.cfg.env.max_steps;
@@ -597,8 +613,9 @@ impl<C: CameraSource> Env for RobotEnv<C> {
     }
 
     /// The task's scripted expert on what the cameras see. Block Picking and Clutter
-    /// Grasping: go over the highest object's centre turning to the grasp yaw, go down to
-    /// 2 cm below its top with the fingers open, close, lift. Block Pushing and Block in Bowl: [`crate::expert`].
+    /// Grasping: go over the centre of the highest object's top face turning to the grasp
+    /// yaw, go down to 2 cm below its top with the fingers open, close, lift; after closing
+    /// on nothing or pressing on something, go up open and look again. Block Pushing and Block in Bowl: [`crate::expert`].
     fn expert_action(&mut self) -> Option<Action> {
         let task = self.cfg.env.task;
         if matches!(task, Task::BlockPushing | Task::BlockInBowl) {
@@ -637,49 +654,79 @@ impl<C: CameraSource> Env for RobotEnv<C> {
         if holding {
             return Some(lift.encode());
         }
-        let task = self.cfg.env.task;
-        let pixels = self.object_pixels();
         // Close above the object the gripper hides it from the cameras: keep the estimate
         // made from higher up.
+        let clear_above = |top: f64| top + 0.05;
+        let closed = f64::from(seen.fingers.1) < STROKE_M / 4.0;
+        let pressed = self
+            .expert_descent
+            .take()
+            .is_some_and(|(from, down)| from - tcp[2] < 0.5 * down);
+        if let (true, Some([_, _, top])) = (closed || pressed, self.expert_target) {
+            // Closed on nothing (the grasp missed, or the object moved or slipped out), or a
+            // finger rests on something below the force limit.
+            let ceiling = self.robot.workspace().max[2] - 0.005;
+            self.expert_retry_z = Some((clear_above(top) + 0.005).min(ceiling));
+        }
+        if let Some(z) = self.expert_retry_z {
+            if tcp[2] < z {
+                let up = PhysicalAction {
+                    open_ratio: 1.0,
+                    ..lift
+                };
+                return Some(up.encode());
+            }
+            self.expert_retry_z = None;
+            self.expert_target = None;
+        }
+        let task = self.cfg.env.task;
+        let pixels = self.object_pixels();
         let clear = self
             .expert_target
-            .is_none_or(|[_, _, top]| tcp[2] > top + 0.05);
-        if clear && pixels.len() >= self.cfg.env.empty_pixels as usize {
-            let top = pixels.iter().map(|(_, z)| *z).fold(f64::MIN, f64::max);
-            // The object's top face: pixels within 1 cm of the highest one.
-            let face: Vec<_> = pixels.iter().filter(|(_, z)| *z > top - 0.01).collect();
-            let n = face.len() as f64;
-            let (mut sx, mut sy) = (0.0, 0.0);
-            for (i, _) in &face {
-                let (dx, dy) = self.view.pixel_offset(i / SIDE, i % SIDE);
-                sx += f64::from(dx);
-                sy += f64::from(dy);
-            }
-            let (cx, cy) = (tcp[0] + sx / n, tcp[1] + sy / n);
+            .is_none_or(|[_, _, top]| tcp[2] > clear_above(top));
+        let e = &self.cfg.env;
+        // Never below the workspace: a low object is grasped as low as the arm may go.
+        let lowest = (e.floor_z + 0.01).max(self.robot.workspace().min[2]);
+        let grasp_z = |top: f64| (top - expert::GRASP_BELOW_TOP_M).max(lowest);
+        if clear && pixels.len() >= e.empty_pixels as usize {
+            let seen = self.seen.as_ref()?;
+            let heights: Vec<f32> = seen.scene.iter().map(|d| tcp[2] as f32 - d).collect();
+            let above = (e.floor_z + e.empty_height_m) as f32;
+            // The object's top face: the pixels within 1 cm of the highest one, joined to it.
+            let face = grasp::top_face(&self.view, &heights, above, 0.01)?;
+            let (cx, cy) = (
+                tcp[0] + f64::from(face.centre[0]),
+                tcp[1] + f64::from(face.centre[1]),
+            );
+            let top = f64::from(face.top);
             self.expert_target = Some([cx, cy, top]);
             // Block Picking: the fingers square with the block's top face (the reference
-            // uses the block's yaw). Clutter Grasping: a random yaw (the reference's
-            // deliberately noisy expert), drawn again after every protective stop.
+            // uses the block's yaw). Clutter Grasping: the reference's random yaw, turned to
+            // the nearest one whose open fingers clear the neighbours (drawn again after a
+            // protective stop).
             self.expert_yaw = if task == Task::BlockPicking {
                 let xy: Vec<_> = face
+                    .pixels
                     .iter()
-                    .map(|(i, z)| {
+                    .map(|&i| {
                         let (dx, dy) = self.view.pixel_offset(i / SIDE, i % SIDE);
                         let p = [
                             (tcp[0] + f64::from(dx)) as f32,
                             (tcp[1] + f64::from(dy)) as f32,
                         ];
-                        (p, *z as f32)
+                        (p, heights[i])
                     })
                     .collect();
                 expert::square_yaw(&xy, [cx as f32, cy as f32])
             } else {
-                self.expert_rng.signed_unit() * std::f64::consts::FRAC_PI_2
+                let start = self.expert_rng.signed_unit() * std::f64::consts::FRAC_PI_2;
+                let z = grasp_z(top) as f32;
+                grasp::clearest_yaw(&self.view, &heights, &face, z, start, CLUTTER_YAWS)
             };
         }
         let [x, y, top] = self.expert_target?;
         let (dx, dy) = (x - tcp[0], y - tcp[1]);
-        let grasp_z = (top - 0.02).max(self.cfg.env.floor_z + 0.01);
+        let grasp_z = grasp_z(top);
         let step = |v: f64| v.clamp(-0.05, 0.05) as f32;
         // Turn while approaching (the shortest way, at most π/4 a step).
         let mut dyaw = (self.expert_yaw - yaw_of(&tcp)).rem_euclid(std::f64::consts::PI);
@@ -696,11 +743,13 @@ impl<C: CameraSource> Env for RobotEnv<C> {
                 dtheta_rad: turn,
             }
         } else if tcp[2] > grasp_z + 0.005 {
+            let dz_m = step(grasp_z - tcp[2]);
+            self.expert_descent = Some((tcp[2], -f64::from(dz_m)));
             PhysicalAction {
                 open_ratio: 1.0,
                 dx_m: step(dx),
                 dy_m: step(dy),
-                dz_m: step(grasp_z - tcp[2]),
+                dz_m,
                 dtheta_rad: turn,
             }
         } else {

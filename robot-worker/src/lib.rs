@@ -15,7 +15,7 @@
 //! over the bus: the worker's camera source and the bridge's publishing loop), [`env`](mod@env) (the robot as
 //! an `actor::Env`: rewards, 50-step episodes, resets between two bins), [`reward`] (Block
 //! Pushing's and Block in Bowl's success tests from the cameras), [`expert`] (their scripted
-//! experts), [`selftest`] (the `Env`
+//! experts), [`grasp`] (where the picking experts grasp), [`selftest`] (the `Env`
 //! against an in-process fake) and [`fake`] (a fake UR5 with fake depth cameras on loopback:
 //! kinematic here, physics-backed through [`fake::physics`] by the `fake-ur5` crate).
 //!
@@ -41,6 +41,7 @@ pub mod dashboard;
 pub mod env;
 pub mod expert;
 pub mod fake;
+pub mod grasp;
 pub mod gripper;
 pub mod recovery;
 pub mod reward;
