@@ -95,15 +95,9 @@ impl Intake {
         }
     }
 
-    /// What a checkpoint taken now must record.
-    pub fn sequencing(&self) -> Sequencing {
-        Sequencing {
-            next_seq: self.next.to_vec(),
-        }
-    }
-
-    /// The sequence number expected next from each worker.
-    pub fn received_next(&self) -> [u64; MAX_WORKERS] {
+    /// The sequence number expected next from each worker: what the workers are acknowledged
+    /// and, as [`Sequencing::of`], what a checkpoint taken now records.
+    pub fn next_seq(&self) -> [u64; MAX_WORKERS] {
         self.next
     }
 }
@@ -141,11 +135,7 @@ mod tests {
             offer(&mut intake, t(0, 0, false), &mut tally),
             Offer::Stored
         );
-        assert_eq!(
-            intake.sequencing().next_seq[0],
-            1,
-            "stored before its episode ends"
-        );
+        assert_eq!(intake.next_seq()[0], 1, "stored before its episode ends");
         assert_eq!(
             offer(&mut intake, t(0, 0, false), &mut tally),
             Offer::Duplicate
@@ -170,7 +160,7 @@ mod tests {
             ),
             (4, 4, 1, 1)
         );
-        assert_eq!(intake.sequencing().next_seq[..2], [3, 1]);
+        assert_eq!(intake.next_seq()[..2], [3, 1]);
     }
 
     #[test]
@@ -219,7 +209,7 @@ mod tests {
             Offer::Rejected
         );
         assert_eq!((tally.stored, tally.rejected), (1, 1));
-        assert_eq!(intake.sequencing().next_seq[0], 2);
+        assert_eq!(intake.next_seq()[0], 2);
         assert_eq!(
             intake.offer(t(99, 0, true), &mut tally, |_| true),
             Offer::UnknownWorker

@@ -489,14 +489,14 @@ impl Learning {
     /// Writes the checkpoint; afterwards everything committed so far is durable.
     fn checkpoint(&mut self, cfg: &RunConfig, path: &Path) -> Result<(), LearnerError> {
         let started = Instant::now();
-        let sequencing = self.intake.sequencing();
+        let next_seq = self.intake.next_seq();
         let flat = |vs: &tch::nn::VarStore| equi::params::to_flat(vs);
         let placeholder = ReplayBuffer::new(1, 0, 1);
         let state = LearnerState {
             format: STATE_FORMAT,
             config_toml: cfg.to_toml(),
             tally: self.tally,
-            sequencing: sequencing.clone(),
+            sequencing: Sequencing::of(next_seq),
             actor: flat(&self.sac.actor_vs)?,
             critic: flat(&self.sac.critic_vs)?,
             target: flat(&self.sac.target_vs)?,
@@ -511,7 +511,7 @@ impl Learning {
         let saved = state.save(path);
         self.buffer = state.buffer;
         saved?;
-        self.durable_next.copy_from_slice(&sequencing.next_seq);
+        self.durable_next = next_seq;
         tracing::info!(
             sgd_steps = self.tally.sgd_steps,
             transitions = self.buffer.len(),
@@ -541,7 +541,7 @@ impl Learning {
         Progress {
             tally: self.tally,
             buffer_len: self.buffer.entries() as u64,
-            received_next: self.intake.received_next(),
+            received_next: self.intake.next_seq(),
             durable_next: self.durable_next,
             stats,
             weights,
@@ -861,7 +861,7 @@ mod tests {
         ctx.resume = true;
         let mut b = Learning::resumed(&ctx, &path).unwrap();
         assert_eq!(a.tally, b.tally);
-        assert_eq!(b.intake.received_next()[..2], [6, 1]);
+        assert_eq!(b.intake.next_seq()[..2], [6, 1]);
         let obs = Tensor::rand([2, 2, 128, 128], tch::kind::FLOAT_CPU) * 0.3;
         let act = Tensor::rand([2, 5], tch::kind::FLOAT_CPU) * 2.0 - 1.0;
         let (ma, sa) = a.sac.actor.forward(&obs).unwrap();

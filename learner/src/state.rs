@@ -36,8 +36,14 @@ pub struct Sequencing {
 
 impl Sequencing {
     pub fn new() -> Self {
+        Self::of([0; MAX_WORKERS])
+    }
+
+    /// The record of `next_seq` (kept as a list so that a checkpoint of another `MAX_WORKERS`
+    /// is refused by its length, not misread).
+    pub fn of(next_seq: [u64; MAX_WORKERS]) -> Self {
         Sequencing {
-            next_seq: vec![0; MAX_WORKERS],
+            next_seq: next_seq.to_vec(),
         }
     }
 }
