@@ -24,18 +24,27 @@ impl Fingers {
     /// `yaw` is the gripper's yaw about world +z; `offset_m` the distance from the gripper axis
     /// to each finger's inner face (0 closed, 0.04 fully open), as measured.
     pub fn draw(&self, view: &View, depth: &mut [f32], yaw: f32, offset_m: f32) {
-        let (s, c) = yaw.sin_cos();
+        let under = self.footprint(yaw, offset_m);
         for row in 0..view.side {
             for col in 0..view.side {
                 let (dx, dy) = view.pixel_offset(row, col);
-                // Into the gripper frame: u along the closing axis, v across it.
-                let u = c * dx + s * dy;
-                let v = -s * dx + c * dy;
-                let along = u.abs() - offset_m;
-                if v.abs() <= self.width_m / 2.0 && (0.0..=self.thickness_m).contains(&along) {
+                if under(dx, dy) {
                     depth[row * view.side + col] = 0.0;
                 }
             }
+        }
+    }
+
+    /// Whether the point at offset `(dx, dy)` from the gripper axis is under a finger, with
+    /// `yaw` and `offset_m` as in [`Fingers::draw`].
+    pub fn footprint(&self, yaw: f32, offset_m: f32) -> impl Fn(f32, f32) -> bool {
+        let (s, c) = yaw.sin_cos();
+        let (half_width, thickness) = (self.width_m / 2.0, self.thickness_m);
+        move |dx, dy| {
+            // Into the gripper frame: u along the closing axis, v across it.
+            let u = c * dx + s * dy;
+            let v = -s * dx + c * dy;
+            v.abs() <= half_width && (0.0..=thickness).contains(&(u.abs() - offset_m))
         }
     }
 }

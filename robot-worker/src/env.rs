@@ -615,7 +615,8 @@ impl<C: CameraSource> Env for RobotEnv<C> {
     /// The task's scripted expert on what the cameras see. Block Picking and Clutter
     /// Grasping: go over the centre of the highest object's top face turning to the grasp
     /// yaw, go down to 2 cm below its top with the fingers open, close, lift; after closing
-    /// on nothing or pressing on something, go up open and look again. Block Pushing and Block in Bowl: [`crate::expert`].
+    /// on nothing or pressing on something, go up open and look again. Block Pushing and
+    /// Block in Bowl: [`crate::expert`].
     fn expert_action(&mut self) -> Option<Action> {
         let task = self.cfg.env.task;
         if matches!(task, Task::BlockPushing | Task::BlockInBowl) {
@@ -680,7 +681,6 @@ impl<C: CameraSource> Env for RobotEnv<C> {
             self.expert_target = None;
         }
         let task = self.cfg.env.task;
-        let pixels = self.object_pixels();
         let clear = self
             .expert_target
             .is_none_or(|[_, _, top]| tcp[2] > clear_above(top));
@@ -688,8 +688,7 @@ impl<C: CameraSource> Env for RobotEnv<C> {
         // Never below the workspace: a low object is grasped as low as the arm may go.
         let lowest = (e.floor_z + 0.01).max(self.robot.workspace().min[2]);
         let grasp_z = |top: f64| (top - expert::GRASP_BELOW_TOP_M).max(lowest);
-        if clear && pixels.len() >= e.empty_pixels as usize {
-            let seen = self.seen.as_ref()?;
+        if clear && !self.bin_is_empty() {
             let heights: Vec<f32> = seen.scene.iter().map(|d| tcp[2] as f32 - d).collect();
             let above = (e.floor_z + e.empty_height_m) as f32;
             // The object's top face: the pixels within 1 cm of the highest one, joined to it.

@@ -115,23 +115,15 @@ pub fn finger_obstruction(
     yaw: f64,
     grasp_z: f32,
 ) -> usize {
-    let (s, c) = (yaw as f32).sin_cos();
-    let open = (STROKE_M / 2.0) as f32;
+    let under = FINGERS.footprint(yaw as f32, (STROKE_M / 2.0) as f32);
     let side = view.side;
     heights
         .iter()
         .enumerate()
         .filter(|(i, z)| {
-            if **z <= grasp_z - FINGERTIPS_BELOW_TCP_M + FINGER_CLEARANCE_M {
-                return false;
-            }
             let (px, py) = view.pixel_offset(i / side, i % side);
-            let (dx, dy) = (px - centre[0], py - centre[1]);
-            // Into the gripper frame: u along the closing axis, v across it.
-            let u = c * dx + s * dy;
-            let v = -s * dx + c * dy;
-            v.abs() <= FINGERS.width_m / 2.0
-                && (0.0..=FINGERS.thickness_m).contains(&(u.abs() - open))
+            **z > grasp_z - FINGERTIPS_BELOW_TCP_M + FINGER_CLEARANCE_M
+                && under(px - centre[0], py - centre[1])
         })
         .count()
 }
