@@ -30,6 +30,19 @@ fn still() -> Action {
 }
 
 #[test]
+fn the_lab_config_puts_the_fingertips_where_the_fakes_are() {
+    // The experts and the bin map read the offset from deploy/robot.toml; the fake's gripper
+    // is the sim's. Apart, every expert grasp here would stop short or press on the floor.
+    let cfg = common::robot_config(Task::BlockPicking);
+    let tips = cfg.gripper.fingertips_below_tcp_m;
+    assert!(
+        (tips - f64::from(sim_worker::scene::FINGERTIP_BELOW_M)).abs() < 1e-6,
+        "deploy/robot.toml: gripper.fingertips_below_tcp_m = {tips}, the fake's gripper {}",
+        sim_worker::scene::FINGERTIP_BELOW_M
+    );
+}
+
+#[test]
 fn a_closed_grasp_holds_the_block_through_a_lift_and_a_miss_reads_obj_3() {
     with_timeout(120, || {
         let (fake, cfg) = fake(Task::BlockPicking, 1);

@@ -112,6 +112,10 @@ pub struct GripperSection {
     pub force: u8,
     /// Longest a move of the fingers may take, seconds.
     pub move_timeout_s: f64,
+    /// How far the fingertips reach below the TCP set on the pendant, metres. The experts
+    /// keep the tips off the bin floor and off the neighbours with it, and the bin map cuts
+    /// the gripper out down to the tips.
+    pub fingertips_below_tcp_m: f64,
 }
 
 /// One bin: an axis-aligned rectangle on the table.
@@ -328,6 +332,14 @@ impl RobotConfig {
             self.gripper.move_timeout_s,
             0.1,
             10.0,
+            false,
+        )?;
+        // The 2F-85's fingers are 5 cm long: a larger offset is a TCP set somewhere else.
+        in_range(
+            "gripper.fingertips_below_tcp_m",
+            self.gripper.fingertips_below_tcp_m,
+            0.0,
+            0.06,
             false,
         )?;
 
@@ -583,6 +595,10 @@ mod tests {
                 Box::new(|c| c.recovery.unlock_wait_s = 4.9),
             ),
             ("recovery.lift_m", Box::new(|c| c.recovery.lift_m = 0.2)),
+            (
+                "gripper.fingertips_below_tcp_m",
+                Box::new(|c| c.gripper.fingertips_below_tcp_m = -0.01),
+            ),
             (
                 "robot.register_base",
                 Box::new(|c| c.robot.register_base = 0),

@@ -270,6 +270,7 @@ impl<C: CameraSource> RobotEnv<C> {
         let gripper = GripperPose {
             position: [p[0] as f32, p[1] as f32, p[2] as f32],
             yaw: yaw_of(&p) as f32,
+            fingertips_below_tcp_m: self.cfg.gripper.fingertips_below_tcp_m as f32,
         };
         Ok(Some(BinMap::fuse(&seen.frames, &crop, &gripper)?))
     }
@@ -309,6 +310,7 @@ impl<C: CameraSource> RobotEnv<C> {
     /// else stands on the floor (with its yaw), or only the carry when `holding`.
     fn bowl_plan(&self, holding: bool) -> Option<Vec<Waypoint>> {
         let e = &self.cfg.env;
+        let tips_below = self.cfg.gripper.fingertips_below_tcp_m;
         let map = self
             .bin_map()
             .inspect_err(|err| tracing::warn!("expert: no bin map: {err}"))
@@ -324,6 +326,7 @@ impl<C: CameraSource> RobotEnv<C> {
                 0.0,
                 bowl.center,
                 e.floor_z,
+                tips_below,
                 true,
             ));
         }
@@ -346,6 +349,7 @@ impl<C: CameraSource> RobotEnv<C> {
             yaw,
             bowl.center,
             e.floor_z,
+            tips_below,
             false,
         ))
     }
@@ -685,8 +689,10 @@ impl<C: CameraSource> Env for RobotEnv<C> {
             .expert_target
             .is_none_or(|[_, _, top]| tcp[2] > clear_above(top));
         let e = &self.cfg.env;
-        // Never below the workspace: a low object is grasped as low as the arm may go.
-        let lowest = (e.floor_z + 0.01).max(self.robot.workspace().min[2]);
+        let tips_below = self.cfg.gripper.fingertips_below_tcp_m;
+        // The fingertips above the floor and the TCP inside the workspace: a low object is
+        // grasped as low as the arm may go.
+        let lowest = (e.floor_z + tips_below).max(self.robot.workspace().min[2]);
         let grasp_z = |top: f64| (top - expert::GRASP_BELOW_TOP_M).max(lowest);
         if clear && !self.bin_is_empty() {
             let heights: Vec<f32> = seen.scene.iter().map(|d| tcp[2] as f32 - d).collect();
@@ -719,8 +725,8 @@ impl<C: CameraSource> Env for RobotEnv<C> {
                 expert::square_yaw(&xy, [cx as f32, cy as f32])
             } else {
                 let start = self.expert_rng.signed_unit() * std::f64::consts::FRAC_PI_2;
-                let z = grasp_z(top) as f32;
-                grasp::clearest_yaw(&self.view, &heights, &face, z, start, CLUTTER_YAWS)
+                let tips_z = (grasp_z(top) - tips_below) as f32;
+                grasp::clearest_yaw(&self.view, &heights, &face, tips_z, start, CLUTTER_YAWS)
             };
         }
         let [x, y, top] = self.expert_target?;

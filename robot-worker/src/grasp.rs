@@ -31,8 +31,9 @@
 //!     .collect();
 //! let face = top_face(&view, &heights, 0.01, 0.01).unwrap();
 //! assert!(face.pixels.len() > 200 && face.centre[1].abs() < 0.002);
-//! // Closing along y would put a finger on the neighbour: the fingers close along x.
-//! let yaw = clearest_yaw(&view, &heights, &face, face.top - 0.02, 0.3, 8);
+//! // Closing along y would put a finger on the neighbour: the fingers close along x. The TCP
+//! // goes 2 cm below the top, the fingertips 1 cm further.
+//! let yaw = clearest_yaw(&view, &heights, &face, face.top - 0.03, 0.3, 8);
 //! assert!(yaw.sin().abs() < 0.4);
 //! ```
 
@@ -43,9 +44,6 @@ use heightmap::View;
 use crate::env::FINGERS;
 use crate::gripper::STROKE_M;
 
-/// How far below the TCP the fingertips may reach, metres: the 2F-85's TCP is usually set
-/// between the finger pads, about 1 cm above the tips (as in the fake UR5).
-pub const FINGERTIPS_BELOW_TCP_M: f32 = 0.01;
 /// A pixel under a finger is in the way when it stands within this of the fingertips' lowest
 /// point, metres.
 pub const FINGER_CLEARANCE_M: f32 = 0.005;
@@ -106,14 +104,14 @@ pub fn top_face(view: &View, heights: &[f32], above_m: f32, band_m: f32) -> Opti
 }
 
 /// How many pixels the fully open fingers, centred at `centre` (offset from the gripper,
-/// metres) and closing along the yaw `yaw`, would meet on their way down with the TCP to
-/// `grasp_z`.
+/// metres) and closing along the yaw `yaw`, would meet on their way down with the fingertips
+/// to `tips_z` (the TCP's grasp height less `gripper.fingertips_below_tcp_m`).
 pub fn finger_obstruction(
     view: &View,
     heights: &[f32],
     centre: [f32; 2],
     yaw: f64,
-    grasp_z: f32,
+    tips_z: f32,
 ) -> usize {
     let under = FINGERS.footprint(yaw as f32, (STROKE_M / 2.0) as f32);
     let side = view.side;
@@ -122,8 +120,7 @@ pub fn finger_obstruction(
         .enumerate()
         .filter(|(i, z)| {
             let (px, py) = view.pixel_offset(i / side, i % side);
-            **z > grasp_z - FINGERTIPS_BELOW_TCP_M + FINGER_CLEARANCE_M
-                && under(px - centre[0], py - centre[1])
+            **z > tips_z + FINGER_CLEARANCE_M && under(px - centre[0], py - centre[1])
         })
         .count()
 }
@@ -136,7 +133,7 @@ pub fn clearest_yaw(
     view: &View,
     heights: &[f32],
     face: &TopFace,
-    grasp_z: f32,
+    tips_z: f32,
     start: f64,
     candidates: usize,
 ) -> f64 {
@@ -160,7 +157,7 @@ pub fn clearest_yaw(
     let best = (0..n)
         .map(|k| start + PI * k as f64 / n as f64)
         .min_by_key(|&yaw| {
-            let blocked = finger_obstruction(view, heights, face.centre, yaw, grasp_z);
+            let blocked = finger_obstruction(view, heights, face.centre, yaw, tips_z);
             (blocked, extent_px(yaw))
         })
         .unwrap_or(start);
@@ -219,7 +216,7 @@ mod tests {
     #[test]
     fn the_fingers_are_turned_away_from_a_neighbour_whatever_the_start() {
         // A 3 cm cube 4 cm high at the centre, a neighbour 3.5 cm high (above the grasp
-        // height, 2 cm) 5.5 cm away along the diagonal x = y.
+        // height, 2 cm, and the fingertips, 1 cm) 5.5 cm away along the diagonal x = y.
         let (view, h) = map(|x, y| {
             if x.abs() < 0.015 && y.abs() < 0.015 {
                 0.04
@@ -231,18 +228,19 @@ mod tests {
         });
         let face = top_face(&view, &h, 0.01, 0.01).unwrap();
         assert!(face.centre[0].abs() < 1e-3 && face.centre[1].abs() < 1e-3);
-        let grasp_z = face.top - 0.02;
+        // The TCP 2 cm below the top, the fingertips 1 cm below the TCP.
+        let tips_z = face.top - 0.03;
         // Closing along the diagonal lands a finger on the neighbour; across it does not.
-        assert!(finger_obstruction(&view, &h, face.centre, PI / 4.0, grasp_z) > 10);
+        assert!(finger_obstruction(&view, &h, face.centre, PI / 4.0, tips_z) > 10);
         assert_eq!(
-            finger_obstruction(&view, &h, face.centre, -PI / 4.0, grasp_z),
+            finger_obstruction(&view, &h, face.centre, -PI / 4.0, tips_z),
             0
         );
         for start in [-1.5, -0.7, 0.0, 0.5, 0.785, 1.2] {
-            let yaw = clearest_yaw(&view, &h, &face, grasp_z, start, 8);
+            let yaw = clearest_yaw(&view, &h, &face, tips_z, start, 8);
             assert!((-PI / 2.0..PI / 2.0).contains(&yaw), "{yaw}");
             assert_eq!(
-                finger_obstruction(&view, &h, face.centre, yaw, grasp_z),
+                finger_obstruction(&view, &h, face.centre, yaw, tips_z),
                 0,
                 "{yaw}"
             );
@@ -260,7 +258,7 @@ mod tests {
             }
         });
         let face = top_face(&view, &h, 0.01, 0.01).unwrap();
-        let yaw = clearest_yaw(&view, &h, &face, face.top - 0.02, 0.1, 8);
+        let yaw = clearest_yaw(&view, &h, &face, face.top - 0.03, 0.1, 8);
         assert!((yaw.abs() - PI / 2.0).abs() < PI / 8.0 + 1e-9, "{yaw}");
     }
 }

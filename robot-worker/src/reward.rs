@@ -52,8 +52,6 @@ pub const GRIPPER_HALF_LENGTH_M: f32 = 0.075;
 pub const GRIPPER_HALF_WIDTH_M: f32 = 0.035;
 /// Points this far below the fingertips still belong to the gripper (noise), metres.
 const FINGERTIP_MARGIN_M: f32 = 0.005;
-/// The fingertips are this far below the TCP (the sim's and the fake's gripper), metres.
-pub const FINGERTIP_BELOW_TCP_M: f32 = 0.01;
 /// Edge of the block, metres (the reference's 5 cm cube).
 pub const BLOCK_SIZE_M: f32 = 0.05;
 /// How much higher than its resting height an object may read and still rest, metres.
@@ -83,13 +81,15 @@ const MIN_RIM_PIXELS: usize = 30;
 pub struct GripperPose {
     pub position: [f32; 3],
     pub yaw: f32,
+    /// How far the fingertips reach below the TCP, metres (`gripper.fingertips_below_tcp_m`).
+    pub fingertips_below_tcp_m: f32,
 }
 
 impl GripperPose {
     /// True when `p` is part of the gripper: inside its turned footprint, from its
     /// fingertips up.
     pub fn covers(&self, p: [f32; 3]) -> bool {
-        if p[2] < self.position[2] - FINGERTIP_BELOW_TCP_M - FINGERTIP_MARGIN_M {
+        if p[2] < self.position[2] - self.fingertips_below_tcp_m - FINGERTIP_MARGIN_M {
             return false;
         }
         let (dx, dy) = (p[0] - self.position[0], p[1] - self.position[1]);
@@ -485,6 +485,7 @@ mod tests {
         let g = GripperPose {
             position: [-0.5, -0.2, -0.07],
             yaw: std::f32::consts::FRAC_PI_2,
+            fingertips_below_tcp_m: 0.01,
         };
         // Turned 90°: the closing axis is base y.
         assert!(g.covers([-0.5, -0.2 + 0.06, -0.06]));
