@@ -306,11 +306,18 @@ impl<C: CameraSource> RobotEnv<C> {
         Some(expert::push_plan(block, goal, e.floor_z))
     }
 
+    /// The lowest TCP height an expert grasps at: the fingertips on the bin floor, and never
+    /// below the workspace (the arm is clipped there, and a plan aiming lower never arrives).
+    fn lowest_grasp_z(&self) -> f64 {
+        let tips_on_floor = self.cfg.env.floor_z + self.cfg.gripper.fingertips_below_tcp_m;
+        tips_on_floor.max(self.robot.workspace().min[2])
+    }
+
     /// Block in Bowl's expert plan from the last look: the bowl by its rim, the block as what
     /// else stands on the floor (with its yaw), or only the carry when `holding`.
     fn bowl_plan(&self, holding: bool) -> Option<Vec<Waypoint>> {
         let e = &self.cfg.env;
-        let tips_below = self.cfg.gripper.fingertips_below_tcp_m;
+        let lowest = self.lowest_grasp_z();
         let map = self
             .bin_map()
             .inspect_err(|err| tracing::warn!("expert: no bin map: {err}"))
@@ -326,7 +333,7 @@ impl<C: CameraSource> RobotEnv<C> {
                 0.0,
                 bowl.center,
                 e.floor_z,
-                tips_below,
+                lowest,
                 true,
             ));
         }
@@ -349,7 +356,7 @@ impl<C: CameraSource> RobotEnv<C> {
             yaw,
             bowl.center,
             e.floor_z,
-            tips_below,
+            lowest,
             false,
         ))
     }
@@ -689,11 +696,8 @@ impl<C: CameraSource> Env for RobotEnv<C> {
             .expert_target
             .is_none_or(|[_, _, top]| tcp[2] > clear_above(top));
         let e = &self.cfg.env;
-        let tips_below = self.cfg.gripper.fingertips_below_tcp_m;
-        // The fingertips above the floor and the TCP inside the workspace: a low object is
-        // grasped as low as the arm may go.
-        let lowest = (e.floor_z + tips_below).max(self.robot.workspace().min[2]);
-        let grasp_z = |top: f64| (top - expert::GRASP_BELOW_TOP_M).max(lowest);
+        let lowest = self.lowest_grasp_z();
+        let grasp_z = |top: f64| expert::grasp_z(top, lowest);
         if clear && !self.bin_is_empty() {
             let heights: Vec<f32> = seen.scene.iter().map(|d| tcp[2] as f32 - d).collect();
             let above = (e.floor_z + e.empty_height_m) as f32;
@@ -725,6 +729,7 @@ impl<C: CameraSource> Env for RobotEnv<C> {
                 expert::square_yaw(&xy, [cx as f32, cy as f32])
             } else {
                 let start = self.expert_rng.signed_unit() * std::f64::consts::FRAC_PI_2;
+                let tips_below = self.cfg.gripper.fingertips_below_tcp_m;
                 let tips_z = (grasp_z(top) - tips_below) as f32;
                 grasp::clearest_yaw(&self.view, &heights, &face, tips_z, start, CLUTTER_YAWS)
             };

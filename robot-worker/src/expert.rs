@@ -146,21 +146,27 @@ pub fn push_plan(block: [f32; 2], goal: [f32; 2], floor_z: f64) -> Vec<Waypoint>
     ]
 }
 
-/// Block in Bowl: pick the block (centre `block`, top `top` above the floor, yaw `yaw`) and
-/// drop it over the bowl's centre `bowl`; when `holding`, only the carry and the release. The
-/// TCP stays `tips_below_tcp_m` above the floor, the fingertips on it.
+/// The TCP's grasp height for an object whose top is at `top_z`: [`GRASP_BELOW_TOP_M`] below
+/// it, never below `lowest_z` (the fingertips on the floor, the TCP inside the workspace).
+pub fn grasp_z(top_z: f64, lowest_z: f64) -> f64 {
+    (top_z - GRASP_BELOW_TOP_M).max(lowest_z)
+}
+
+/// Block in Bowl: pick the block (centre `block`, top `top` above the floor, yaw `yaw`) at
+/// [`grasp_z`] and drop it over the bowl's centre `bowl`; when `holding`, only the carry and
+/// the release.
 pub fn bowl_plan(
     block: [f32; 2],
     top: f32,
     yaw: f64,
     bowl: [f32; 2],
     floor_z: f64,
-    tips_below_tcp_m: f64,
+    lowest_z: f64,
     holding: bool,
 ) -> Vec<Waypoint> {
     let b = [f64::from(block[0]), f64::from(block[1])];
     let top_z = floor_z + f64::from(top);
-    let grasp_z = (top_z - GRASP_BELOW_TOP_M).max(floor_z + tips_below_tcp_m);
+    let grasp_z = grasp_z(top_z, lowest_z);
     let w = |x: f64, y: f64, z: f64, moving: f32, arrive: f32| Waypoint {
         pose: [x, y, z, yaw],
         moving,
@@ -270,7 +276,7 @@ mod tests {
 
     #[test]
     fn the_bowl_plan_picks_lifts_and_releases_over_the_bowl() {
-        let p = bowl_plan([0.0, 0.0], 0.05, 0.1, [0.1, 0.1], -0.1, 0.01, false);
+        let p = bowl_plan([0.0, 0.0], 0.05, 0.1, [0.1, 0.1], -0.1, -0.09, false);
         assert_eq!(p.len(), 4);
         assert_eq!((p[1].moving, p[1].arrive), (1.0, 0.0), "closes on arrival");
         assert!((p[1].pose[2] - (-0.07)).abs() < 1e-6);
@@ -280,7 +286,7 @@ mod tests {
             "opens over the bowl"
         );
         assert_eq!(
-            bowl_plan([0.0, 0.0], 0.05, 0.1, [0.1, 0.1], -0.1, 0.01, true).len(),
+            bowl_plan([0.0, 0.0], 0.05, 0.1, [0.1, 0.1], -0.1, -0.09, true).len(),
             1
         );
     }
