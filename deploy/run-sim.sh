@@ -11,7 +11,9 @@
 #   --bin-dir use the binaries in this folder and skip set-up and build (tests do this)
 #   --runs-dir where run folders go (default runs/)
 # Writes runs/<task>__<algo>-<model>-<group>__<seed>__<time>/: config.toml, metrics.jsonl,
-# PNG curves, actor.safetensors, eval.json, snapshots/ and every process's log. Ctrl-C stops
+# PNG curves, actor.safetensors, eval.json, snapshots/ and every process's log (with
+# sac.actor_average, as in `quick`, also actor_online.safetensors and eval_online.json: the
+# actor the workers acted with, beside the average that the run delivers). Ctrl-C stops
 # every process cleanly.
 set -euo pipefail
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
@@ -132,6 +134,12 @@ tail -1 "$dir/learner.log"
 step "greedy evaluation: $eval_episodes episodes"
 "$bin/sim-worker" --config "$dir/config.toml" eval --weights "$dir/actor.safetensors" \
   --episodes "$eval_episodes" --out "$dir/eval.json"
+# With sac.actor_average the run delivers the averaged actor; the actor itself, the one the
+# workers acted with, is evaluated on the same episodes beside it.
+if [ -e "$dir/actor_online.safetensors" ]; then
+  "$bin/sim-worker" --config "$dir/config.toml" eval --weights "$dir/actor_online.safetensors" \
+    --episodes "$eval_episodes" --out "$dir/eval_online.json"
+fi
 # The greedy learning curve: every actor snapshot evaluated on the same episodes.
 snapshots=("$dir"/snapshots/actor_*.safetensors)
 if [ "$curve_episodes" -gt 0 ] && [ -e "${snapshots[0]}" ]; then

@@ -410,6 +410,7 @@ impl Learning {
         let update = self.sac.update(&BatchTensors::from_batch(batch, device))?;
         self.buffer.update_priorities(batch, &update.td_error);
         self.tally.sgd_steps += 1;
+        self.sac.average_actor(self.tally.sgd_steps)?;
         Ok(update.stats)
     }
 
@@ -458,6 +459,10 @@ impl Learning {
         ] {
             equi::params::load_flat(vs, flat).map_err(|e| mismatch(what, e.to_string()))?;
         }
+        if let Some(vs) = &mut sac.actor_average_vs {
+            equi::params::load_flat(vs, &state.actor_average)
+                .map_err(|e| mismatch("averaged actor", e.to_string()))?;
+        }
         for (what, opt, st) in [
             ("actor optimiser", &mut sac.actor_opt, &state.actor_opt),
             ("critic optimiser", &mut sac.critic_opt, &state.critic_opt),
@@ -486,6 +491,25 @@ impl Learning {
         })
     }
 
+    /// Writes the delivered actor as `dir/actor{suffix}.safetensors` (the snapshots are
+    /// `snapshots/actor_0000100.safetensors`, ...), and with an averaged actor the actor
+    /// itself beside it as `online{suffix}` (`actor_online` for the final one).
+    fn save_actors(&self, dir: &Path, suffix: &str) -> Result<(), LearnerError> {
+        save_actor(
+            self.sac.delivered_actor(),
+            &dir.join(format!("actor{suffix}.safetensors")),
+        )?;
+        if self.sac.actor_average_vs.is_some() {
+            let online = if suffix.is_empty() {
+                "actor_online.safetensors".to_owned()
+            } else {
+                format!("online{suffix}.safetensors")
+            };
+            save_actor(&self.sac.actor_vs, &dir.join(online))?;
+        }
+        Ok(())
+    }
+
     /// Writes the checkpoint; afterwards everything committed so far is durable.
     fn checkpoint(&mut self, cfg: &RunConfig, path: &Path) -> Result<(), LearnerError> {
         let started = Instant::now();
@@ -498,6 +522,10 @@ impl Learning {
             tally: self.tally,
             sequencing: Sequencing::of(next_seq),
             actor: flat(&self.sac.actor_vs)?,
+            actor_average: match &self.sac.actor_average_vs {
+                Some(vs) => flat(vs)?,
+                None => Vec::new(),
+            },
             critic: flat(&self.sac.critic_vs)?,
             target: flat(&self.sac.target_vs)?,
             log_alpha: flat(&self.sac.alpha_vs)?,
@@ -615,6 +643,7 @@ fn build_sac(
         gamma: cfg.sac.gamma,
         tau: cfg.sac.tau,
         demo_weight,
+        actor_average: cfg.sac.actor_average,
     };
     Ok(Sac::new(
         ctx.device,
@@ -716,7 +745,7 @@ fn sgd_thread(
                 l.checkpoint(cfg, &ckpt_path)?;
             }
             if cfg.run.snapshot_every > 0 && step % cfg.run.snapshot_every == 0 {
-                save_actor(&l.sac.actor_vs, &snapshot_path(ctx.run_dir, step))?;
+                l.save_actors(&ctx.run_dir.join("snapshots"), &format!("_{step:07}"))?;
             }
             send(l.progress(Some(stats), weights, false))?;
         } else if got > 0 {
@@ -736,14 +765,7 @@ fn sgd_thread(
     }
     l.checkpoint(cfg, &ckpt_path)?;
     send(l.progress(None, None, true))?;
-    save_actor(&l.sac.actor_vs, &ctx.run_dir.join("actor.safetensors"))
-}
-
-/// Where the actor of SGD step `step` is saved when `run.snapshot_every` asks for it.
-fn snapshot_path(run_dir: &Path, step: u64) -> PathBuf {
-    run_dir
-        .join("snapshots")
-        .join(format!("actor_{step:07}.safetensors"))
+    l.save_actors(ctx.run_dir, "")
 }
 
 /// Writes the actor's weights to `path` atomically (a reader never sees half a file).
@@ -843,8 +865,9 @@ mod tests {
         let _rng = crate::torch_rng_lock();
         let dir = tempfile::tempdir().unwrap();
         let mut cfg = config();
-        // With priorities, so that they round-trip too.
+        // With priorities and an averaged actor, so that they round-trip too.
         cfg.buffer.sampling = Sampling::Prioritized;
+        cfg.sac.actor_average = 0.9;
         let stop = AtomicBool::new(false);
         let mut ctx = context(&cfg, dir.path(), false, &stop);
         let mut a = Learning::fresh(&ctx).unwrap();
@@ -876,6 +899,13 @@ mod tests {
             assert!(qa.equal(&qb), "critic/target outputs differ");
         }
         assert_eq!(a.sac.alpha(), b.sac.alpha());
+        let flat = |l: &Learning| equi::params::to_flat(l.sac.delivered_actor()).unwrap();
+        assert_eq!(flat(&a), flat(&b), "the averaged actors differ");
+        assert_ne!(
+            flat(&a),
+            equi::params::to_flat(&a.sac.actor_vs).unwrap(),
+            "the average is the actor itself"
+        );
         // Same buffer contents and sampling stream, same optimiser moments: the next update
         // is the same update.
         let (mut ba, mut bb) = (Batch::default(), Batch::default());
@@ -886,6 +916,30 @@ mod tests {
         assert_eq!(ba, bb, "the buffers differ");
         assert!(b.buffer.per_params().is_some(), "priorities were lost");
         assert_eq!(update(&mut a), update(&mut b));
+        assert_eq!(flat(&a), flat(&b), "the averages moved apart");
+
+        // The run delivers the average and keeps the actor itself beside it.
+        a.save_actors(dir.path(), "").unwrap();
+        a.save_actors(&dir.path().join("snapshots"), "_0000003")
+            .unwrap();
+        for (file, vs) in [
+            ("actor.safetensors", a.sac.delivered_actor()),
+            ("actor_online.safetensors", &a.sac.actor_vs),
+            (
+                "snapshots/actor_0000003.safetensors",
+                a.sac.delivered_actor(),
+            ),
+            ("snapshots/online_0000003.safetensors", &a.sac.actor_vs),
+        ] {
+            let mut loaded = tch::nn::VarStore::new(tch::Device::Cpu);
+            equi::models::actor(&loaded.root(), &ctx.net).unwrap();
+            equi::params::load_safetensors(&mut loaded, &dir.path().join(file)).unwrap();
+            assert_eq!(
+                equi::params::to_flat(&loaded).unwrap(),
+                equi::params::to_flat(vs).unwrap(),
+                "{file}"
+            );
+        }
     }
 
     #[test]

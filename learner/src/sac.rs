@@ -9,6 +9,11 @@
 //!    critic just updated;
 //! 3. temperature: L = −mean(log α · (log π + H_target)), detached log π;
 //! 4. target: θ′ ← (1 − τ) θ′ + τ θ after every update.
+//!
+//! Not in the reference: with `sac.actor_average` = β > 0, [`Sac::average_actor`] keeps φ̄,
+//! an exponential moving average of the actor's weights φ over the updates so far, and that
+//! is the policy a run delivers. The workers act with φ itself, so SAC still collects with
+//! its current policy; the average only smooths what is evaluated and deployed.
 
 use equi::models::{SacActor, SacCritic};
 use tch::nn;
@@ -32,6 +37,8 @@ pub struct SacHyper {
     /// SACfD's demonstration loss weight (0 = plain SAC): the actor's loss gains
     /// `demo_weight · MSE(a ~ π(s), a_expert)` over the batch's expert samples.
     pub demo_weight: f64,
+    /// Decay β of the actor's weight average (0 = none, the reference).
+    pub actor_average: f64,
 }
 
 impl Default for SacHyper {
@@ -45,6 +52,7 @@ impl Default for SacHyper {
             gamma: 0.99,
             tau: 0.01,
             demo_weight: 0.0,
+            actor_average: 0.0,
         }
     }
 }
@@ -116,6 +124,9 @@ pub struct Sac<A: ?Sized, C: ?Sized> {
     pub hyper: SacHyper,
     pub actor: Box<A>,
     pub actor_vs: nn::VarStore,
+    /// The exponential moving average of the actor's weights, when `hyper.actor_average` > 0:
+    /// the same variables as `actor_vs`, never trained.
+    pub actor_average_vs: Option<nn::VarStore>,
     pub critic: Box<C>,
     pub critic_vs: nn::VarStore,
     pub target: Box<C>,
@@ -138,15 +149,26 @@ pub enum SacError {
 
 impl<A: SacActor + ?Sized, C: SacCritic + ?Sized> Sac<A, C> {
     /// Builds the networks with `make_actor` / `make_critic` (the critic twice: once for the
-    /// target, which starts as an exact copy).
+    /// target, which starts as an exact copy; the actor twice when it is averaged, the
+    /// average starting as a copy too).
     pub fn new(
         device: Device,
         hyper: SacHyper,
-        make_actor: impl FnOnce(&nn::Path) -> equi::Result<Box<A>>,
+        make_actor: impl Fn(&nn::Path) -> equi::Result<Box<A>>,
         make_critic: impl Fn(&nn::Path) -> equi::Result<Box<C>>,
     ) -> Result<Self, SacError> {
         let actor_vs = nn::VarStore::new(device);
         let actor = make_actor(&actor_vs.root())?;
+        let actor_average_vs = if hyper.actor_average > 0.0 {
+            let mut vs = nn::VarStore::new(device);
+            // Only the variables are kept: the average is saved and published, never run here.
+            make_actor(&vs.root())?;
+            vs.copy(&actor_vs)?;
+            vs.freeze();
+            Some(vs)
+        } else {
+            None
+        };
         let critic_vs = nn::VarStore::new(device);
         let critic = make_critic(&critic_vs.root())?;
         let mut target_vs = nn::VarStore::new(device);
@@ -164,6 +186,7 @@ impl<A: SacActor + ?Sized, C: SacCritic + ?Sized> Sac<A, C> {
             hyper,
             actor,
             actor_vs,
+            actor_average_vs,
             critic,
             critic_vs,
             target,
@@ -228,7 +251,7 @@ impl<A: SacActor + ?Sized, C: SacCritic + ?Sized> Sac<A, C> {
         self.alpha_opt.step();
 
         // 4. target
-        self.soft_update_target();
+        self.soft_update_target()?;
 
         let stats = UpdateStats {
             critic_loss: critic_loss.double_value(&[]),
@@ -241,18 +264,30 @@ impl<A: SacActor + ?Sized, C: SacCritic + ?Sized> Sac<A, C> {
         Ok(Update { stats, td_error })
     }
 
-    /// θ′ ← (1 − τ) θ′ + τ θ, variable by variable (matched by name).
-    pub fn soft_update_target(&mut self) {
-        let tau = self.hyper.tau;
-        let source = self.critic_vs.variables();
-        tch::no_grad(|| {
-            for (name, mut t) in self.target_vs.variables() {
-                if let Some(s) = source.get(&name) {
-                    let mixed = &t * (1.0 - tau) + s * tau;
-                    t.copy_(&mixed);
-                }
-            }
-        });
+    /// θ′ ← (1 − τ) θ′ + τ θ.
+    pub fn soft_update_target(&mut self) -> Result<(), SacError> {
+        Ok(equi::params::soft_update(
+            &mut self.target_vs,
+            &self.critic_vs,
+            self.hyper.tau,
+        )?)
+    }
+
+    /// Folds the actor after its `updates`-th update into the average (no-op without one):
+    /// φ̄ ← φ̄ + r (φ − φ̄) with r = (1 − β) / (1 − βᵗ), the bias-corrected moving average,
+    /// so that φ̄ weighs the updates so far as β^age and not the untrained start.
+    pub fn average_actor(&mut self, updates: u64) -> Result<(), SacError> {
+        if let Some(average) = &mut self.actor_average_vs {
+            let beta = self.hyper.actor_average;
+            let rate = (1.0 - beta) / (1.0 - beta.powf(updates.max(1) as f64));
+            equi::params::soft_update(average, &self.actor_vs, rate)?;
+        }
+        Ok(())
+    }
+
+    /// The weights a run delivers: the averaged actor's when there is one, else the actor's.
+    pub fn delivered_actor(&self) -> &nn::VarStore {
+        self.actor_average_vs.as_ref().unwrap_or(&self.actor_vs)
     }
 }
 
@@ -433,6 +468,46 @@ mod tests {
     }
 
     #[test]
+    fn the_averaged_actor_is_the_bias_corrected_moving_average_of_the_actor() {
+        let _rng = crate::torch_rng_lock();
+        assert!(
+            sac().actor_average_vs.is_none(),
+            "averaging is off by default"
+        );
+        let mut sac = sac_with(SacHyper {
+            actor_average: 0.9,
+            ..SacHyper::default()
+        });
+        let copy = |vs: &nn::VarStore| -> Vec<(String, Tensor)> {
+            vs.variables()
+                .into_iter()
+                .map(|(k, v)| (k, v.copy()))
+                .collect()
+        };
+        let batch = bandit_batch();
+        // The first update's average is that update's actor: the untrained start weighs nothing.
+        sac.update(&batch).unwrap();
+        sac.average_actor(1).unwrap();
+        let first = copy(&sac.actor_vs);
+        let average = sac.delivered_actor().variables();
+        for (name, v) in &first {
+            assert!(v.equal(&average[name]), "{name} is not the first actor");
+        }
+        // The second: (β(1 − β) φ₁ + (1 − β) φ₂) / (1 − β²) = (0.09 φ₁ + 0.1 φ₂) / 0.19.
+        sac.update(&batch).unwrap();
+        sac.average_actor(2).unwrap();
+        let (actor, average) = (sac.actor_vs.variables(), sac.delivered_actor().variables());
+        let mut actor_moved = 0.0f64;
+        for (name, old) in first {
+            let expect = (&old * 0.09 + &actor[&name] * 0.1) / 0.19;
+            let diff = (&average[&name] - expect).abs().max().double_value(&[]);
+            assert!(diff < 1e-6, "{name}: {diff}");
+            actor_moved = actor_moved.max((&actor[&name] - &old).abs().max().double_value(&[]));
+        }
+        assert!(actor_moved > 1e-4, "the update did not move the actor");
+    }
+
+    #[test]
     fn the_target_moves_by_tau_toward_the_critic() {
         let _rng = crate::torch_rng_lock();
         let mut sac = sac();
@@ -446,7 +521,7 @@ mod tests {
         });
         let before: Vec<(String, Tensor)> =
             before.into_iter().map(|(k, v)| (k, v.copy())).collect();
-        sac.soft_update_target();
+        sac.soft_update_target().unwrap();
         let after = sac.target_vs.variables();
         for (name, old) in before {
             let expect = &old * 0.99 + &critic[&name] * 0.01;

@@ -21,8 +21,9 @@ use crate::checkpoint::{self, CheckpointError};
 pub const CHECKPOINT_FILE: &str = "checkpoint.eqlk";
 
 /// Bumped whenever [`LearnerState`]'s layout changes, or what its network parameters mean (4:
-/// the kernel basis became e2cnn's per-irrep elements, `equi::basis::BASIS_VERSION` 2).
-pub const STATE_FORMAT: u32 = 4;
+/// the kernel basis became e2cnn's per-irrep elements, `equi::basis::BASIS_VERSION` 2; 5: the
+/// averaged actor).
+pub const STATE_FORMAT: u32 = 5;
 
 /// Per-worker intake bookkeeping that must survive a restart.
 #[derive(
@@ -104,6 +105,8 @@ pub struct LearnerState {
     pub sequencing: Sequencing,
     /// Flat parameter vectors (`equi::params::to_flat` order).
     pub actor: Vec<f32>,
+    /// The averaged actor (`sac.actor_average` > 0), empty without one.
+    pub actor_average: Vec<f32>,
     pub critic: Vec<f32>,
     pub target: Vec<f32>,
     pub log_alpha: Vec<f32>,

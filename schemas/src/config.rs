@@ -271,6 +271,11 @@ pub struct SacConfig {
     /// `sacfd` only: weight of the demonstration loss, the MSE between the actor's sampled
     /// action and the expert's on expert samples (the reference's `demon_w`, 1).
     pub demo_loss_weight: f64,
+    /// Decay β in [0, 1) of an exponential moving average of the actor's weights, updated
+    /// after every SGD step (0 = off, the reference). When on, the run delivers the average
+    /// (`actor.safetensors`, the snapshots, the greedy evaluation) and keeps the actor itself
+    /// as `actor_online.safetensors`; the workers act with the actor itself either way.
+    pub actor_average: f64,
 }
 
 impl Default for SacConfig {
@@ -288,6 +293,7 @@ impl Default for SacConfig {
             training_offset: 100,
             update_to_data: 1.0,
             demo_loss_weight: 1.0,
+            actor_average: 0.0,
         }
     }
 }
@@ -506,6 +512,15 @@ impl RunConfig {
                 format!("must be in (0, 1], got {}", self.sac.tau),
             ));
         }
+        if !(self.sac.actor_average >= 0.0 && self.sac.actor_average < 1.0) {
+            return Err((
+                "sac.actor_average",
+                format!(
+                    "must be in [0, 1) (0 = no average, 0.995 = about the last 200 steps), got {}",
+                    self.sac.actor_average
+                ),
+            ));
+        }
         if !self.sac.target_entropy.is_finite() {
             return Err(("sac.target_entropy", "must be finite".to_owned()));
         }
@@ -642,6 +657,7 @@ mod tests {
         for (text, key) in [
             ("[sac]\ngamma = 1.5", "sac.gamma"),
             ("[sac]\nactor_lr = 0.0", "sac.actor_lr"),
+            ("[sac]\nactor_average = 1.0", "sac.actor_average"),
             ("[run]\nworkers = 0", "run.workers"),
             ("[run]\nname = 'a/b'", "run.name"),
             ("[env]\nheightmap_size = 100", "env.heightmap_size"),

@@ -20,9 +20,13 @@ fn run_sim_trains_over_the_bus_with_two_workers_and_evaluates() {
             .map(String::from)
             .collect();
     args.extend(tests::short_run_sets(2));
-    // Plain SAC over uniform replay (the paper's method), so the system tests cover it too
-    // (run_robot runs the quick preset's SACfD over prioritized replay).
-    for set in ["sac.algorithm=\"sac\"", "buffer.sampling=\"uniform\""] {
+    // Plain SAC over uniform replay and no averaged actor (the paper's method), so the system
+    // tests cover it too (run_robot runs the quick preset's SACfD over prioritized replay).
+    for set in [
+        "sac.algorithm=\"sac\"",
+        "buffer.sampling=\"uniform\"",
+        "sac.actor_average=0",
+    ] {
         args.extend(["--set".into(), set.into()]);
     }
     args.extend(["--bin-dir".into(), bin_dir.display().to_string()]);
@@ -60,6 +64,10 @@ fn run_sim_trains_over_the_bus_with_two_workers_and_evaluates() {
     );
     let eval = std::fs::read_to_string(dir.join("eval.json")).unwrap();
     assert!(eval.contains("\"episodes\": 2"), "{eval}");
+    assert!(
+        !dir.join("actor_online.safetensors").exists(),
+        "an online actor beside an actor that is not averaged"
+    );
 
     // Zero lost: what the learner stored is what the workers sent.
     let summary = tests::summary_line(&dir.join("learner.log"), "learner done");
@@ -134,7 +142,8 @@ fn a_worker_that_keeps_dying_stops_the_run_with_its_log() {
 
 /// Same seed, same run: the worker acts only with the newest published weights, so neither
 /// the actions nor the learner's batches depend on timing, and two runs end with the same
-/// actor bit for bit.
+/// actor bit for bit — the delivered average and the online actor (`quick` averages), each
+/// evaluated.
 #[test]
 fn two_runs_with_one_seed_train_the_same_actor() {
     let bin_dir = tests::binary("learner").parent().unwrap().to_owned();
@@ -151,9 +160,17 @@ fn two_runs_with_one_seed_train_the_same_actor() {
         let dir = tests::the_run_dir(
             runs,
             "block_picking__sacfd-equi-d4__3__",
-            &["actor.safetensors"],
+            &[
+                "actor.safetensors",
+                "actor_online.safetensors",
+                "eval.json",
+                "eval_online.json",
+            ],
         );
-        std::fs::read(dir.join("actor.safetensors")).unwrap()
+        let read = |f: &str| std::fs::read(dir.join(f)).unwrap();
+        let (average, online) = (read("actor.safetensors"), read("actor_online.safetensors"));
+        assert!(average != online, "the delivered actor is the online one");
+        [average, online]
     };
     let (a, b) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
     let first = actor(a.path());
