@@ -161,7 +161,7 @@ impl<A: SacActor + ?Sized, C: SacCritic + ?Sized> Sac<A, C> {
         let actor = make_actor(&actor_vs.root())?;
         let actor_average_vs = if hyper.actor_average > 0.0 {
             let mut vs = nn::VarStore::new(device);
-            // Only the variables are kept: the average is saved and published, never run here.
+            // Only the variables are kept: the average is saved, never run here.
             make_actor(&vs.root())?;
             vs.copy(&actor_vs)?;
             vs.freeze();
