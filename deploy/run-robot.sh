@@ -7,7 +7,9 @@
 #                      bins, cameras, and [env] task
 #   --camera-bridge CMD  the camera bridge to start; it is called as
 #                      `CMD --run <run> --config <robot.toml>` and must publish each
-#                      [[cameras]] stream on the run's bus (robot-worker/src/bridge.rs)
+#                      [[cameras]] stream on the run's bus (robot-worker/src/bridge.rs).
+#                      Default: `robot-worker camera-bridge`, which runs each camera's
+#                      `source` command from the config (deploy/cameras/README.md)
 #   --fake             no robot: a physics-backed fake UR5 (the fake-ur5 binary) on loopback,
 #                      which also renders and publishes the cameras; for trying the whole chain
 #   --preset P         learner settings: paper (default; needs a GPU) or quick
@@ -58,7 +60,6 @@ mkdir -p "$runs"
 runs=$(cd "$runs" && pwd)
 cd "$root"
 [ -f "deploy/presets/$preset.toml" ] || die "unknown preset '$preset' (deploy/presets/ has: $(ls deploy/presets | sed 's/\.toml//' | tr '\n' ' '))"
-[ $fake = 1 ] || [ -n "$bridge" ] || die "no camera bridge: pass --camera-bridge CMD (it must publish the [[cameras]] streams of $config on the run's bus), or --fake to try the chain without a robot"
 
 if [ $build = 1 ]; then
   step "building release binaries (deploy/setup.sh --release)"
@@ -86,6 +87,12 @@ check_robot() {
   fi
 }
 need robot-worker
+if [ $fake = 0 ] && [ -z "$bridge" ]; then
+  step "camera sources in $config"
+  "$bin/robot-worker" --config "$config" camera-bridge --check ||
+    die "no camera bridge: give each [[cameras]] entry of $config a source (deploy/cameras/README.md), pass --camera-bridge CMD (it must publish the [[cameras]] streams on the run's bus), or --fake to try the chain without a robot"
+  bridge="$bin/robot-worker camera-bridge"
+fi
 if [ $fake = 0 ]; then
   # The real robot is checked before anything else starts.
   check_robot "$config"

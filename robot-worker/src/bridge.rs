@@ -90,6 +90,18 @@ pub enum BridgeError {
     Bus(#[from] BusError),
     #[error("camera bridge source: {0}")]
     Camera(#[from] CameraError),
+    /// `robot-worker camera-bridge` runs each camera's `source` command.
+    #[error(
+        "camera '{camera}' has no `source` in the robot configuration: set it to the command \
+         that writes its EQDF frames (deploy/cameras/README.md), or run another bridge"
+    )]
+    NoSource { camera: String },
+    #[error("camera '{camera}': its source failed {failures} times in a row, the last: {failure}")]
+    Source {
+        camera: String,
+        failures: u32,
+        failure: Box<crate::sidecar::SourceFailure>,
+    },
 }
 
 /// Publishes a frame of every camera in `cameras`, taken from `source`, every `period` until

@@ -140,6 +140,11 @@ pub struct CameraConfig {
     pub stream: String,
     /// Camera → base, from calibration.
     pub extrinsics: Extrinsics,
+    /// The command that produces this camera's depth frames for `robot-worker camera-bridge`
+    /// (run with `sh -c` from the repository root; it writes EQDF frames to its stdout:
+    /// [`crate::sidecar`], `deploy/cameras/`). Not needed with another bridge.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub source: Option<String>,
 }
 
 /// The robot `Env`: task, episode length, the bins' floor, heights and the reset routine.
@@ -408,6 +413,13 @@ impl RobotConfig {
                     allowed: "a rigid transform (orthonormal rotation, det +1, within 3 m)".into(),
                 });
             }
+            if c.source.as_deref().is_some_and(|s| s.trim().is_empty()) {
+                return Err(UnsafeSetting {
+                    key: format!("cameras[{i}].source"),
+                    value: "\"\"".into(),
+                    allowed: "a command that writes the camera's EQDF frames, or no key".into(),
+                });
+            }
         }
         self.check_env()
     }
@@ -630,6 +642,10 @@ mod tests {
             (
                 "cameras[0].extrinsics",
                 Box::new(|c| c.cameras[0].extrinsics.rotation[0][0] = 2.0),
+            ),
+            (
+                "cameras[1].source",
+                Box::new(|c| c.cameras[1].source = Some(" ".into())),
             ),
             ("env.floor_z", Box::new(|c| c.env.floor_z = 0.0)),
             ("env.max_steps", Box::new(|c| c.env.max_steps = 0)),

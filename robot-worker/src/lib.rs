@@ -12,7 +12,8 @@
 //! limit), [`config`] (`deploy/robot.toml`), [`check`] (the start-up checklist), [`robot`]
 //! (one RL step of motion), [`camera`] (the camera bridge's depth frames, the extrinsics
 //! format, fusion into the observation through the `heightmap` crate), [`bridge`] (the frames
-//! over the bus: the worker's camera source and the bridge's publishing loop), [`env`](mod@env) (the robot as
+//! over the bus: the worker's camera source and the bridge's publishing loop), [`sidecar`]
+//! (`robot-worker camera-bridge`: the real cameras' frames from each camera's source command), [`env`](mod@env) (the robot as
 //! an `actor::Env`: rewards, 50-step episodes, resets between two bins), [`reward`] (Block
 //! Pushing's and Block in Bowl's success tests from the cameras), [`expert`] (their scripted
 //! experts), [`grasp`] (where the picking experts grasp), [`selftest`] (the `Env`
@@ -50,4 +51,5 @@ pub mod rtde;
 pub mod safety;
 pub mod script;
 pub mod selftest;
+pub mod sidecar;
 pub mod status;

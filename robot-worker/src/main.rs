@@ -16,10 +16,10 @@ struct Args {
     #[command(subcommand)]
     command: Option<Command>,
     /// Run name (overrides the run configuration's `[run] name`): the bus namespace to join.
-    #[arg(long)]
+    #[arg(long, global = true)]
     run: Option<String>,
     /// Robot configuration (addresses, limits, workspace box, bins, cameras).
-    #[arg(long, default_value = "deploy/robot.toml")]
+    #[arg(long, global = true, default_value = "deploy/robot.toml")]
     config: PathBuf,
     /// The run's configuration (network, SAC, demonstrations; `<run dir>/config.toml`);
     /// needed to act for a learner.
@@ -42,6 +42,14 @@ enum Command {
     /// Run a kinematic fake UR5 (RTDE, script port, dashboard, Robotiq socket) on 127.0.0.1
     /// (the physics-backed one is the `fake-ur5` binary of the `fake-ur5` crate).
     FakeUr5(FakeArgs),
+    /// The camera bridge for real cameras: runs each `[[cameras]]` entry's `source` command
+    /// (it writes EQDF depth frames to its stdout: deploy/cameras/README.md) and publishes its
+    /// frames on the camera's stream of the run's bus (needs --run) until Ctrl-C.
+    CameraBridge {
+        /// Only check that every camera has a source, print them, and exit.
+        #[arg(long)]
+        check: bool,
+    },
     /// Greedy evaluation of saved actor weights on the robot: E episodes with tanh(mean)
     /// actions, frames from the run's camera bridge (needs --run-config).
     Eval {
@@ -67,6 +75,7 @@ fn main() -> anyhow::Result<()> {
         Some(Command::Check) => check(&args.config),
         Some(Command::SelfTest) => self_test(&args.config),
         Some(Command::FakeUr5(f)) => fake(&f),
+        Some(Command::CameraBridge { check }) => camera_bridge(&args, check),
         Some(Command::Eval {
             ref weights,
             episodes,
@@ -153,6 +162,34 @@ fn act(args: &Args) -> anyhow::Result<()> {
     let stop = actor::stop_on_signals();
     let summary = actor::worker::run_worker(&mut env, &worker_cfg, stop).context("robot-worker")?;
     println!("robot-worker done: {summary}");
+    Ok(())
+}
+
+/// `robot-worker camera-bridge`: the cameras' sources on the run's bus.
+fn camera_bridge(args: &Args, check: bool) -> anyhow::Result<()> {
+    let robot = RobotConfig::load(&args.config)
+        .with_context(|| format!("loading {}", args.config.display()))?;
+    for cam in &robot.cameras {
+        let Some(source) = &cam.source else {
+            bail!(robot_worker::bridge::BridgeError::NoSource {
+                camera: cam.name.clone()
+            })
+        };
+        println!(
+            "camera {} (id {}) on {}: {source}",
+            cam.name, cam.id, cam.stream
+        );
+    }
+    if check {
+        return Ok(());
+    }
+    let Some(run) = &args.run else {
+        bail!("which run's bus? pass --run NAME (deploy/run-robot.sh passes it)")
+    };
+    let stop = actor::stop_on_signals();
+    let frames = robot_worker::sidecar::run_sidecar_bridge(run, &robot.cameras, stop)
+        .context("camera bridge")?;
+    println!("camera bridge done: {frames} frames published");
     Ok(())
 }
 

@@ -75,8 +75,9 @@ impl Drop for FakeProcess {
     }
 }
 
-/// Runs the script (no build, the test's binaries) and kills it after `secs`.
-fn run_script(config: &Path, secs: u64) -> Output {
+/// Runs the script (no build, the test's binaries, `--camera-bridge bridge` if given) and
+/// kills it after `secs`.
+fn run_script(config: &Path, secs: u64, bridge: Option<&str>) -> Output {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
     let bin_dir = Path::new(env!("CARGO_BIN_EXE_robot-worker"))
         .parent()
@@ -85,8 +86,7 @@ fn run_script(config: &Path, secs: u64) -> Output {
         .arg(root.join("deploy/run-robot.sh"))
         .arg("--config")
         .arg(config)
-        // Never reached: the checks fail first.
-        .args(["--camera-bridge", "false"])
+        .args(bridge.map(|b| ["--camera-bridge", b]).into_iter().flatten())
         .arg("--bin-dir")
         .arg(bin_dir)
         .stdout(Stdio::piped())
@@ -137,7 +137,7 @@ fn text(o: &Output) -> String {
 #[test]
 fn the_script_refuses_a_robot_in_local_control() {
     let fake = FakeProcess::start(&["--local-control"]);
-    let out = run_script(&fake.config("local", |t| t), 60);
+    let out = run_script(&fake.config("local", |t| t), 60, Some("false"));
     let all = text(&out);
     assert_eq!(out.status.code(), Some(1), "{all}");
     assert!(all.contains("[FAIL] remote control"), "{all}");
@@ -148,7 +148,7 @@ fn the_script_refuses_a_robot_in_local_control() {
 #[test]
 fn the_script_refuses_a_robot_that_is_not_running() {
     let fake = FakeProcess::start(&["--powered-off"]);
-    let out = run_script(&fake.config("off", |t| t), 60);
+    let out = run_script(&fake.config("off", |t| t), 60, Some("false"));
     let all = text(&out);
     assert_eq!(out.status.code(), Some(1), "{all}");
     assert!(
@@ -164,9 +164,41 @@ fn the_script_refuses_an_unsafe_setting_and_names_it() {
     let cfg = fake.config("fast", |t| {
         t.replace("tool_speed_m_s = 0.1", "tool_speed_m_s = 0.5")
     });
-    let out = run_script(&cfg, 60);
+    let out = run_script(&cfg, 60, Some("false"));
     let all = text(&out);
     assert_eq!(out.status.code(), Some(1), "{all}");
     assert!(all.contains("motion.tool_speed_m_s = 0.5"), "{all}");
     assert!(all.contains("REFUSING TO START"), "{all}");
+}
+
+#[test]
+fn without_a_bridge_the_script_runs_the_cameras_sources_or_refuses_naming_the_camera() {
+    let fake = FakeProcess::start(&["--powered-off"]);
+    let out = run_script(&fake.config("nosource", |t| t), 60, None);
+    let all = text(&out);
+    assert_eq!(out.status.code(), Some(1), "{all}");
+    assert!(all.contains("camera 'structure' has no `source`"), "{all}");
+    assert!(all.contains("no camera bridge"), "{all}");
+
+    // With a source per camera the built-in bridge is chosen and the robot checks come next.
+    let with_sources = fake.config("sources", |t| {
+        t.replace(
+            "stream = \"camera/structure/depth\"\n",
+            "stream = \"camera/structure/depth\"\nsource = \"python3 deploy/cameras/synthetic.py --config deploy/robot.toml\"\n",
+        )
+        .replace(
+            "stream = \"camera/kinect/depth\"\n",
+            "stream = \"camera/kinect/depth\"\nsource = \"python3 deploy/cameras/synthetic.py --config deploy/robot.toml\"\n",
+        )
+    });
+    let out = run_script(&with_sources, 60, None);
+    let all = text(&out);
+    assert_eq!(out.status.code(), Some(1), "{all}");
+    assert!(
+        all.contains(
+            "camera kinect (id 1) on camera/kinect/depth: python3 deploy/cameras/synthetic.py"
+        ),
+        "{all}"
+    );
+    assert!(all.contains("[FAIL] robot powered on"), "{all}");
 }

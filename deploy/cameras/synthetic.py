@@ -1,0 +1,113 @@
+#!/usr/bin/env python3
+"""A camera source without a camera: renders one `[[cameras]]` entry of a robot.toml looking
+at a floor with cubes on it, and writes the depth frames as EQDF to stdout. It tries the camera
+bridge, the bus and the fusion without hardware, and the tests use it.
+
+    python3 deploy/cameras/synthetic.py --config deploy/robot.toml --camera structure \
+        --cube=-0.5,-0.2,0.05 --fps 10
+
+The camera is named by --camera or by $EQUILOOP_CAMERA_NAME (the bridge sets it).
+Pure Python 3.11 (tomllib), no numpy.
+"""
+
+import argparse
+import math
+import os
+import sys
+import time
+import tomllib
+
+import eqdf
+
+
+def parse_floats(text, n, what):
+    values = [float(v) for v in text.split(",")]
+    if len(values) != n:
+        raise SystemExit(f"synthetic.py: {what} needs {n} comma-separated numbers, got {text!r}")
+    return values
+
+
+def ray_depth(origin, d, floor_z, cubes):
+    """Distance along d (whose camera-z component is 1, so this is the z-depth) to the first
+    surface: the floor plane or an axis-aligned cube resting on it; 0 when nothing is hit."""
+    best = math.inf
+    if d[2] < -1e-9:
+        t = (floor_z - origin[2]) / d[2]
+        if t > 0:
+            best = t
+    for cx, cy, side in cubes:
+        lo = (cx - side / 2, cy - side / 2, floor_z)
+        hi = (cx + side / 2, cy + side / 2, floor_z + side)
+        t0, t1 = 0.0, best
+        for a in range(3):
+            if abs(d[a]) < 1e-12:
+                if not lo[a] <= origin[a] <= hi[a]:
+                    t0, t1 = 1.0, 0.0
+                    break
+                continue
+            ta, tb = (lo[a] - origin[a]) / d[a], (hi[a] - origin[a]) / d[a]
+            t0, t1 = max(t0, min(ta, tb)), min(t1, max(ta, tb))
+        if t0 <= t1 and t0 > 0:
+            best = t0
+    return 0.0 if math.isinf(best) else best
+
+
+def render(cam, width, height, fx, fy, cx, cy, floor_z, cubes):
+    rot, pos = cam["extrinsics"]["rotation"], cam["extrinsics"]["position"]
+    depth = []
+    for v in range(height):
+        for u in range(width):
+            x, y = (u - cx) / fx, (v - cy) / fy
+            # Column j of the rotation is camera axis j in base coordinates.
+            d = [rot[i][0] * x + rot[i][1] * y + rot[i][2] for i in range(3)]
+            depth.append(ray_depth(pos, d, floor_z, cubes))
+    return depth
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--config", required=True, help="robot.toml with the [[cameras]] entry")
+    p.add_argument("--camera", default=os.environ.get("EQUILOOP_CAMERA_NAME"))
+    p.add_argument("--width", type=int, default=160)
+    p.add_argument("--height", type=int, default=120)
+    p.add_argument("--fx", type=float, default=120.0, help="focal length, pixels (fy = fx)")
+    p.add_argument("--floor-z", type=float, help="default: the config's env.floor_z")
+    p.add_argument("--cube", action="append", default=[], help="x,y,side (metres), as --cube=X,Y,S; repeatable")
+    p.add_argument("--fps", type=float, default=10.0)
+    p.add_argument("--frames", type=int, default=0, help="stop after this many (0: never)")
+    p.add_argument("--encoding", choices=["u16", "f32"], default="u16")
+    p.add_argument("--clock-offset-s", type=float, default=0.0,
+                   help="shift the capture times (to try the bridge's clock check)")
+    args = p.parse_args()
+    with open(args.config, "rb") as f:
+        config = tomllib.load(f)
+    cams = {c["name"]: c for c in config["cameras"]}
+    if args.camera not in cams:
+        raise SystemExit(f"synthetic.py: camera {args.camera!r} is not in {args.config} "
+                         f"(it has {', '.join(cams)}): pass --camera NAME")
+    floor_z = config["env"]["floor_z"] if args.floor_z is None else args.floor_z
+    cubes = [parse_floats(c, 3, "--cube") for c in args.cube]
+    w, h, fx = args.width, args.height, args.fx
+    cx, cy = (w - 1) / 2, (h - 1) / 2
+    metres = render(cams[args.camera], w, h, fx, fx, cx, cy, floor_z, cubes)
+    if args.encoding == "u16":
+        depth, enc, scale = [min(65535, round(m * 1000)) for m in metres], eqdf.U16, 0.001
+    else:
+        depth, enc, scale = metres, eqdf.F32, 1.0
+    print(f"synthetic camera {args.camera}: {w}x{h}, {len(cubes)} cube(s), {args.fps} fps",
+          file=sys.stderr)
+    out = eqdf.FrameWriter()
+    sent = 0
+    while args.frames == 0 or sent < args.frames:
+        start = time.monotonic()
+        stamp = time.time_ns() + int(args.clock_offset_s * 1e9)
+        try:
+            out.write(w, h, fx, fx, cx, cy, depth, enc, scale, capture_ns=stamp)
+        except BrokenPipeError:
+            return
+        sent += 1
+        time.sleep(max(0.0, 1.0 / args.fps - (time.monotonic() - start)))
+
+
+if __name__ == "__main__":
+    main()
