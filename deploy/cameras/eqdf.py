@@ -25,8 +25,9 @@ assert _HEADER.size == 48
 
 
 def frame_bytes(width, height, fx, fy, cx, cy, depth, encoding=U16, scale=0.001, capture_ns=None):
-    """One frame: `depth` is a flat sequence (or buffer) of width * height values, u16 units
-    for U16 or metres for F32. `capture_ns` defaults to now."""
+    """One frame: `depth` is a flat sequence of width * height values, u16 units for U16 or
+    metres for F32, or those values already packed as native-endian bytes (the fast path).
+    `capture_ns` defaults to now."""
     if width * height > MAX_PIXELS:
         raise ValueError(f"{width}x{height} is more than {MAX_PIXELS} pixels: downscale")
     if encoding not in (U16, F32):

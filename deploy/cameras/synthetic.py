@@ -16,6 +16,7 @@ import os
 import sys
 import time
 import tomllib
+from array import array
 
 import eqdf
 
@@ -90,10 +91,12 @@ def main():
     w, h, fx = args.width, args.height, args.fx
     cx, cy = (w - 1) / 2, (h - 1) / 2
     metres = render(cams[args.camera], w, h, fx, fx, cx, cy, floor_z, cubes)
+    # The image is the same every frame: packed once, so a frame costs only its write.
     if args.encoding == "u16":
-        depth, enc, scale = [min(65535, round(m * 1000)) for m in metres], eqdf.U16, 0.001
+        depth = array("H", [min(65535, round(m * 1000)) for m in metres]).tobytes()
+        enc, scale = eqdf.U16, 0.001
     else:
-        depth, enc, scale = metres, eqdf.F32, 1.0
+        depth, enc, scale = array("f", metres).tobytes(), eqdf.F32, 1.0
     print(f"synthetic camera {args.camera}: {w}x{h}, {len(cubes)} cube(s), {args.fps} fps",
           file=sys.stderr)
     out = eqdf.FrameWriter()

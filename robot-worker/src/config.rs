@@ -141,7 +141,8 @@ pub struct CameraConfig {
     /// Camera → base, from calibration.
     pub extrinsics: Extrinsics,
     /// The command that produces this camera's depth frames for `robot-worker camera-bridge`
-    /// (run with `sh -c` from the repository root; it writes EQDF frames to its stdout:
+    /// (run with `sh -c` in the bridge's working directory, the repository root under
+    /// `deploy/run-robot.sh`; it writes EQDF frames to its stdout:
     /// [`crate::sidecar`], `deploy/cameras/`). Not needed with another bridge.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub source: Option<String>,

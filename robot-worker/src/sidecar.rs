@@ -24,12 +24,13 @@
 //!
 //! ```
 //! use robot_worker::sidecar::{EqdfHeader, Encoding, read_frame};
-//! let h = EqdfHeader { width: 2, height: 1, fx: 100.0, fy: 100.0, cx: 1.0, cy: 0.5,
-//!     capture_ns: 0, encoding: Encoding::U16, scale: 0.001 };
+//! use schemas::camera::FrameIntrinsics;
+//! let intrinsics = FrameIntrinsics { width: 2, height: 1, fx: 100.0, fy: 100.0, cx: 1.0, cy: 0.5 };
+//! let h = EqdfHeader { intrinsics, capture_ns: 0, encoding: Encoding::U16, scale: 0.001 };
 //! let mut bytes = h.to_bytes().to_vec();
 //! bytes.extend([500u16, 0].iter().flat_map(|d| d.to_le_bytes()));
 //! let (header, depth) = read_frame(&mut bytes.as_slice()).unwrap().unwrap();
-//! assert_eq!(header.width, 2);
+//! assert_eq!(header.intrinsics.width, 2);
 //! assert_eq!(depth[0], 0.5);
 //! ```
 
@@ -84,12 +85,8 @@ impl Encoding {
 /// The header of one EQDF frame.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct EqdfHeader {
-    pub width: u32,
-    pub height: u32,
-    pub fx: f32,
-    pub fy: f32,
-    pub cx: f32,
-    pub cy: f32,
+    /// Size and pinhole intrinsics, pixels.
+    pub intrinsics: FrameIntrinsics,
     /// Nanoseconds since the Unix epoch; 0 lets the bridge stamp the receipt time.
     pub capture_ns: u64,
     pub encoding: Encoding,
@@ -103,26 +100,16 @@ impl EqdfHeader {
         let mut b = [0u8; EQDF_HEADER_BYTES];
         b[0..4].copy_from_slice(&EQDF_MAGIC);
         b[4..8].copy_from_slice(&EQDF_VERSION.to_le_bytes());
-        b[8..12].copy_from_slice(&self.width.to_le_bytes());
-        b[12..16].copy_from_slice(&self.height.to_le_bytes());
-        for (i, v) in [self.fx, self.fy, self.cx, self.cy].iter().enumerate() {
+        let k = &self.intrinsics;
+        b[8..12].copy_from_slice(&k.width.to_le_bytes());
+        b[12..16].copy_from_slice(&k.height.to_le_bytes());
+        for (i, v) in [k.fx, k.fy, k.cx, k.cy].iter().enumerate() {
             b[16 + 4 * i..20 + 4 * i].copy_from_slice(&v.to_le_bytes());
         }
         b[32..40].copy_from_slice(&self.capture_ns.to_le_bytes());
         b[40..44].copy_from_slice(&self.encoding.code().to_le_bytes());
         b[44..48].copy_from_slice(&self.scale.to_le_bytes());
         b
-    }
-
-    fn intrinsics(&self) -> FrameIntrinsics {
-        FrameIntrinsics {
-            width: self.width,
-            height: self.height,
-            fx: self.fx,
-            fy: self.fy,
-            cx: self.cx,
-            cy: self.cy,
-        }
     }
 }
 
@@ -197,22 +184,22 @@ pub fn read_frame(r: &mut impl Read) -> Result<Option<(EqdfHeader, Vec<f32>)>, S
         got => return Err(SidecarError::Encoding { got }),
     };
     let header = EqdfHeader {
-        width: u32_at(8),
-        height: u32_at(12),
-        fx: f32_at(16),
-        fy: f32_at(20),
-        cx: f32_at(24),
-        cy: f32_at(28),
+        intrinsics: FrameIntrinsics {
+            width: u32_at(8),
+            height: u32_at(12),
+            fx: f32_at(16),
+            fy: f32_at(20),
+            cx: f32_at(24),
+            cy: f32_at(28),
+        },
         capture_ns: u64::from_le_bytes(b[32..40].try_into().expect("8 bytes")),
         encoding,
         scale: f32_at(44),
     };
-    let pixels = header.width as usize * header.height as usize;
+    let (width, height) = (header.intrinsics.width, header.intrinsics.height);
+    let pixels = width as usize * height as usize;
     if pixels > MAX_PIXELS {
-        return Err(SidecarError::TooLarge {
-            width: header.width,
-            height: header.height,
-        });
+        return Err(SidecarError::TooLarge { width, height });
     }
     let mut raw = vec![0u8; pixels * if encoding == Encoding::U16 { 2 } else { 4 }];
     r.read_exact(&mut raw).map_err(SidecarError::Truncated)?;
@@ -259,7 +246,7 @@ pub fn to_camera_frame(
             camera_id: camera.id,
             sequence,
             timestamp_ns,
-            intrinsics: header.intrinsics(),
+            intrinsics: header.intrinsics,
             extrinsics: camera.extrinsics,
             ..Default::default()
         },
@@ -503,12 +490,14 @@ mod tests {
 
     fn header(encoding: Encoding) -> EqdfHeader {
         EqdfHeader {
-            width: 3,
-            height: 2,
-            fx: 50.0,
-            fy: 60.0,
-            cx: 1.0,
-            cy: 0.5,
+            intrinsics: FrameIntrinsics {
+                width: 3,
+                height: 2,
+                fx: 50.0,
+                fy: 60.0,
+                cx: 1.0,
+                cy: 0.5,
+            },
             capture_ns: 0,
             encoding,
             scale: if encoding == Encoding::U16 {
@@ -573,11 +562,8 @@ mod tests {
         let mut s = good.clone();
         s[44..48].copy_from_slice(&0f32.to_le_bytes());
         assert!(matches!(refuse(s), SidecarError::Scale { .. }));
-        let big = EqdfHeader {
-            width: 1280,
-            height: 720,
-            ..header(Encoding::U16)
-        };
+        let mut big = header(Encoding::U16);
+        (big.intrinsics.width, big.intrinsics.height) = (1280, 720);
         assert!(matches!(
             refuse(bytes(&big, &[])),
             SidecarError::TooLarge {
@@ -626,7 +612,8 @@ mod tests {
             matches!(err, SidecarError::Clock { offset_s } if (offset_s + 10.0).abs() < 1e-6),
             "{err}"
         );
-        let flat = EqdfHeader { fx: 0.0, ..h };
+        let mut flat = h;
+        flat.intrinsics.fx = 0.0;
         let err = to_camera_frame(&cam, 9, &flat, vec![0.5; 6], now).unwrap_err();
         assert!(matches!(
             err,
