@@ -15,8 +15,12 @@ import math
 import os
 import sys
 import time
-import tomllib
 from array import array
+
+try:
+    import tomllib
+except ModuleNotFoundError:
+    sys.exit("synthetic.py needs Python 3.11 or newer (tomllib), this is " + sys.version.split()[0])
 
 import eqdf
 
