@@ -491,21 +491,12 @@ impl Learning {
         })
     }
 
-    /// Writes the delivered actor as `dir/actor{suffix}.safetensors` (the snapshots are
-    /// `snapshots/actor_0000100.safetensors`, ...), and with an averaged actor the actor
-    /// itself beside it as `online{suffix}` (`actor_online` for the final one).
-    fn save_actors(&self, dir: &Path, suffix: &str) -> Result<(), LearnerError> {
-        save_actor(
-            self.sac.delivered_actor(),
-            &dir.join(format!("actor{suffix}.safetensors")),
-        )?;
+    /// Writes the delivered actor to `delivered`, and with an averaged actor the actor itself
+    /// (the one the workers act with) to `online`.
+    fn save_actors(&self, delivered: &Path, online: &Path) -> Result<(), LearnerError> {
+        save_actor(self.sac.delivered_actor(), delivered)?;
         if self.sac.actor_average_vs.is_some() {
-            let online = if suffix.is_empty() {
-                "actor_online.safetensors".to_owned()
-            } else {
-                format!("online{suffix}.safetensors")
-            };
-            save_actor(&self.sac.actor_vs, &dir.join(online))?;
+            save_actor(&self.sac.actor_vs, online)?;
         }
         Ok(())
     }
@@ -745,7 +736,12 @@ fn sgd_thread(
                 l.checkpoint(cfg, &ckpt_path)?;
             }
             if cfg.run.snapshot_every > 0 && step % cfg.run.snapshot_every == 0 {
-                l.save_actors(&ctx.run_dir.join("snapshots"), &format!("_{step:07}"))?;
+                let snap = |kind: &str| {
+                    ctx.run_dir
+                        .join("snapshots")
+                        .join(format!("{kind}_{step:07}.safetensors"))
+                };
+                l.save_actors(&snap("actor"), &snap("online"))?;
             }
             send(l.progress(Some(stats), weights, false))?;
         } else if got > 0 {
@@ -765,7 +761,10 @@ fn sgd_thread(
     }
     l.checkpoint(cfg, &ckpt_path)?;
     send(l.progress(None, None, true))?;
-    l.save_actors(ctx.run_dir, "")
+    l.save_actors(
+        &ctx.run_dir.join("actor.safetensors"),
+        &ctx.run_dir.join("actor_online.safetensors"),
+    )
 }
 
 /// Writes the actor's weights to `path` atomically (a reader never sees half a file).
@@ -919,9 +918,17 @@ mod tests {
         assert_eq!(flat(&a), flat(&b), "the averages moved apart");
 
         // The run delivers the average and keeps the actor itself beside it.
-        a.save_actors(dir.path(), "").unwrap();
-        a.save_actors(&dir.path().join("snapshots"), "_0000003")
-            .unwrap();
+        let file = |name: &str| dir.path().join(name);
+        a.save_actors(
+            &file("actor.safetensors"),
+            &file("actor_online.safetensors"),
+        )
+        .unwrap();
+        a.save_actors(
+            &file("snapshots/actor_0000003.safetensors"),
+            &file("snapshots/online_0000003.safetensors"),
+        )
+        .unwrap();
         for (file, vs) in [
             ("actor.safetensors", a.sac.delivered_actor()),
             ("actor_online.safetensors", &a.sac.actor_vs),

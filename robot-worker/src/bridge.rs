@@ -30,6 +30,8 @@ use crate::config::CameraConfig;
 
 /// How often a waiting reader looks for a new frame.
 const POLL: Duration = Duration::from_millis(1);
+/// The largest frame a camera stream holds, pixels (640 × 480).
+pub const MAX_PIXELS: usize = 640 * 480;
 
 /// The camera bridge's streams of a run, read over the bus.
 pub struct BusCameras {
@@ -104,6 +106,19 @@ pub enum BridgeError {
     },
 }
 
+/// Each camera's `source` command, for `robot-worker camera-bridge`; the first camera
+/// without one is the error.
+pub fn sources(cameras: &[CameraConfig]) -> Result<Vec<&str>, BridgeError> {
+    cameras
+        .iter()
+        .map(|c| {
+            c.source.as_deref().ok_or_else(|| BridgeError::NoSource {
+                camera: c.name.clone(),
+            })
+        })
+        .collect()
+}
+
 /// Publishes a frame of every camera in `cameras`, taken from `source`, every `period` until
 /// `stop` is set; returns the frames published. Call it on the thread that owns the bridge
 /// (bus endpoints stay on the thread that made them).
@@ -117,7 +132,7 @@ pub fn run_bridge(
     let bus = Bus::open(run, Role::Tool("camera-bridge"))?;
     let mut publishers: Vec<CameraPublisher> = cameras
         .iter()
-        .map(|c| bus.camera_publisher(&c.stream, 640 * 480))
+        .map(|c| bus.camera_publisher(&c.stream, MAX_PIXELS))
         .collect::<Result<_, _>>()?;
     let mut published = 0;
     while !stop.load(Ordering::Relaxed) {

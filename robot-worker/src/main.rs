@@ -169,12 +169,8 @@ fn act(args: &Args) -> anyhow::Result<()> {
 fn camera_bridge(args: &Args, check: bool) -> anyhow::Result<()> {
     let robot = RobotConfig::load(&args.config)
         .with_context(|| format!("loading {}", args.config.display()))?;
-    for cam in &robot.cameras {
-        let Some(source) = &cam.source else {
-            bail!(robot_worker::bridge::BridgeError::NoSource {
-                camera: cam.name.clone()
-            })
-        };
+    let sources = robot_worker::bridge::sources(&robot.cameras)?;
+    for (cam, source) in robot.cameras.iter().zip(sources) {
         println!(
             "camera {} (id {}) on {}: {source}",
             cam.name, cam.id, cam.stream

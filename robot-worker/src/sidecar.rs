@@ -11,7 +11,7 @@
 //! |---|---|---|
 //! | 0 | 4 bytes | magic `EQDF` |
 //! | 4 | u32 | format version, [`EQDF_VERSION`] |
-//! | 8, 12 | u32 | width, height (pixels; at most [`MAX_PIXELS`] in all) |
+//! | 8, 12 | u32 | width, height (pixels; at most [`MAX_PIXELS`](crate::bridge::MAX_PIXELS) in all) |
 //! | 16, 20, 24, 28 | f32 | fx, fy, cx, cy (pixels) |
 //! | 32 | u64 | capture time, ns since the Unix epoch on this host (0: the bridge stamps the receipt) |
 //! | 40 | u32 | encoding: 1 = u16 depths × scale, 2 = f32 depths in metres |
@@ -45,7 +45,7 @@ use std::time::{Duration, Instant};
 use bus::{Bus, CameraPublisher, Role};
 use schemas::camera::{DepthFrameHeader, FrameIntrinsics};
 
-use crate::bridge::BridgeError;
+use crate::bridge::{BridgeError, MAX_PIXELS, sources};
 use crate::camera::{CameraError, CameraFrame};
 use crate::config::CameraConfig;
 
@@ -55,8 +55,6 @@ pub const EQDF_MAGIC: [u8; 4] = *b"EQDF";
 pub const EQDF_VERSION: u32 = 1;
 /// Size of the frame header, bytes.
 pub const EQDF_HEADER_BYTES: usize = 48;
-/// Largest frame: what a camera stream on the bus holds (640 × 480).
-pub const MAX_PIXELS: usize = 640 * 480;
 /// A capture time further than this from the host's clock is another clock's.
 pub const MAX_CLOCK_OFFSET: Duration = Duration::from_secs(5);
 /// Wait before a failed source is started again.
@@ -280,14 +278,7 @@ pub fn run_sidecar_bridge(
     cameras: &[CameraConfig],
     stop: &AtomicBool,
 ) -> Result<u64, BridgeError> {
-    let commands: Vec<String> = cameras
-        .iter()
-        .map(|c| {
-            c.source.clone().ok_or_else(|| BridgeError::NoSource {
-                camera: c.name.clone(),
-            })
-        })
-        .collect::<Result<_, _>>()?;
+    let commands: Vec<String> = sources(cameras)?.into_iter().map(String::from).collect();
     let bus = Bus::open(run, Role::Tool("camera-bridge"))?;
     let mut publishers: Vec<CameraPublisher> = cameras
         .iter()
