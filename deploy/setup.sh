@@ -30,7 +30,10 @@ step() { printf '\033[1m==> %s\033[0m\n' "$*"; }
 die() { printf 'setup.sh: error: %s\n' "$*" >&2; exit 1; }
 
 # --- what the machine must already have ---------------------------------------------------
-command -v python3 >/dev/null || die "python3 not found: install Python 3.9+ with pip and venv"
+command -v python3 >/dev/null || die "python3 not found: install Python 3.10+ with pip and venv"
+# PyPI's oldest Python with torch 2.11 wheels is 3.10 (3.9 stops at torch 2.8).
+python3 -c 'import sys; sys.exit(sys.version_info < (3, 10))' \
+  || die "$(python3 -V 2>&1) is too old for torch==$TORCH_VERSION: install Python 3.10+ (3.11 is what CI uses)"
 command -v cargo >/dev/null || die "cargo not found: install Rust with rustup (https://rustup.rs)"
 command -v cc >/dev/null || command -v gcc >/dev/null || die "no C compiler: install gcc (torch-sys builds C++)"
 python3 -c 'import venv, ensurepip' 2>/dev/null \

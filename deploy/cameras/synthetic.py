@@ -3,11 +3,14 @@
 at a floor with cubes on it, and writes the depth frames as EQDF to stdout. It tries the camera
 bridge, the bus and the fusion without hardware, and the tests use it.
 
-    python3 deploy/cameras/synthetic.py --config deploy/robot.toml --camera structure \
-        --cube=-0.5,-0.2,0.05 --fps 10
+As the bridge's source (robot.toml: source = "python3 deploy/cameras/synthetic.py --floor-z
+-0.10 --cube=-0.5,-0.2,0.05"), the camera's pose comes from the environment the bridge sets
+($EQUILOOP_CAMERA_ROTATION, $EQUILOOP_CAMERA_POSITION). By hand, it comes from a config:
 
-The camera is named by --camera or by $EQUILOOP_CAMERA_NAME (the bridge sets it).
-Pure Python 3.11 (tomllib), no numpy.
+    python3 deploy/cameras/synthetic.py --config deploy/robot.toml --camera structure \
+        --cube=-0.5,-0.2,0.05 --fps 10 > frames.eqdf
+
+Pure Python, no numpy; --config needs Python 3.11 (tomllib).
 """
 
 import argparse
@@ -16,11 +19,6 @@ import os
 import sys
 import time
 from array import array
-
-try:
-    import tomllib
-except ModuleNotFoundError:
-    sys.exit("synthetic.py needs Python 3.11 or newer (tomllib), this is " + sys.version.split()[0])
 
 import eqdf
 
@@ -57,8 +55,7 @@ def ray_depth(origin, d, floor_z, cubes):
     return 0.0 if math.isinf(best) else best
 
 
-def render(cam, width, height, fx, fy, cx, cy, floor_z, cubes):
-    rot, pos = cam["extrinsics"]["rotation"], cam["extrinsics"]["position"]
+def render(rot, pos, width, height, fx, fy, cx, cy, floor_z, cubes):
     depth = []
     for v in range(height):
         for u in range(width):
@@ -69,14 +66,44 @@ def render(cam, width, height, fx, fy, cx, cy, floor_z, cubes):
     return depth
 
 
+def pose_from_env():
+    """The (rotation rows, position) the bridge put in the environment, or None."""
+    rot, pos = os.environ.get("EQUILOOP_CAMERA_ROTATION"), os.environ.get("EQUILOOP_CAMERA_POSITION")
+    if rot is None or pos is None:
+        return None
+    r = parse_floats(rot, 9, "$EQUILOOP_CAMERA_ROTATION")
+    return [r[0:3], r[3:6], r[6:9]], parse_floats(pos, 3, "$EQUILOOP_CAMERA_POSITION")
+
+
+def load_config(path):
+    try:
+        import tomllib
+    except ModuleNotFoundError:
+        raise SystemExit("synthetic.py: --config needs Python 3.11 or newer (tomllib), this is "
+                         f"{sys.version.split()[0]}; under the bridge, leave --config out and "
+                         "pass --floor-z") from None
+    with open(path, "rb") as f:
+        return tomllib.load(f)
+
+
+def pose_from_config(config, path, name):
+    cams = {c["name"]: c for c in config["cameras"]}
+    if name not in cams:
+        raise SystemExit(f"synthetic.py: camera {name!r} is not in {path} "
+                         f"(it has {', '.join(cams)}): pass --camera NAME")
+    ext = cams[name]["extrinsics"]
+    return ext["rotation"], ext["position"]
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--config", required=True, help="robot.toml with the [[cameras]] entry")
+    p.add_argument("--config", help="robot.toml with the [[cameras]] entry (default: the pose "
+                   "from the bridge's environment, and --floor-z)")
     p.add_argument("--camera", default=os.environ.get("EQUILOOP_CAMERA_NAME"))
     p.add_argument("--width", type=int, default=160)
     p.add_argument("--height", type=int, default=120)
     p.add_argument("--fx", type=float, default=120.0, help="focal length, pixels (fy = fx)")
-    p.add_argument("--floor-z", type=float, help="default: the config's env.floor_z")
+    p.add_argument("--floor-z", type=float, help="the floor's base-frame z (default: the config's env.floor_z)")
     p.add_argument("--cube", action="append", default=[], help="x,y,side (metres), as --cube=X,Y,S; repeatable")
     p.add_argument("--fps", type=float, default=10.0)
     p.add_argument("--frames", type=int, default=0, help="stop after this many (0: never)")
@@ -84,17 +111,26 @@ def main():
     p.add_argument("--clock-offset-s", type=float, default=0.0,
                    help="shift the capture times (to try the bridge's clock check)")
     args = p.parse_args()
-    with open(args.config, "rb") as f:
-        config = tomllib.load(f)
-    cams = {c["name"]: c for c in config["cameras"]}
-    if args.camera not in cams:
-        raise SystemExit(f"synthetic.py: camera {args.camera!r} is not in {args.config} "
-                         f"(it has {', '.join(cams)}): pass --camera NAME")
-    floor_z = config["env"]["floor_z"] if args.floor_z is None else args.floor_z
+    config = None if args.config is None else load_config(args.config)
+    # Under the bridge its pose is the truth: the bridge stamps those extrinsics on the frames.
+    pose = pose_from_env()
+    if pose is None and config is not None:
+        pose = pose_from_config(config, args.config, args.camera)
+    if pose is None:
+        raise SystemExit("synthetic.py: no camera pose: pass --config robot.toml, or run it as "
+                         "a camera-bridge source (which sets $EQUILOOP_CAMERA_ROTATION and "
+                         "$EQUILOOP_CAMERA_POSITION)")
+    if args.floor_z is not None:
+        floor_z = args.floor_z
+    elif config is not None:
+        floor_z = config["env"]["floor_z"]
+    else:
+        raise SystemExit("synthetic.py: pass --floor-z (the floor's base-frame z, robot.toml's "
+                         "env.floor_z) or --config")
     cubes = [parse_floats(c, 3, "--cube") for c in args.cube]
     w, h, fx = args.width, args.height, args.fx
     cx, cy = (w - 1) / 2, (h - 1) / 2
-    metres = render(cams[args.camera], w, h, fx, fx, cx, cy, floor_z, cubes)
+    metres = render(*pose, w, h, fx, fx, cx, cy, floor_z, cubes)
     # The image is the same every frame: packed once, so a frame costs only its write.
     if args.encoding == "u16":
         depth = array("H", [min(65535, round(m * 1000)) for m in metres]).tobytes()

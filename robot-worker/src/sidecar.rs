@@ -18,6 +18,9 @@
 //! | 44 | f32 | scale, metres per u16 unit (0.001 for millimetres); 1 for f32 |
 //!
 //! Depths are z-depths along the optical axis (OpenCV camera frame); 0 or NaN marks no depth.
+//! A source's environment names its camera: `EQUILOOP_CAMERA_NAME`, `EQUILOOP_CAMERA_ID`, and
+//! the configured extrinsics as comma-separated numbers, `EQUILOOP_CAMERA_ROTATION` (row-major
+//! 3×3, camera → base) and `EQUILOOP_CAMERA_POSITION` (metres), so a source needs no TOML.
 //! A source whose output is not a frame, whose clock is not this host's, or that exits, is
 //! restarted after [`RESTART_WAIT`]; after [`MAX_FAILURES`] failures in a row without a frame
 //! the bridge stops with the reason.
@@ -366,6 +369,15 @@ fn feed(
     }
 }
 
+/// `1,0,-0.5`: how a source's environment carries numbers (Rust's shortest exact form).
+fn joined(values: &[f32]) -> String {
+    values
+        .iter()
+        .map(f32::to_string)
+        .collect::<Vec<_>>()
+        .join(",")
+}
+
 /// Runs the source once, sending its frames, until it fails (or `quit`: then any failure).
 fn run_source(
     index: usize,
@@ -381,6 +393,14 @@ fn run_source(
         .arg(command)
         .env("EQUILOOP_CAMERA_NAME", &camera.name)
         .env("EQUILOOP_CAMERA_ID", camera.id.to_string())
+        .env(
+            "EQUILOOP_CAMERA_ROTATION",
+            joined(camera.extrinsics.rotation.as_flattened()),
+        )
+        .env(
+            "EQUILOOP_CAMERA_POSITION",
+            joined(&camera.extrinsics.position),
+        )
         .stdin(Stdio::null())
         .stdout(Stdio::piped())
         .stderr(Stdio::inherit())

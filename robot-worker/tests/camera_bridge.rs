@@ -18,7 +18,7 @@ use heightmap::View;
 use robot_worker::bridge::{BridgeError, BusCameras};
 use robot_worker::camera::{CameraSource, Crop, fuse_scene};
 use robot_worker::config::RobotConfig;
-use robot_worker::sidecar::{SidecarError, SourceFailure, run_sidecar_bridge};
+use robot_worker::sidecar::{SidecarError, SourceFailure, read_frame, run_sidecar_bridge};
 
 fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")
@@ -48,18 +48,43 @@ fn start_bridge(
     (stop, handle)
 }
 
+/// The left bin's centre, a 5 cm cube.
+const CUBE: &str = "--cube=-0.5,-0.2,0.05";
+
+/// One frame of `synthetic.py` run by hand, its pose read from `deploy/robot.toml`.
+fn by_hand(camera: &str) -> Vec<f32> {
+    let out = std::process::Command::new("python3")
+        .arg(root().join("deploy/cameras/synthetic.py"))
+        .arg("--config")
+        .arg(root().join("deploy/robot.toml"))
+        .args(["--camera", camera, CUBE, "--frames", "1"])
+        .env_remove("EQUILOOP_CAMERA_ROTATION")
+        .env_remove("EQUILOOP_CAMERA_POSITION")
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    read_frame(&mut out.stdout.as_slice()).unwrap().unwrap().1
+}
+
 #[test]
 fn synthetic_cameras_reach_the_worker_and_fuse_into_the_scene() {
     with_timeout(60, || {
         let script = root().join("deploy/cameras/synthetic.py");
-        let toml = root().join("deploy/robot.toml");
-        // A 5 cm cube on the left bin's centre; the camera's name comes from the bridge. The
-        // trailing `; exit` keeps `sh` as the parent of python, as a real wrapper would.
+        let floor_z = RobotConfig::load(&root().join("deploy/robot.toml"))
+            .unwrap()
+            .env
+            .floor_z;
+        // A 5 cm cube on the left bin's centre; the camera's name and pose come from the
+        // bridge's environment, not a config. The trailing `; exit` keeps `sh` as the parent
+        // of python, as a real wrapper would.
         let cfg = config_with(|_| {
             Some(format!(
-                "python3 {} --config {} --cube=-0.5,-0.2,0.05 --fps 20; exit",
-                script.display(),
-                toml.display()
+                "python3 {} --floor-z={floor_z} {CUBE} --fps 20; exit",
+                script.display()
             ))
         });
         let run = format!("sidecar-{}", std::process::id());
@@ -73,6 +98,21 @@ fn synthetic_cameras_reach_the_worker_and_fuse_into_the_scene() {
             assert!(next.header.sequence > first.header.sequence);
             assert!(next.header.timestamp_ns > first.header.timestamp_ns);
             assert_eq!(next.header.intrinsics.width, 160);
+            // Equal up to one millimetre step: the environment carries f32 numbers, the TOML
+            // has 8 digits, and a pixel at a rounding boundary may round the other way.
+            let hand = by_hand(&cam.name);
+            let worst = next
+                .depth()
+                .iter()
+                .zip(&hand)
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0, f32::max);
+            assert!(
+                hand.len() == next.depth().len() && worst <= 0.0011,
+                "{}: the pose in the bridge's environment renders another image than \
+                 robot.toml's (off by up to {worst} m)",
+                cam.name
+            );
             frames.push(next);
         }
 
