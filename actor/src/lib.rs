@@ -110,9 +110,19 @@ pub fn run_episode<E: Env, P: Policy>(
     })
 }
 
-/// The first evaluation episode's reset seed: episode E resets with this + E, disjoint from
-/// the training episodes' seeds.
-pub const EVAL_SEED: u64 = 1_000_000;
+/// The first evaluation episode's reset seed: episode E resets with this + E. It is the
+/// upper half of the seeds, and [`training_seed`] keeps every training episode in the lower
+/// half, so no evaluation replays a training scene, whatever the run seed, worker or length.
+/// (Until 2026-12-20 it was 1 000 000, which worker seed 1, run seed 0's second worker, reached
+/// from its fourth episode on; `sim-worker eval --seed 1000000` replays that set.)
+pub const EVAL_SEED: u64 = 1 << 63;
+
+/// The reset seed of a worker's `episode`-th training episode: `worker_seed · 1 000 003 +
+/// episode`, wrapped to the lower half of the seeds (a no-op for any worker seed below 9·10¹²,
+/// so runs before the evaluation seeds moved reset the same scenes).
+pub fn training_seed(worker_seed: u64, episode: u64) -> u64 {
+    worker_seed.wrapping_mul(1_000_003).wrapping_add(episode) & !EVAL_SEED
+}
 
 /// A greedy (or stochastic) evaluation's tally: what `sim-worker eval` and `robot-worker eval`
 /// print and write to `eval.json`.
@@ -190,6 +200,23 @@ pub fn stop_on_signals() -> &'static AtomicBool {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn training_and_evaluation_never_reset_the_same_scene() {
+        let evaluation = EVAL_SEED..EVAL_SEED + 10_000;
+        // Worker seed 1 is run seed 0's second sim worker; it reached the old 1 000 000.
+        for worker_seed in [0, 1, 2, 7919, 7920, u64::MAX / 1_000_003, u64::MAX] {
+            for episode in [0, 3, 999, 1_000_000, u64::MAX / 2] {
+                let s = training_seed(worker_seed, episode);
+                assert!(
+                    !evaluation.contains(&s),
+                    "worker seed {worker_seed}, episode {episode}: training seed {s} is an evaluation seed"
+                );
+            }
+        }
+        // Runs keep their scenes.
+        assert_eq!(training_seed(7919, 5), 7919 * 1_000_003 + 5);
+    }
 
     /// A point on a line that succeeds once it has moved 3 units to +x.
     struct Line {

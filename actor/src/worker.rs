@@ -45,7 +45,7 @@ pub struct WorkerConfig {
     pub expert_episodes: u32,
     pub max_episode_steps: u32,
     pub gamma: f64,
-    /// Episode seeds are `seed * 1_000_003 + episode`.
+    /// Episode seeds are [`crate::training_seed`]`(seed, episode)`.
     pub seed: u64,
     pub net: NetConfig,
     pub device: tch::Device,
@@ -562,7 +562,7 @@ pub fn run_worker<E: Env>(
         run: cfg.run.clone(),
     };
     let mut summary = WorkerSummary::default();
-    let seed = |episode: u64| cfg.seed.wrapping_mul(1_000_003).wrapping_add(episode);
+    let seed = |episode: u64| crate::training_seed(cfg.seed, episode);
 
     // Wait until the learner listens and says where this worker's numbers continue, so the
     // demonstrations are not sent into the void and a restarted worker reuses no number.
