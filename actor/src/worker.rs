@@ -784,6 +784,7 @@ pub fn net_config(cfg: &schemas::RunConfig) -> Result<NetConfig, UnsupportedMode
         arch,
         n_hidden: i64::from(cfg.network.n_hidden),
         dtheta_sign: cfg.network.dtheta_sign,
+        depth_offset: cfg.network.depth_offset,
         ..NetConfig::default()
     })
 }

@@ -136,6 +136,7 @@ fn main() -> Result<()> {
                 n_hidden: n,
                 dtheta_sign: false,
                 compute: Compute::default(),
+                depth_offset: 0.0,
             },
         )
     })

@@ -184,6 +184,7 @@ fn sampling_is_squashed_and_its_log_prob_is_corrected() {
         n_hidden: 8,
         dtheta_sign: false,
         compute: equi::nn::Compute::default(),
+        depth_offset: 0.0,
     };
     let actor = models::actor(&(vs.root() / "actor"), &cfg).unwrap();
     let s = obs(3);
@@ -283,6 +284,7 @@ fn parameters_round_trip_through_safetensors_and_the_flat_vector() {
         n_hidden: 8,
         dtheta_sign: false,
         compute: equi::nn::Compute::default(),
+        depth_offset: 0.0,
     };
     let build = || {
         let vs = VarStore::new(Device::Cpu);
@@ -362,6 +364,7 @@ fn soft_update_moves_the_target_by_tau() {
         n_hidden: 8,
         dtheta_sign: false,
         compute: equi::nn::Compute::default(),
+        depth_offset: 0.0,
     };
     let vs = VarStore::new(Device::Cpu);
     let _critic = models::critic(&(vs.root() / "critic"), &cfg).unwrap();
@@ -396,6 +399,7 @@ fn the_action_gradient_needs_no_graph_through_the_critic_encoder() {
             n_hidden: 8,
             dtheta_sign: false,
             compute: equi::nn::Compute::default(),
+            depth_offset: 0.0,
         };
         let critic = models::critic(&(vs.root() / format!("{arch:?}")), &cfg).unwrap();
         let grad = |split: bool| {
@@ -440,6 +444,7 @@ fn baselines_have_the_reference_shapes() {
             n_hidden: 64,
             dtheta_sign: false,
             compute: equi::nn::Compute::default(),
+            depth_offset: 0.0,
         };
         let name = format!("{arch:?}");
         let actor = models::actor(&(vs.root() / &name / "actor"), &cfg).unwrap();
@@ -613,4 +618,62 @@ fn fast_compute_uses_bf16_only_where_it_is_native() {
     assert_eq!(cpu.bf16, std::arch::is_x86_feature_detected!("avx512bf16"));
     assert!(cpu.channels_last && cpu.onednn);
     assert_eq!(NetConfig::default().compute, cpu);
+}
+
+/// A depth offset is the network seeing depth − offset: the same weights without it on the
+/// shifted depth act and judge the same, the holding plane is not shifted, the networks stay
+/// equivariant, and the baselines, which do not implement it, refuse it.
+#[test]
+fn a_depth_offset_shifts_the_depth_channel_only_and_keeps_equivariance() {
+    let _rng = rng_lock();
+    let offset = NetConfig {
+        n_hidden: 8,
+        compute: equi::nn::Compute::default(),
+        depth_offset: 0.1,
+        ..NetConfig::default()
+    };
+    let plain = NetConfig {
+        depth_offset: 0.0,
+        ..offset
+    };
+    tch::manual_seed(3);
+    let vs = VarStore::new(Device::Cpu);
+    let actor = models::actor(&(vs.root() / "actor"), &offset).unwrap();
+    let critic = models::critic(&(vs.root() / "critic"), &offset).unwrap();
+    let mut vs0 = VarStore::new(Device::Cpu);
+    let actor0 = models::actor(&(vs0.root() / "actor"), &plain).unwrap();
+    let critic0 = models::critic(&(vs0.root() / "critic"), &plain).unwrap();
+    params::load_flat(&mut vs0, &params::to_flat(&vs).unwrap()).unwrap();
+
+    let s = obs(2);
+    let shifted = Tensor::cat(&[s.narrow(1, 0, 1) - 0.1, s.narrow(1, 1, 1)], 1);
+    let a = Tensor::rand([2, 5], tch::kind::FLOAT_CPU) * 2.0 - 1.0;
+    let (mean, _) = actor.forward(&s).unwrap();
+    let (mean0, _) = actor0.forward(&shifted).unwrap();
+    assert!(rel_err(&mean, &mean0) <= 1e-6, "{}", rel_err(&mean, &mean0));
+    let (q, _) = critic.forward(&s, &a).unwrap();
+    let (q0, _) = critic0.forward(&shifted, &a).unwrap();
+    assert!(rel_err(&q, &q0) <= 1e-6);
+    // Not a no-op: the unshifted input gives other actions.
+    let (unshifted, _) = actor0.forward(&s).unwrap();
+    assert!(rel_err(&unshifted, &mean) > 1e-3);
+    // The holding plane is not shifted.
+    let both = Tensor::cat(&[s.narrow(1, 0, 1) - 0.1, s.narrow(1, 1, 1) - 0.1], 1);
+    assert!(rel_err(&actor0.forward(&both).unwrap().0, &mean) > 1e-3);
+
+    for g in exact_elements(Group::Dihedral(4)) {
+        let gs = transform_image(&s, &g).unwrap();
+        let expect = act_on_action(&g, &mean, false).unwrap();
+        assert!(rel_err(&actor.forward(&gs).unwrap().0, &expect) <= EXACT);
+        let ga = act_on_action(&g, &a, false).unwrap();
+        assert!(rel_err(&critic.forward(&gs, &ga).unwrap().0, &q) <= EXACT);
+    }
+
+    let cnn = NetConfig {
+        arch: Architecture::Cnn,
+        ..offset
+    };
+    let err = models::actor(&(vs.root() / "cnn"), &cnn).unwrap_err();
+    assert!(err.to_string().contains("depth offset"), "{err}");
+    assert!(models::critic(&(vs.root() / "cnn_q"), &cnn).is_err());
 }

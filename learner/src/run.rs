@@ -19,7 +19,7 @@ use schemas::{
 };
 
 use crate::buffer::{Batch, ReplayBuffer, TransitionIn};
-use crate::intake::{Incoming, Intake};
+use crate::intake::{Incoming, Intake, Offer};
 use crate::priority::PerParams;
 use crate::rate::RateLimiter;
 use crate::sac::{BatchTensors, Sac, SacError, SacHyper, UpdateStats};
@@ -41,6 +41,10 @@ pub enum LearnerError {
         "SGD step {step} produced non-finite weights (critic loss {critic_loss}): stopping without publishing them; lower the learning rate or check the rewards"
     )]
     NonFinite { step: u64, critic_loss: f64 },
+    #[error(
+        "pre-training the actor on the demonstrations ended with loss {loss}: stopping without publishing it; lower sac.actor_lr or set sac.pretrain_steps = 0"
+    )]
+    PretrainNonFinite { loss: f64 },
     #[error(transparent)]
     State(#[from] StateError),
     #[error("the SGD thread stopped unexpectedly")]
@@ -396,6 +400,8 @@ struct Learning {
     tally: Tally,
     intake: Intake,
     durable_next: [u64; MAX_WORKERS],
+    /// Complete expert episodes stored since this learner started.
+    demos_in: u64,
 }
 
 impl Learning {
@@ -438,6 +444,7 @@ impl Learning {
             tally: Tally::default(),
             intake: Intake::new(&sequencing),
             durable_next: [0; MAX_WORKERS],
+            demos_in: 0,
         })
     }
 
@@ -488,6 +495,7 @@ impl Learning {
             tally: state.tally,
             buffer: state.buffer,
             durable_next,
+            demos_in: 0,
         })
     }
 
@@ -546,9 +554,46 @@ impl Learning {
             rng,
             tally,
             intake,
+            demos_in,
             ..
         } = self;
-        intake.offer(t, tally, |t| store(buffer, t, rng));
+        let demo_end = t.expert() && t.flags.contains(TransitionFlags::LAST);
+        if intake.offer(t, tally, |t| store(buffer, t, rng)) == Offer::Stored && demo_end {
+            *demos_in += 1;
+        }
+    }
+
+    /// `sac.pretrain_steps` behaviour-cloning updates of the actor on the buffer, which holds
+    /// only demonstrations yet. Not SGD steps: the tally does not count them.
+    fn pretrain(
+        &mut self,
+        cfg: &RunConfig,
+        device: tch::Device,
+        batch: &mut Batch,
+    ) -> Result<(), LearnerError> {
+        let steps = cfg.sac.pretrain_steps;
+        let started = Instant::now();
+        let mut loss = f64::NAN;
+        for step in 1..=steps {
+            self.buffer
+                .sample_into(cfg.sac.batch_size as usize, &mut self.rng, batch);
+            loss = self
+                .sac
+                .clone_step(&BatchTensors::from_batch(batch, device))?;
+            if step % 50 == 0 || step == steps {
+                tracing::info!(
+                    step,
+                    of = steps,
+                    loss,
+                    secs = started.elapsed().as_secs_f64(),
+                    "pre-training the actor on the demonstrations"
+                );
+            }
+        }
+        if !loss.is_finite() {
+            return Err(LearnerError::PretrainNonFinite { loss });
+        }
+        Ok(())
     }
 
     fn progress(
@@ -710,7 +755,24 @@ fn sgd_thread(
         max_lead: 1,
     };
     let mut batch = Batch::default();
-    // The initial (or resumed) policy, so the workers can act once their demonstrations are in.
+    let flat = if ctx.resume || cfg.sac.pretrain_steps == 0 {
+        flat
+    } else {
+        wait_for_demos(&mut l, cfg, &incoming, ctx.stop, &send)?;
+        if ctx.stop.load(Ordering::Relaxed) {
+            return Ok(());
+        }
+        l.pretrain(cfg, ctx.device, &mut batch)?;
+        if cfg.run.snapshot_every > 0 {
+            // Step 0 of the greedy learning curve: the cloned policy.
+            l.save_actors(
+                &snapshot(ctx.run_dir, "actor", 0),
+                &snapshot(ctx.run_dir, "online", 0),
+            )?;
+        }
+        equi::params::to_flat(&l.sac.actor_vs)?
+    };
+    // The initial (or resumed, or pre-trained) policy: the workers act once it is in.
     send(l.progress(None, Some((version, flat)), false))?;
     while l.tally.sgd_steps < cfg.run.max_train_steps && !ctx.stop.load(Ordering::Relaxed) {
         let mut got = 0;
@@ -736,12 +798,10 @@ fn sgd_thread(
                 l.checkpoint(cfg, &ckpt_path)?;
             }
             if cfg.run.snapshot_every > 0 && step % cfg.run.snapshot_every == 0 {
-                let snap = |kind: &str| {
-                    ctx.run_dir
-                        .join("snapshots")
-                        .join(format!("{kind}_{step:07}.safetensors"))
-                };
-                l.save_actors(&snap("actor"), &snap("online"))?;
+                l.save_actors(
+                    &snapshot(ctx.run_dir, "actor", step),
+                    &snapshot(ctx.run_dir, "online", step),
+                )?;
             }
             send(l.progress(Some(stats), weights, false))?;
         } else if got > 0 {
@@ -765,6 +825,59 @@ fn sgd_thread(
         &ctx.run_dir.join("actor.safetensors"),
         &ctx.run_dir.join("actor_online.safetensors"),
     )
+}
+
+/// `snapshots/<kind>_<step>.safetensors` in the run folder.
+fn snapshot(run_dir: &Path, kind: &str, step: u64) -> PathBuf {
+    run_dir
+        .join("snapshots")
+        .join(format!("{kind}_{step:07}.safetensors"))
+}
+
+/// How long the learner waits for the next transition of an unfinished expert phase before
+/// it pre-trains on the demonstrations it has: a worker restarted in its expert phase skips
+/// the rest of it.
+const DEMO_STALL: Duration = Duration::from_secs(120);
+
+/// Takes transitions until all `env.expert_episodes` demonstrations are stored (or the run
+/// stops), keeping the bus thread informed so the workers' outboxes drain.
+fn wait_for_demos(
+    l: &mut Learning,
+    cfg: &RunConfig,
+    incoming: &Receiver<Incoming>,
+    stop: &AtomicBool,
+    send: &impl Fn(Progress) -> Result<(), LearnerError>,
+) -> Result<(), LearnerError> {
+    let want = u64::from(cfg.env.expert_episodes);
+    let mut heard = Instant::now();
+    while l.demos_in < want && !stop.load(Ordering::Relaxed) {
+        let mut got = 0;
+        for msg in incoming.try_iter() {
+            got += 1;
+            l.take(msg);
+        }
+        if got > 0 {
+            heard = Instant::now();
+            send(l.progress(None, None, false))?;
+        } else if l.demos_in > 0 && heard.elapsed() > DEMO_STALL {
+            tracing::warn!(
+                have = l.demos_in,
+                want,
+                secs = DEMO_STALL.as_secs(),
+                "no transition for a while with the expert phase unfinished (a worker restarted \
+                 in it skips the rest): pre-training on the demonstrations stored"
+            );
+            break;
+        } else {
+            std::thread::sleep(Duration::from_millis(1));
+        }
+    }
+    tracing::info!(
+        demonstrations = l.demos_in,
+        transitions = l.buffer.len(),
+        "demonstrations in"
+    );
+    Ok(())
 }
 
 /// Writes the actor's weights to `path` atomically (a reader never sees half a file).

@@ -234,10 +234,7 @@ impl<A: SacActor + ?Sized, C: SacCritic + ?Sized> Sac<A, C> {
         let mut actor_loss = (&alpha * &logp - q1.minimum(&q2)).mean(Kind::Float);
         if h.demo_weight > 0.0 {
             // SACfD (spec §2.1): pull the sampled action toward the expert's on expert samples.
-            let n_expert = b.expert.sum(Kind::Float).clamp_min(1.0);
-            let sq = (&a - &b.action).square() * &b.expert;
-            let demo = sq.sum(Kind::Float) / (n_expert * a.size()[1] as f64);
-            actor_loss += demo * h.demo_weight;
+            actor_loss += demo_loss(&a, b) * h.demo_weight;
         }
         self.actor_opt.zero_grad();
         actor_loss.backward();
@@ -262,6 +259,17 @@ impl<A: SacActor + ?Sized, C: SacCritic + ?Sized> Sac<A, C> {
             q_mean,
         };
         Ok(Update { stats, td_error })
+    }
+
+    /// One behaviour-cloning update of the actor alone on `b`'s expert samples (the
+    /// pre-training before the policy first acts): SACfD's demonstration loss, unweighted.
+    /// Returns the loss before the update.
+    pub fn clone_step(&mut self, b: &BatchTensors) -> Result<f64, SacError> {
+        let loss = demo_loss(&self.actor.sample(&b.obs)?.action, b);
+        self.actor_opt.zero_grad();
+        loss.backward();
+        self.actor_opt.step();
+        Ok(loss.double_value(&[]))
     }
 
     /// θ′ ← (1 − τ) θ′ + τ θ.
@@ -289,6 +297,13 @@ impl<A: SacActor + ?Sized, C: SacCritic + ?Sized> Sac<A, C> {
     pub fn delivered_actor(&self) -> &nn::VarStore {
         self.actor_average_vs.as_ref().unwrap_or(&self.actor_vs)
     }
+}
+
+/// MSE between the actions `a` and the stored ones over `b`'s expert samples (0 without any).
+fn demo_loss(a: &Tensor, b: &BatchTensors) -> Tensor {
+    let n_expert = b.expert.sum(Kind::Float).clamp_min(1.0);
+    let sq = (a - &b.action).square() * &b.expert;
+    sq.sum(Kind::Float) / (n_expert * a.size()[1] as f64)
 }
 
 #[cfg(test)]
@@ -465,6 +480,54 @@ mod tests {
         let (fd, plain) = (gap(10.0), gap(0.0));
         assert!(fd < 0.2, "SACfD's mean action is {fd} from the expert's");
         assert!(plain > 0.3, "plain SAC moved to the expert too ({plain})");
+    }
+
+    /// Half the batch is the expert's action, half an agent's other one, on the same state:
+    /// cloning goes to the expert's alone, and nothing but the actor changes.
+    #[test]
+    fn cloning_fits_the_expert_samples_only_and_touches_only_the_actor() {
+        let _rng = crate::torch_rng_lock();
+        let (expert, agent) = (
+            [-0.8f32, 0.6, -0.5, 0.7, 0.4],
+            [0.5f32, -0.5, 0.5, -0.5, 0.0],
+        );
+        let n = 64;
+        let actions: Vec<f32> = (0..n)
+            .flat_map(|i| if i % 2 == 0 { expert } else { agent })
+            .collect();
+        let flags: Vec<f32> = (0..n).map(|i| f32::from(u8::from(i % 2 == 0))).collect();
+        let batch = BatchTensors {
+            obs: Tensor::zeros([n, 2, 2, 2], (Kind::Float, Device::Cpu)),
+            next_obs: Tensor::zeros([n, 2, 2, 2], (Kind::Float, Device::Cpu)),
+            reward: Tensor::zeros([n, 1], (Kind::Float, Device::Cpu)),
+            done: Tensor::ones([n, 1], (Kind::Float, Device::Cpu)),
+            action: Tensor::from_slice(&actions).view([n, 5]),
+            expert: Tensor::from_slice(&flags).view([n, 1]),
+        };
+        let mut sac = sac();
+        let critic = equi::params::to_flat(&sac.critic_vs).unwrap();
+        let target = equi::params::to_flat(&sac.target_vs).unwrap();
+        let alpha = sac.alpha();
+        let first = sac.clone_step(&batch).unwrap();
+        let mut last = first;
+        for _ in 0..300 {
+            last = sac.clone_step(&batch).unwrap();
+        }
+        assert!(last < first / 4.0, "the loss went from {first} to {last}");
+        let a = sac
+            .actor
+            .greedy(&batch.obs)
+            .unwrap()
+            .mean_dim(0, false, Kind::Float);
+        let gap = (a - Tensor::from_slice(&expert))
+            .abs()
+            .max()
+            .double_value(&[]);
+        // The mean of the two actions is ≥ 0.5 from the expert's in every component but dθ.
+        assert!(gap < 0.2, "the greedy action is {gap} from the expert's");
+        assert_eq!(equi::params::to_flat(&sac.critic_vs).unwrap(), critic);
+        assert_eq!(equi::params::to_flat(&sac.target_vs).unwrap(), target);
+        assert_eq!(sac.alpha(), alpha);
     }
 
     #[test]

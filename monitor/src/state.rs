@@ -135,6 +135,11 @@ impl RunState {
             self.episodes,
         );
         match &self.learner {
+            // Losses are NaN until the first update (the expert phase, or pre-training).
+            Some(l) if l.sgd_steps == 0 => line.push_str(&format!(
+                " | sgd 0 | buffer {} | learner: no update yet",
+                l.buffer_len
+            )),
             Some(l) => line.push_str(&format!(
                 " | sgd {} ({:.2}/s) | utd {:.2} | buffer {} | critic {:.4} actor {:.4} | alpha {:.4}",
                 l.sgd_steps, l.sgd_steps_per_s, l.update_to_data, l.buffer_len, l.critic_loss, l.actor_loss, l.alpha
@@ -184,6 +189,19 @@ mod tests {
     #[test]
     fn the_status_line_shows_the_learner_and_dead_workers() {
         let mut s = RunState::default();
+        s.on_learner(
+            &LearnerStats {
+                critic_loss: f32::NAN,
+                buffer_len: 700,
+                ..Default::default()
+            },
+            0.5,
+        );
+        let line = s.status_line();
+        assert!(
+            line.contains("buffer 700 | learner: no update yet") && !line.contains("NaN"),
+            "{line}"
+        );
         s.on_learner(
             &LearnerStats {
                 sgd_steps: 7,

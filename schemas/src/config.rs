@@ -231,6 +231,10 @@ pub struct NetworkConfig {
     /// mirror image. The reference keeps it invariant (false), so a dihedral policy cannot
     /// turn toward the block's yaw in both a state and its mirror image.
     pub dtheta_sign: bool,
+    /// Metres subtracted from the depth channel before the networks' first layer (0 = none,
+    /// the reference). Centring the heightmap (about 0.1 m in the simulated tasks) keeps
+    /// first-layer fields from starting dead on every input; equivariant models only.
+    pub depth_offset: f64,
 }
 
 impl Default for NetworkConfig {
@@ -240,6 +244,7 @@ impl Default for NetworkConfig {
             group: Group::D4,
             n_hidden: 64,
             dtheta_sign: false,
+            depth_offset: 0.0,
         }
     }
 }
@@ -276,6 +281,11 @@ pub struct SacConfig {
     /// (`actor.safetensors`, the snapshots, the greedy evaluation) and keeps the actor itself
     /// as `actor_online.safetensors`; the workers act with the actor itself either way.
     pub actor_average: f64,
+    /// Behaviour-cloning updates of the actor on the demonstrations before the policy first
+    /// acts: the demonstration loss alone, MSE(a ~ π(s), a_expert), with the actor's Adam
+    /// (0 = none, the reference). They are not SGD steps: the update-to-data ratio and
+    /// `run.max_train_steps` count only the SAC updates after them.
+    pub pretrain_steps: u64,
 }
 
 impl Default for SacConfig {
@@ -294,6 +304,7 @@ impl Default for SacConfig {
             update_to_data: 1.0,
             demo_loss_weight: 1.0,
             actor_average: 0.0,
+            pretrain_steps: 0,
         }
     }
 }
@@ -521,6 +532,35 @@ impl RunConfig {
                 ),
             ));
         }
+        if self.sac.pretrain_steps > 0 && self.env.expert_episodes == 0 {
+            return Err((
+                "sac.pretrain_steps",
+                format!(
+                    "clones the demonstrations, but env.expert_episodes = 0: set it (20 in the \
+                     paper) or set sac.pretrain_steps = 0 (got {})",
+                    self.sac.pretrain_steps
+                ),
+            ));
+        }
+        if !(self.network.depth_offset.is_finite() && self.network.depth_offset.abs() <= 1.0) {
+            return Err((
+                "network.depth_offset",
+                format!(
+                    "must be a depth in metres within [-1, 1] (0.1 centres the simulated \
+                     heightmaps), got {}",
+                    self.network.depth_offset
+                ),
+            ));
+        }
+        if self.network.depth_offset != 0.0 && self.network.model != Model::Equi {
+            return Err((
+                "network.depth_offset",
+                format!(
+                    "is implemented for model = \"equi\" only, not \"{}\": set it to 0",
+                    self.network.model.name()
+                ),
+            ));
+        }
         if !self.sac.target_entropy.is_finite() {
             return Err(("sac.target_entropy", "must be finite".to_owned()));
         }
@@ -658,6 +698,15 @@ mod tests {
             ("[sac]\ngamma = 1.5", "sac.gamma"),
             ("[sac]\nactor_lr = 0.0", "sac.actor_lr"),
             ("[sac]\nactor_average = 1.0", "sac.actor_average"),
+            ("[network]\ndepth_offset = 2.0", "network.depth_offset"),
+            (
+                "[network]\nmodel = \"cnn\"\ndepth_offset = 0.1",
+                "network.depth_offset",
+            ),
+            (
+                "[sac]\npretrain_steps = 100\n[env]\nexpert_episodes = 0",
+                "sac.pretrain_steps",
+            ),
             ("[run]\nworkers = 0", "run.workers"),
             ("[run]\nname = 'a/b'", "run.name"),
             ("[env]\nheightmap_size = 100", "env.heightmap_size"),

@@ -112,6 +112,8 @@ pub struct EquiEncoder {
     /// oneDNN inference failed once (and will not be tried again).
     onednn_failed: AtomicBool,
     compute: Mutex<Compute>,
+    /// Subtracted from the depth channel before the first layer (metres; 0 = none).
+    depth_offset: f64,
 }
 
 impl EquiEncoder {
@@ -139,7 +141,20 @@ impl EquiEncoder {
             inference: AtomicBool::new(false),
             onednn_failed: AtomicBool::new(false),
             compute: Mutex::new(Compute::default()),
+            depth_offset: 0.0,
         })
+    }
+
+    /// Feeds the network depth − `offset` (metres) instead of the depth. A constant shift
+    /// keeps every equivariance and, with the first layer's biases, spans the same functions;
+    /// what it changes is the start. A heightmap is ≥ 0 everywhere, so a first-layer field
+    /// whose filter sums negative is dead on every input from initialisation on, and at a
+    /// narrow width that can be half the layer: torch seed 1 at n_hidden 16 loses one of its
+    /// two fields, and that actor never learns where the block is (docs/BENCHMARKS.md).
+    /// Centred input (about the mean depth) leaves no filter negative on every input.
+    pub fn with_depth_offset(mut self, offset: f64) -> Self {
+        self.depth_offset = offset;
+        self
     }
 
     pub fn out_type(&self) -> &FieldType {
@@ -149,6 +164,14 @@ impl EquiEncoder {
     /// `[batch, 2, 128, 128]` → n_hidden hidden fields at 1×1 (a dense tensor).
     pub fn forward(&self, obs: &Tensor) -> Result<GeometricTensor> {
         check_obs("EquiEncoder", obs)?;
+        let shifted;
+        let obs = if self.depth_offset == 0.0 {
+            obs
+        } else {
+            let depth = obs.f_narrow(1, 0, 1)? - self.depth_offset;
+            shifted = Tensor::f_cat(&[depth, obs.f_narrow(1, 1, obs.size()[1] - 1)?], 1)?;
+            &shifted
+        };
         // Only the C_N/D_N nets (permutation fields) are made of layers that take oneDNN
         // tensors; the SO(2)/O(2) gates and norm pools are not.
         if self.inference.load(Ordering::Relaxed)
@@ -224,6 +247,12 @@ impl EquiActor {
             R2ConvConfig::new(1, 0),
         )?;
         Ok(EquiActor { encoder, head })
+    }
+
+    /// See [`EquiEncoder::with_depth_offset`].
+    pub fn with_depth_offset(mut self, offset: f64) -> Self {
+        self.encoder = self.encoder.with_depth_offset(offset);
+        self
     }
 }
 
@@ -322,6 +351,12 @@ impl EquiCritic {
             q1,
             q2,
         })
+    }
+
+    /// See [`EquiEncoder::with_depth_offset`].
+    pub fn with_depth_offset(mut self, offset: f64) -> Self {
+        self.encoder = self.encoder.with_depth_offset(offset);
+        self
     }
 }
 

@@ -55,7 +55,7 @@ pub enum Architecture {
 }
 
 /// How to build an actor or a critic.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq)]
 pub struct NetConfig {
     pub arch: Architecture,
     /// Width of the equivariant encoder (the reference's 64; must be a multiple of 8).
@@ -68,6 +68,9 @@ pub struct NetConfig {
     /// fp32 where it would be emulated (~10× slower), channels-last and oneDNN inference
     /// either way. `Compute::default()` is plain fp32 NCHW.
     pub compute: Compute,
+    /// Subtracted from the depth channel before the first layer, metres (0 = none, the
+    /// reference); the equivariant networks only ([`EquiEncoder::with_depth_offset`]).
+    pub depth_offset: f64,
 }
 
 /// bf16 convolutions in channels-last, oneDNN inference: the fastest where bf16 is native
@@ -117,6 +120,7 @@ impl Default for NetConfig {
             n_hidden: 64,
             dtheta_sign: false,
             compute: fast_compute(tch::Device::Cpu),
+            depth_offset: 0.0,
         }
     }
 }
@@ -196,9 +200,11 @@ pub fn squashed_gaussian(mean: &Tensor, log_std: &Tensor, noise: &Tensor) -> Res
 /// Builds the actor for `cfg`.
 pub fn actor(p: &nn::Path, cfg: &NetConfig) -> Result<Box<dyn SacActor>> {
     let actor: Box<dyn SacActor> = match cfg.arch {
-        Architecture::Equivariant(group) => {
-            Box::new(EquiActor::new(p, group, cfg.n_hidden, cfg.dtheta_sign)?)
-        }
+        Architecture::Equivariant(group) => Box::new(
+            EquiActor::new(p, group, cfg.n_hidden, cfg.dtheta_sign)?
+                .with_depth_offset(cfg.depth_offset),
+        ),
+        _ if cfg.depth_offset != 0.0 => return Err(no_depth_offset(cfg)),
         Architecture::Cnn => Box::new(CnnActor::new(p)?),
         Architecture::Ferm => Box::new(FermActor::new(p)?),
     };
@@ -209,14 +215,24 @@ pub fn actor(p: &nn::Path, cfg: &NetConfig) -> Result<Box<dyn SacActor>> {
 /// Builds the critic for `cfg`.
 pub fn critic(p: &nn::Path, cfg: &NetConfig) -> Result<Box<dyn SacCritic>> {
     let critic: Box<dyn SacCritic> = match cfg.arch {
-        Architecture::Equivariant(group) => {
-            Box::new(EquiCritic::new(p, group, cfg.n_hidden, cfg.dtheta_sign)?)
-        }
+        Architecture::Equivariant(group) => Box::new(
+            EquiCritic::new(p, group, cfg.n_hidden, cfg.dtheta_sign)?
+                .with_depth_offset(cfg.depth_offset),
+        ),
+        _ if cfg.depth_offset != 0.0 => return Err(no_depth_offset(cfg)),
         Architecture::Cnn => Box::new(CnnCritic::new(p)?),
         Architecture::Ferm => Box::new(FermCritic::new(p)?),
     };
     critic.set_compute(cfg.compute);
     Ok(critic)
+}
+
+fn no_depth_offset(cfg: &NetConfig) -> EquiError {
+    EquiError::Unsupported(format!(
+        "a depth offset ({} m) is implemented for the equivariant networks only, not {:?}: \
+         set network.depth_offset = 0",
+        cfg.depth_offset, cfg.arch
+    ))
 }
 
 /// g acting on actions `[batch, 5]`: (dx, dy) by ρ₁(g); dθ negated by the flip when

@@ -1,0 +1,251 @@
+//! Can the actor learn the expert's actions from the demonstrations alone? Behaviour cloning,
+//! no critic: the first `--demos` successful expert episodes of Block Picking, every sample
+//! rotated by a fresh random angle (or by one of `--copies` fixed ones, as the replay buffer
+//! stores them), fitted with SACfD's demonstration loss MSE(a ~ π(s), a_expert) (or on the
+//! greedy action, `--greedy`) and Adam for `--steps`. Prints, per action component, the
+//! greedy action's error and the rms of the mean before the tanh on the demonstrations and on
+//! held-out expert episodes, and at the end the fitted actor's greedy success.
+//!
+//! It tells an actor held back by its critic from one that cannot learn the task's geometry:
+//! from torch seed 1's initialisation (`--seed 1`) (dx, dy) stays at MSE ≈ 0.085 even fitted
+//! alone (`--xy-only`), where seeds 0 and 2 reach 0.01 within 150 steps: one of its two
+//! first-layer fields is dead on every heightmap. `--depth-offset 0.1` (`network.depth_offset`)
+//! revives it (docs/BENCHMARKS.md).
+//!
+//! ```text
+//! cargo run --release -p tests --example actor_fit -- --steps 400 --eval 20
+//! cargo run --release -p tests --example actor_fit -- --seed 1 --greedy --xy-only --eval 0
+//! cargo run --release -p tests --example actor_fit -- --from <run>/checkpoint.eqlk
+//! ```
+
+use actor::Env;
+use anyhow::Context;
+use clap::Parser;
+use equi::models::{NetConfig, SacActor};
+use rand::{Rng, SeedableRng};
+use schemas::Task;
+use sim_worker::{SimConfig, SimEnv};
+use tch::{Kind, Tensor};
+
+#[derive(Parser)]
+struct Args {
+    #[arg(long, default_value_t = 16)]
+    n_hidden: i64,
+    /// `network.depth_offset`, metres.
+    #[arg(long, default_value_t = 0.0)]
+    depth_offset: f64,
+    #[arg(long, default_value_t = 600)]
+    steps: u32,
+    #[arg(long, default_value_t = 20)]
+    demos: usize,
+    #[arg(long, default_value_t = 64)]
+    batch: i64,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Start from this learner checkpoint's actor (and its network) instead of a fresh one.
+    #[arg(long)]
+    from: Option<std::path::PathBuf>,
+    /// Draw each sample's angle from this many fixed random ones per demonstration step
+    /// (and 0), as the replay buffer stores them, instead of a fresh angle every time.
+    #[arg(long)]
+    copies: Option<usize>,
+    /// Fit the greedy action tanh(mean) instead of a sampled one.
+    #[arg(long)]
+    greedy: bool,
+    /// Fit (dx, dy) alone: whether the actor can learn where the block is, without the
+    /// other components competing for its features.
+    #[arg(long)]
+    xy_only: bool,
+    /// Greedy evaluation episodes of the fitted actor.
+    #[arg(long, default_value_t = 20)]
+    eval: u64,
+}
+
+/// Expert (observation, action) pairs: depth `[side²]`, holding flag, action.
+struct Demos {
+    depth: Vec<Vec<f32>>,
+    holding: Vec<bool>,
+    action: Vec<[f32; 5]>,
+}
+
+fn collect(env: &mut SimEnv, episodes: usize, first_seed: u64) -> anyhow::Result<Demos> {
+    let mut d = Demos {
+        depth: Vec::new(),
+        holding: Vec::new(),
+        action: Vec::new(),
+    };
+    let (mut kept, mut seed) = (0, first_seed);
+    while kept < episodes {
+        let mut obs = env.reset(seed)?;
+        seed += 1;
+        let mut ep = Demos {
+            depth: Vec::new(),
+            holding: Vec::new(),
+            action: Vec::new(),
+        };
+        loop {
+            let a = env.expert_action().context("the task has no expert")?;
+            ep.depth.push(obs.depth().to_vec());
+            ep.holding.push(obs.holding);
+            ep.action.push(a.to_array());
+            let step = env.step(a)?;
+            obs = step.obs;
+            if step.done {
+                // Only successful episodes, as the expert phase keeps.
+                if step.success {
+                    kept += 1;
+                    d.depth.append(&mut ep.depth);
+                    d.holding.append(&mut ep.holding);
+                    d.action.append(&mut ep.action);
+                }
+                break;
+            }
+        }
+    }
+    Ok(d)
+}
+
+/// The pairs `idx`, each rotated by its angle, as `[n, 2, side, side]` and `[n, 5]`.
+fn batch(d: &Demos, side: usize, idx: &[usize], angles: &[f32]) -> (Tensor, Tensor) {
+    let mut x = Vec::with_capacity(idx.len() * 2 * side * side);
+    let mut a = Vec::with_capacity(idx.len() * 5);
+    let mut rotated = vec![0.0f32; side * side];
+    for (&i, &theta) in idx.iter().zip(angles) {
+        learner::augment::rotate_image(&d.depth[i], side, theta, &mut rotated);
+        x.extend_from_slice(&rotated);
+        x.extend(std::iter::repeat_n(
+            f32::from(u8::from(d.holding[i])),
+            side * side,
+        ));
+        a.extend_from_slice(&learner::augment::rotate_action(d.action[i], theta));
+    }
+    let s = side as i64;
+    (
+        Tensor::from_slice(&x).view([-1, 2, s, s]),
+        Tensor::from_slice(&a).view([-1, 5]),
+    )
+}
+
+/// The greedy action's squared error per component [p, dx, dy, dz, dθ], and the rms of the
+/// mean before the tanh per component.
+fn greedy_error(actor: &dyn SacActor, d: &Demos, side: usize) -> anyhow::Result<String> {
+    let idx: Vec<usize> = (0..d.action.len()).collect();
+    let (x, a) = batch(d, side, &idx, &vec![0.0; idx.len()]);
+    let (mean, _) = tch::no_grad(|| actor.forward(&x))?;
+    // Mean squares per component, or their roots.
+    let per = |sq: Tensor, root: bool| -> anyhow::Result<String> {
+        let v = Vec::<f64>::try_from(sq.mean_dim(0, false, Kind::Double))?;
+        let v = v.iter().map(|x| if root { x.sqrt() } else { *x });
+        Ok(v.map(|x| format!("{x:.3}")).collect::<Vec<_>>().join(" "))
+    };
+    Ok(format!(
+        "mse [{}] rms(pre-tanh) [{}]",
+        per((mean.tanh() - a).square(), false)?,
+        per(mean.square(), true)?
+    ))
+}
+
+fn main() -> anyhow::Result<()> {
+    let args = Args::parse();
+    tch::manual_seed(args.seed as i64);
+    let mut vs = tch::nn::VarStore::new(tch::Device::Cpu);
+    let actor = match &args.from {
+        Some(path) => {
+            let state = learner::state::LearnerState::load(path)?;
+            let cfg = schemas::RunConfig::from_toml_str(&state.config_toml, path)?;
+            let actor = equi::models::actor(&vs.root(), &actor::worker::net_config(&cfg)?)?;
+            equi::params::load_flat(&mut vs, &state.actor)?;
+            actor
+        }
+        None => {
+            let net = NetConfig {
+                n_hidden: args.n_hidden,
+                depth_offset: args.depth_offset,
+                ..NetConfig::default()
+            };
+            equi::models::actor(&vs.root(), &net)?
+        }
+    };
+    let mut opt = learner::adam::Adam::new(&vs, 1e-3);
+    let mut env = SimEnv::new(SimConfig::new(Task::BlockPicking));
+    let train = collect(&mut env, args.demos, 0)?;
+    let held_out = collect(&mut env, 10, 1_000_000)?;
+    let side = (train.depth[0].len() as f64).sqrt() as usize;
+    println!(
+        "{} demonstration steps from {} episodes; {} held-out steps",
+        train.action.len(),
+        args.demos,
+        held_out.action.len()
+    );
+    let mut rng = rand::rngs::StdRng::seed_from_u64(args.seed);
+    let fixed: Option<Vec<Vec<f32>>> = args.copies.map(|n| {
+        (0..train.action.len())
+            .map(|_| {
+                std::iter::once(0.0)
+                    .chain((0..n).map(|_| rng.random_range(0.0..std::f32::consts::TAU)))
+                    .collect()
+            })
+            .collect()
+    });
+    for step in 0..=args.steps {
+        if step % 50 == 0 {
+            println!(
+                "step {step:4}: demos {}  held-out {}",
+                greedy_error(actor.as_ref(), &train, side)?,
+                greedy_error(actor.as_ref(), &held_out, side)?
+            );
+        }
+        if step == args.steps {
+            break;
+        }
+        let idx: Vec<usize> = (0..args.batch)
+            .map(|_| rng.random_range(0..train.action.len()))
+            .collect();
+        let angles: Vec<f32> = idx
+            .iter()
+            .map(|&i| match &fixed {
+                Some(f) => f[i][rng.random_range(0..f[i].len())],
+                None => rng.random_range(0.0..std::f32::consts::TAU),
+            })
+            .collect();
+        let (x, a) = batch(&train, side, &idx, &angles);
+        let fitted = if args.greedy {
+            actor.greedy(&x)?
+        } else {
+            actor.sample(&x)?.action
+        };
+        let loss = if args.xy_only {
+            fitted
+                .narrow(1, 1, 2)
+                .mse_loss(&a.narrow(1, 1, 2), tch::Reduction::Mean)
+        } else {
+            fitted.mse_loss(&a, tch::Reduction::Mean)
+        };
+        opt.zero_grad();
+        loss.backward();
+        opt.step();
+    }
+    let mut successes = 0;
+    for e in 0..args.eval {
+        let mut obs = env.reset(actor::EVAL_SEED + e)?;
+        loop {
+            let x = actor::worker::obs_tensor(&obs, tch::Device::Cpu);
+            let g = Vec::<f32>::try_from(tch::no_grad(|| actor.greedy(&x))?.reshape([-1]))?;
+            let a: [f32; 5] = std::array::from_fn(|i| g[i].clamp(-1.0, 1.0));
+            let step = env.step(schemas::Action::from_array(a))?;
+            obs = step.obs;
+            if step.done {
+                successes += u64::from(step.success);
+                break;
+            }
+        }
+    }
+    if args.eval > 0 {
+        println!(
+            "greedy success of the fitted actor: {successes}/{} ({:.0} %)",
+            args.eval,
+            100.0 * successes as f64 / args.eval as f64
+        );
+    }
+    Ok(())
+}
