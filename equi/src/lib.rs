@@ -54,7 +54,9 @@
 //! worker.set_inference(true);
 //! let a = tch::no_grad(|| worker.greedy(&obs.narrow(0, 0, 1)).unwrap());
 //! let b = actor.greedy(&obs.narrow(0, 0, 1)).unwrap();
-//! assert!(a.allclose(&b, 1e-5, 1e-5, false));
+//! // oneDNN's and the dense kernels round differently in bf16 (~4e-3 relative).
+//! let tol = if cfg.compute.bf16 { 2e-2 } else { 1e-5 };
+//! assert!(a.allclose(&b, tol, tol, false));
 //! ```
 
 pub mod basis;
