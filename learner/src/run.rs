@@ -563,6 +563,16 @@ impl Learning {
         }
     }
 
+    /// Takes every transition waiting in `incoming`; returns how many.
+    fn take_all(&mut self, incoming: &Receiver<Incoming>) -> usize {
+        let mut got = 0;
+        for msg in incoming.try_iter() {
+            got += 1;
+            self.take(msg);
+        }
+        got
+    }
+
     /// `sac.pretrain_steps` behaviour-cloning updates of the actor on the buffer, which holds
     /// only demonstrations yet. Not SGD steps: the tally does not count them.
     fn pretrain(
@@ -775,11 +785,7 @@ fn sgd_thread(
     // The initial (or resumed, or pre-trained) policy: the workers act once it is in.
     send(l.progress(None, Some((version, flat)), false))?;
     while l.tally.sgd_steps < cfg.run.max_train_steps && !ctx.stop.load(Ordering::Relaxed) {
-        let mut got = 0;
-        for msg in incoming.try_iter() {
-            got += 1;
-            l.take(msg);
-        }
+        let got = l.take_all(&incoming);
         let ready = l.buffer.len() as u64 >= cfg.sac.training_offset.max(1);
         if ready && limiter.learner_may_update(l.tally.agent_steps, l.tally.sgd_steps) {
             let stats = l.sgd_step(cfg.sac.batch_size as usize, ctx.device, &mut batch)?;
@@ -851,12 +857,7 @@ fn wait_for_demos(
     let want = u64::from(cfg.env.expert_episodes);
     let mut heard = Instant::now();
     while l.demos_in < want && !stop.load(Ordering::Relaxed) {
-        let mut got = 0;
-        for msg in incoming.try_iter() {
-            got += 1;
-            l.take(msg);
-        }
-        if got > 0 {
+        if l.take_all(incoming) > 0 {
             heard = Instant::now();
             send(l.progress(None, None, false))?;
         } else if l.demos_in > 0 && heard.elapsed() > DEMO_STALL {
