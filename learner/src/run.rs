@@ -36,15 +36,9 @@ pub enum LearnerError {
     Sac(#[from] SacError),
     #[error("networks: {0}")]
     Network(#[from] equi::EquiError),
-    /// The SGD step produced NaN or infinite weights: they are never published.
-    #[error(
-        "SGD step {step} produced non-finite weights (critic loss {critic_loss}): stopping without publishing them; lower the learning rate or check the rewards"
-    )]
-    NonFinite { step: u64, critic_loss: f64 },
-    #[error(
-        "pre-training the actor on the demonstrations ended with loss {loss}: stopping without publishing it; lower sac.actor_lr or set sac.pretrain_steps = 0"
-    )]
-    PretrainNonFinite { loss: f64 },
+    /// The actor's weights hold NaN or infinities: they are never published.
+    #[error("{from} produced non-finite actor weights: stopping without publishing them; {}", from.remedy())]
+    NonFinite { from: WeightsFrom },
     #[error(transparent)]
     State(#[from] StateError),
     #[error("the SGD thread stopped unexpectedly")]
@@ -574,13 +568,14 @@ impl Learning {
     }
 
     /// `sac.pretrain_steps` behaviour-cloning updates of the actor on the buffer, which holds
-    /// only demonstrations yet. Not SGD steps: the tally does not count them.
+    /// only demonstrations yet. Not SGD steps: the tally does not count them. Returns the last
+    /// loss.
     fn pretrain(
         &mut self,
         cfg: &RunConfig,
         device: tch::Device,
         batch: &mut Batch,
-    ) -> Result<(), LearnerError> {
+    ) -> Result<f64, LearnerError> {
         let steps = cfg.sac.pretrain_steps;
         let started = Instant::now();
         let mut loss = f64::NAN;
@@ -600,10 +595,7 @@ impl Learning {
                 );
             }
         }
-        if !loss.is_finite() {
-            return Err(LearnerError::PretrainNonFinite { loss });
-        }
-        Ok(())
+        Ok(loss)
     }
 
     fn progress(
@@ -624,16 +616,56 @@ impl Learning {
     }
 }
 
+/// What produced the actor's weights, to say what to do when they are not finite.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum WeightsFrom {
+    /// A fresh run's initialisation.
+    Init,
+    /// The run's checkpoint, on `--resume`.
+    Checkpoint,
+    /// `sac.pretrain_steps` of behaviour cloning, with the last clone loss.
+    Pretraining { loss: f64 },
+    /// An SGD step, with its critic loss.
+    Update { step: u64, critic_loss: f64 },
+}
+
+impl WeightsFrom {
+    fn remedy(&self) -> &'static str {
+        match self {
+            Self::Init => {
+                "the network's initialisation is broken: report it with the run's config.toml"
+            }
+            Self::Checkpoint => {
+                "the run had diverged before its last checkpoint: start a fresh run"
+            }
+            Self::Pretraining { .. } => "lower sac.actor_lr or set sac.pretrain_steps = 0",
+            Self::Update { .. } => "lower the learning rate or check the rewards",
+        }
+    }
+}
+
+impl std::fmt::Display for WeightsFrom {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::Init => write!(f, "initialising the actor"),
+            Self::Checkpoint => write!(f, "the checkpoint"),
+            Self::Pretraining { loss } => {
+                write!(f, "pre-training on the demonstrations (last loss {loss})")
+            }
+            Self::Update { step, critic_loss } => {
+                write!(f, "SGD step {step} (critic loss {critic_loss})")
+            }
+        }
+    }
+}
+
 /// The actor's weights if every one is finite; NaN or infinite weights are never published
 /// (the learner stops with a diagnostic instead).
-fn publishable(flat: Vec<f32>, step: u64, stats: &UpdateStats) -> Result<Vec<f32>, LearnerError> {
+fn publishable(flat: Vec<f32>, from: WeightsFrom) -> Result<Vec<f32>, LearnerError> {
     if flat.iter().all(|v| v.is_finite()) {
         Ok(flat)
     } else {
-        Err(LearnerError::NonFinite {
-            step,
-            critic_loss: stats.critic_loss,
-        })
+        Err(LearnerError::NonFinite { from })
     }
 }
 
@@ -765,14 +797,20 @@ fn sgd_thread(
         max_lead: 1,
     };
     let mut batch = Batch::default();
-    let flat = if ctx.resume || cfg.sac.pretrain_steps == 0 {
-        flat
+    let flat = if ctx.resume {
+        publishable(flat, WeightsFrom::Checkpoint)?
+    } else if cfg.sac.pretrain_steps == 0 {
+        publishable(flat, WeightsFrom::Init)?
     } else {
         wait_for_demos(&mut l, cfg, &incoming, ctx.stop, &send)?;
         if ctx.stop.load(Ordering::Relaxed) {
             return Ok(());
         }
-        l.pretrain(cfg, ctx.device, &mut batch)?;
+        let loss = l.pretrain(cfg, ctx.device, &mut batch)?;
+        let flat = publishable(
+            equi::params::to_flat(&l.sac.actor_vs)?,
+            WeightsFrom::Pretraining { loss },
+        )?;
         if cfg.run.snapshot_every > 0 {
             // Step 0 of the greedy learning curve: the cloned policy.
             l.save_actors(
@@ -780,7 +818,7 @@ fn sgd_thread(
                 &snapshot(ctx.run_dir, "online", 0),
             )?;
         }
-        equi::params::to_flat(&l.sac.actor_vs)?
+        flat
     };
     // The initial (or resumed, or pre-trained) policy: the workers act once it is in.
     send(l.progress(None, Some((version, flat)), false))?;
@@ -792,15 +830,26 @@ fn sgd_thread(
             let step = l.tally.sgd_steps;
             let publish =
                 step % cfg.run.weights_every.max(1) == 0 || step == cfg.run.max_train_steps;
-            let weights = if publish {
-                let flat = publishable(equi::params::to_flat(&l.sac.actor_vs)?, step, &stats)?;
-                version += 1;
-                l.tally.weights_version = version;
-                Some((version, flat))
+            let checkpoint = step % cfg.run.checkpoint_every == 0;
+            // Checked before a checkpoint too, so that no checkpoint holds a diverged actor.
+            let flat = if publish || checkpoint {
+                let from = WeightsFrom::Update {
+                    step,
+                    critic_loss: stats.critic_loss,
+                };
+                Some(publishable(equi::params::to_flat(&l.sac.actor_vs)?, from)?)
             } else {
                 None
             };
-            if step % cfg.run.checkpoint_every == 0 {
+            let weights = match flat {
+                Some(flat) if publish => {
+                    version += 1;
+                    l.tally.weights_version = version;
+                    Some((version, flat))
+                }
+                _ => None,
+            };
+            if checkpoint {
                 l.checkpoint(cfg, &ckpt_path)?;
             }
             if cfg.run.snapshot_every > 0 && step % cfg.run.snapshot_every == 0 {
@@ -1066,23 +1115,31 @@ mod tests {
     #[test]
     fn non_finite_weights_are_not_published_and_the_error_says_what_to_do() {
         let _rng = crate::torch_rng_lock();
-        let stats = UpdateStats {
+        let update = WeightsFrom::Update {
+            step: 3,
             critic_loss: f64::NAN,
-            actor_loss: 0.0,
-            alpha_loss: 0.0,
-            alpha: 0.01,
-            entropy: 0.0,
-            q_mean: 0.0,
         };
-        assert!(publishable(vec![0.5, -1.0], 3, &stats).is_ok());
-        let err = publishable(vec![0.5, f32::NAN], 3, &stats)
+        assert_eq!(publishable(vec![0.5, -1.0], update).unwrap(), [0.5, -1.0]);
+        let err = publishable(vec![0.5, f32::NAN], update)
             .unwrap_err()
             .to_string();
         assert!(
             err.contains("SGD step 3") && err.contains("without publishing"),
             "{err}"
         );
-        assert!(publishable(vec![f32::INFINITY], 4, &stats).is_err());
+        for (from, says) in [
+            (WeightsFrom::Init, "report it"),
+            (WeightsFrom::Checkpoint, "start a fresh run"),
+            (
+                WeightsFrom::Pretraining { loss: f64::NAN },
+                "sac.pretrain_steps = 0",
+            ),
+        ] {
+            let err = publishable(vec![f32::INFINITY], from)
+                .unwrap_err()
+                .to_string();
+            assert!(err.contains(says), "{err}");
+        }
     }
 
     #[test]
