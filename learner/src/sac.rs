@@ -147,6 +147,26 @@ pub enum SacError {
     Torch(#[from] tch::TchError),
 }
 
+/// A frozen copy of `vs`'s variables under the same names. Made without initialising a
+/// network, so it draws nothing from torch's generator: a run with the averaged actor
+/// initialises and trains exactly as the same seed's run without it.
+fn frozen_copy(vs: &nn::VarStore) -> nn::VarStore {
+    let mut copy = nn::VarStore::new(vs.device());
+    for (name, value) in vs.variables() {
+        let mut path = copy.root();
+        let mut parts = name.split('.').peekable();
+        while let Some(part) = parts.next() {
+            if parts.peek().is_some() {
+                path = path / part;
+            } else {
+                let _ = path.var_copy(part, &value);
+            }
+        }
+    }
+    copy.freeze();
+    copy
+}
+
 impl<A: SacActor + ?Sized, C: SacCritic + ?Sized> Sac<A, C> {
     /// Builds the networks with `make_actor` / `make_critic` (the critic twice: once for the
     /// target, which starts as an exact copy; the actor twice when it is averaged, the
@@ -159,16 +179,8 @@ impl<A: SacActor + ?Sized, C: SacCritic + ?Sized> Sac<A, C> {
     ) -> Result<Self, SacError> {
         let actor_vs = nn::VarStore::new(device);
         let actor = make_actor(&actor_vs.root())?;
-        let actor_average_vs = if hyper.actor_average > 0.0 {
-            let mut vs = nn::VarStore::new(device);
-            // Only the variables are kept: the average is saved, never run here.
-            make_actor(&vs.root())?;
-            vs.copy(&actor_vs)?;
-            vs.freeze();
-            Some(vs)
-        } else {
-            None
-        };
+        // Only the variables are kept: the average is saved, never run here.
+        let actor_average_vs = (hyper.actor_average > 0.0).then(|| frozen_copy(&actor_vs));
         let critic_vs = nn::VarStore::new(device);
         let critic = make_critic(&critic_vs.root())?;
         let mut target_vs = nn::VarStore::new(device);
@@ -568,6 +580,26 @@ mod tests {
             actor_moved = actor_moved.max((&actor[&name] - &old).abs().max().double_value(&[]));
         }
         assert!(actor_moved > 1e-4, "the update did not move the actor");
+    }
+
+    /// The average is only delivered: with it, the same seed trains the same actor and critic
+    /// bit for bit (so the online actor of an averaged run is the unaveraged run's actor).
+    #[test]
+    fn averaging_the_actor_changes_nothing_that_trains() {
+        let _rng = crate::torch_rng_lock();
+        let train = |actor_average: f64| {
+            let mut sac = sac_with(SacHyper {
+                actor_average,
+                ..SacHyper::default()
+            });
+            for step in 1..=3 {
+                sac.update(&bandit_batch()).unwrap();
+                sac.average_actor(step).unwrap();
+            }
+            let flat = |vs: &nn::VarStore| equi::params::to_flat(vs).unwrap();
+            (flat(&sac.actor_vs), flat(&sac.critic_vs), sac.alpha())
+        };
+        assert!(train(0.0) == train(0.9), "the average changed the training");
     }
 
     #[test]
