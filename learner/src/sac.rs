@@ -169,8 +169,8 @@ fn frozen_copy(vs: &nn::VarStore) -> nn::VarStore {
 
 impl<A: SacActor + ?Sized, C: SacCritic + ?Sized> Sac<A, C> {
     /// Builds the networks with `make_actor` / `make_critic` (the critic twice: once for the
-    /// target, which starts as an exact copy; the actor twice when it is averaged, the
-    /// average starting as a copy too).
+    /// target, which starts as an exact copy). The averaged actor, when there is one, starts
+    /// as a copy of the actor's variables (`frozen_copy`).
     pub fn new(
         device: Device,
         hyper: SacHyper,
