@@ -69,6 +69,10 @@ pub struct UpdateStats {
     pub entropy: f64,
     /// Mean min(Q1, Q2) of the batch's stored (s, a), before the update.
     pub q_mean: f64,
+    /// SACfD's demonstration loss, unweighted: the mean squared distance of the actor's
+    /// sampled actions from the expert's over the batch's expert samples (NaN without any),
+    /// measured whether or not `demo_weight` trains on it.
+    pub demo_loss: f64,
 }
 
 /// One update's measurements and its per-sample TD errors ½(|Q1 − y| + |Q2 − y|), before
@@ -244,9 +248,10 @@ impl<A: SacActor + ?Sized, C: SacCritic + ?Sized> Sac<A, C> {
         let features = tch::no_grad(|| self.critic.encode(&b.obs))?;
         let (q1, q2) = self.critic.q(&features, &a)?;
         let mut actor_loss = (&alpha * &logp - q1.minimum(&q2)).mean(Kind::Float);
+        let demo = demo_loss(&a, b);
         if h.demo_weight > 0.0 {
             // SACfD (spec §2.1): pull the sampled action toward the expert's on expert samples.
-            actor_loss += demo_loss(&a, b) * h.demo_weight;
+            actor_loss += &demo * h.demo_weight;
         }
         self.actor_opt.zero_grad();
         actor_loss.backward();
@@ -269,6 +274,11 @@ impl<A: SacActor + ?Sized, C: SacCritic + ?Sized> Sac<A, C> {
             alpha: self.alpha(),
             entropy: -logp.mean(Kind::Float).double_value(&[]),
             q_mean,
+            demo_loss: if has_expert(b) {
+                demo.double_value(&[])
+            } else {
+                f64::NAN
+            },
         };
         Ok(Update { stats, td_error })
     }
@@ -309,6 +319,11 @@ impl<A: SacActor + ?Sized, C: SacCritic + ?Sized> Sac<A, C> {
     pub fn delivered_actor(&self) -> &nn::VarStore {
         self.actor_average_vs.as_ref().unwrap_or(&self.actor_vs)
     }
+}
+
+/// Whether `b` holds any expert sample.
+fn has_expert(b: &BatchTensors) -> bool {
+    b.expert.sum(Kind::Float).double_value(&[]) > 0.0
 }
 
 /// MSE between the actions `a` and the stored ones over `b`'s expert samples (0 without any).
@@ -408,6 +423,8 @@ mod tests {
         let mut sac = sac();
         let batch = bandit_batch();
         let first = sac.update(&batch).unwrap().stats;
+        // No expert sample in the batch: no demonstration loss to measure.
+        assert!(first.demo_loss.is_nan(), "demo loss {}", first.demo_loss);
         let mut last = first;
         for _ in 0..300 {
             last = sac.update(&batch).unwrap().stats;
@@ -473,25 +490,39 @@ mod tests {
             action: expert_action.view([1, 5]).expand([n, 5], false).copy(),
             expert: Tensor::ones([n, 1], (Kind::Float, Device::Cpu)),
         };
+        // The gap of the greedy mean action, and the reported demonstration loss before the
+        // first update and at the last.
         let gap = |weight: f64| {
             let mut sac = sac_with(SacHyper {
                 demo_weight: weight,
                 ..SacHyper::default()
             });
+            let first = sac.update(&batch).unwrap().stats.demo_loss;
+            let mut last = first;
             for _ in 0..300 {
-                sac.update(&batch).unwrap();
+                last = sac.update(&batch).unwrap().stats.demo_loss;
             }
             let a = sac.actor.greedy(&batch.obs).unwrap();
-            (a.mean_dim(0, false, Kind::Float) - &expert_action)
+            let gap = (a.mean_dim(0, false, Kind::Float) - &expert_action)
                 .abs()
                 .max()
-                .double_value(&[])
+                .double_value(&[]);
+            (gap, first, last)
         };
         // A strong weight: the critic, fit to one action only, has an arbitrary slope elsewhere
         // that pulls the policy too.
-        let (fd, plain) = (gap(10.0), gap(0.0));
+        let ((fd, fd_first, fd_last), (plain, plain_first, plain_last)) = (gap(10.0), gap(0.0));
         assert!(fd < 0.2, "SACfD's mean action is {fd} from the expert's");
         assert!(plain > 0.3, "plain SAC moved to the expert too ({plain})");
+        // The metric is measured either way, and shows the pull only where it trains.
+        assert!(
+            fd_last < 0.25 * fd_first,
+            "SACfD's demo loss {fd_first} -> {fd_last}"
+        );
+        assert!(
+            plain_last > 0.5 * plain_first,
+            "plain SAC's demo loss {plain_first} -> {plain_last}"
+        );
     }
 
     /// Half the batch is the expert's action, half an agent's other one, on the same state:

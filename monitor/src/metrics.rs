@@ -20,6 +20,8 @@ pub const Q_MEAN: &str = "charts/q_mean";
 pub const CRITIC_LOSS: &str = "losses/critic";
 pub const ACTOR_LOSS: &str = "losses/actor";
 pub const ALPHA_LOSS: &str = "losses/alpha";
+/// SACfD's demonstration loss, unweighted (see `schemas::LearnerStats::demo_loss`).
+pub const DEMO_LOSS: &str = "losses/demo";
 pub const SGD_STEPS_PER_S: &str = "perf/sgd_steps_per_s";
 pub const UPDATE_TO_DATA: &str = "perf/update_to_data";
 pub const BUFFER_LEN: &str = "perf/buffer_len";

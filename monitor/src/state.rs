@@ -95,6 +95,7 @@ impl RunState {
             rec(metrics::ALPHA, l.alpha.into()),
             rec(metrics::ENTROPY, l.entropy.into()),
             rec(metrics::Q_MEAN, l.q_mean.into()),
+            rec(metrics::DEMO_LOSS, l.demo_loss.into()),
         ]
     }
 

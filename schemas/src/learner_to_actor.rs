@@ -194,6 +194,9 @@ pub struct LearnerStats {
     pub entropy: f32,
     /// Mean min(Q1, Q2) over the last update's batch (stored actions).
     pub q_mean: f32,
+    /// SACfD's demonstration loss (unweighted MSE of the sampled actions from the expert's on
+    /// the batch's expert samples) of the last update; NaN when the batch had none.
+    pub demo_loss: f32,
 }
 
 #[cfg(test)]

@@ -60,4 +60,4 @@ pub use stamp::{RunId, Stamp, StampError, is_valid_run_name, unix_ns_now};
 
 /// Version of every wire type in this crate. Bump it whenever a message layout changes, so
 /// that a process built from older code refuses to talk instead of misreading bytes.
-pub const SCHEMA_VERSION: u32 = 2;
+pub const SCHEMA_VERSION: u32 = 3;
