@@ -597,6 +597,7 @@ impl Learning {
                 );
             }
         }
+        self.sac.restart_average()?;
         Ok(loss)
     }
 
@@ -1142,6 +1143,40 @@ mod tests {
                 .to_string();
             assert!(err.contains(says), "{err}");
         }
+    }
+
+    /// Pre-training moves the actor, and an averaged actor starts from the cloned one: the
+    /// step-0 snapshot is the policy the workers first act with.
+    #[test]
+    fn pretraining_clones_the_actor_and_the_average_starts_from_it() {
+        let _rng = crate::torch_rng_lock();
+        let dir = tempfile::tempdir().unwrap();
+        let mut cfg = config();
+        cfg.sac.actor_average = 0.9;
+        cfg.sac.pretrain_steps = 3;
+        let stop = AtomicBool::new(false);
+        let ctx = context(&cfg, dir.path(), false, &stop);
+        let mut l = Learning::fresh(&ctx).unwrap();
+        for seq in 0..6 {
+            let mut t = transition(0, seq, seq == 5);
+            t.flags.set(TransitionFlags::EXPERT, true);
+            l.take(t);
+        }
+        let flat = |vs: &tch::nn::VarStore| equi::params::to_flat(vs).unwrap();
+        let before = flat(&l.sac.actor_vs);
+        assert_eq!(flat(l.sac.delivered_actor()), before);
+        let loss = l
+            .pretrain(&cfg, tch::Device::Cpu, &mut Batch::default())
+            .unwrap();
+        assert!(loss.is_finite() && loss > 0.0, "clone loss {loss}");
+        let cloned = flat(&l.sac.actor_vs);
+        assert_ne!(cloned, before, "pre-training did not move the actor");
+        assert_eq!(
+            flat(l.sac.delivered_actor()),
+            cloned,
+            "the average still holds the untrained actor"
+        );
+        assert_eq!(l.tally.sgd_steps, 0, "pre-training counted as SGD steps");
     }
 
     #[test]

@@ -315,6 +315,15 @@ impl<A: SacActor + ?Sized, C: SacCritic + ?Sized> Sac<A, C> {
         Ok(())
     }
 
+    /// Restarts the average at the actor itself (no-op without one): after pre-training, so
+    /// that until the first update the run delivers the cloned actor, not the untrained one.
+    pub fn restart_average(&mut self) -> Result<(), SacError> {
+        if let Some(average) = &mut self.actor_average_vs {
+            equi::params::soft_update(average, &self.actor_vs, 1.0)?;
+        }
+        Ok(())
+    }
+
     /// The weights a run delivers: the averaged actor's when there is one, else the actor's.
     pub fn delivered_actor(&self) -> &nn::VarStore {
         self.actor_average_vs.as_ref().unwrap_or(&self.actor_vs)
