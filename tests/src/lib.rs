@@ -278,6 +278,8 @@ pub fn short_run_sets(expert_episodes: u32) -> Vec<String> {
         "sac.training_offset=10".to_owned(),
         format!("env.expert_episodes={expert_episodes}"),
         "buffer.capacity=2000".to_owned(),
+        // Pre-training (quick's 300 updates) runs, shortened like the rest.
+        "sac.pretrain_steps=20".to_owned(),
     ]
     .into_iter()
     .flat_map(|set| ["--set".to_owned(), set])

@@ -20,9 +20,15 @@ fn run_sim_trains_over_the_bus_with_two_workers_and_evaluates() {
             .map(String::from)
             .collect();
     args.extend(tests::short_run_sets(2));
-    // Plain SAC over uniform replay (the paper's method), so the system
-    // tests cover it too (run_robot runs the quick preset's SACfD over prioritized replay).
-    for set in ["sac.algorithm=\"sac\"", "buffer.sampling=\"uniform\""] {
+    // Plain SAC over uniform replay, without pre-training or the averaged actor (the paper's
+    // method), so the system tests cover it too (run_robot and the test below run the quick
+    // preset's SACfD over prioritized replay, pre-trained and averaged).
+    for set in [
+        "sac.algorithm=\"sac\"",
+        "buffer.sampling=\"uniform\"",
+        "sac.pretrain_steps=0",
+        "sac.actor_average=0",
+    ] {
         args.extend(["--set".into(), set.into()]);
     }
     args.extend(["--bin-dir".into(), bin_dir.display().to_string()]);
@@ -138,8 +144,8 @@ fn a_worker_that_keeps_dying_stops_the_run_with_its_log() {
 
 /// Same seed, same run: the worker acts only with the newest published weights, so neither
 /// the actions nor the learner's batches depend on timing, and two runs end with the same
-/// actor bit for bit — the delivered average and the online actor (with `sac.actor_average`),
-/// each evaluated.
+/// actor bit for bit — the pre-trained actor, and both the delivered average and the online
+/// actor (`quick` sets `sac.pretrain_steps` and `sac.actor_average`), each evaluated.
 #[test]
 fn two_runs_with_one_seed_train_the_same_actor() {
     let bin_dir = tests::binary("learner").parent().unwrap().to_owned();
@@ -149,7 +155,6 @@ fn two_runs_with_one_seed_train_the_same_actor() {
             .map(String::from)
             .collect();
         args.extend(tests::short_run_sets(2));
-        args.extend(["--set".into(), "sac.actor_average=0.995".into()]);
         args.extend(["--bin-dir".into(), bin_dir.display().to_string()]);
         args.extend(["--runs-dir".into(), runs.display().to_string()]);
         let (status, out) = tests::run_script("deploy/run-sim.sh", &args, 240);
