@@ -315,7 +315,7 @@ pub fn run(
                     alpha: cfg.sac.init_alpha,
                     entropy: f64::NAN,
                     q_mean: f64::NAN,
-                    demo_loss: f64::NAN,
+                    demo_loss: None,
                 });
                 stats_pub.send(LearnerStats {
                     sgd_steps: summary.sgd_steps,
@@ -330,7 +330,7 @@ pub fn run(
                     alpha: s.alpha as f32,
                     entropy: s.entropy as f32,
                     q_mean: s.q_mean as f32,
-                    demo_loss: s.demo_loss as f32,
+                    demo_loss: s.demo_loss.map_or(f32::NAN, |v| v as f32),
                     ..Default::default()
                 })?;
                 stats_pub.tick()?;

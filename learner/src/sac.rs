@@ -70,9 +70,9 @@ pub struct UpdateStats {
     /// Mean min(Q1, Q2) of the batch's stored (s, a), before the update.
     pub q_mean: f64,
     /// SACfD's demonstration loss, unweighted: the mean squared distance of the actor's
-    /// sampled actions from the expert's over the batch's expert samples (NaN without any),
+    /// sampled actions from the expert's over the batch's expert samples (None without any),
     /// measured whether or not `demo_weight` trains on it.
-    pub demo_loss: f64,
+    pub demo_loss: Option<f64>,
 }
 
 /// One update's measurements and its per-sample TD errors ½(|Q1 − y| + |Q2 − y|), before
@@ -274,11 +274,7 @@ impl<A: SacActor + ?Sized, C: SacCritic + ?Sized> Sac<A, C> {
             alpha: self.alpha(),
             entropy: -logp.mean(Kind::Float).double_value(&[]),
             q_mean,
-            demo_loss: if has_expert(b) {
-                demo.double_value(&[])
-            } else {
-                f64::NAN
-            },
+            demo_loss: has_expert(b).then(|| demo.double_value(&[])),
         };
         Ok(Update { stats, td_error })
     }
@@ -433,7 +429,7 @@ mod tests {
         let batch = bandit_batch();
         let first = sac.update(&batch).unwrap().stats;
         // No expert sample in the batch: no demonstration loss to measure.
-        assert!(first.demo_loss.is_nan(), "demo loss {}", first.demo_loss);
+        assert_eq!(first.demo_loss, None);
         let mut last = first;
         for _ in 0..300 {
             last = sac.update(&batch).unwrap().stats;
@@ -506,10 +502,11 @@ mod tests {
                 demo_weight: weight,
                 ..SacHyper::default()
             });
-            let first = sac.update(&batch).unwrap().stats.demo_loss;
+            let demo = |sac: &mut Sac<_, _>| sac.update(&batch).unwrap().stats.demo_loss.unwrap();
+            let first = demo(&mut sac);
             let mut last = first;
             for _ in 0..300 {
-                last = sac.update(&batch).unwrap().stats.demo_loss;
+                last = demo(&mut sac);
             }
             let a = sac.actor.greedy(&batch.obs).unwrap();
             let gap = (a.mean_dim(0, false, Kind::Float) - &expert_action)
