@@ -93,6 +93,9 @@ pub struct BatchTensors {
     pub next_obs: Tensor,
     /// `[B, 1]`: 1 for expert (demonstration) samples, 0 for the agent's.
     pub expert: Tensor,
+    /// How many of `expert` are 1, counted on the host: the demonstration loss needs it, and
+    /// reading it back from the device would cost a sync every update.
+    pub n_expert: usize,
 }
 
 impl BatchTensors {
@@ -119,6 +122,7 @@ impl BatchTensors {
             )
             .view([n, 1])
             .to_device(device),
+            n_expert: b.is_expert.iter().filter(|&&e| e).count(),
         }
     }
 }
@@ -274,7 +278,7 @@ impl<A: SacActor + ?Sized, C: SacCritic + ?Sized> Sac<A, C> {
             alpha: self.alpha(),
             entropy: -logp.mean(Kind::Float).double_value(&[]),
             q_mean,
-            demo_loss: has_expert(b).then(|| demo.double_value(&[])),
+            demo_loss: (b.n_expert > 0).then(|| demo.double_value(&[])),
         };
         Ok(Update { stats, td_error })
     }
@@ -326,16 +330,10 @@ impl<A: SacActor + ?Sized, C: SacCritic + ?Sized> Sac<A, C> {
     }
 }
 
-/// Whether `b` holds any expert sample.
-fn has_expert(b: &BatchTensors) -> bool {
-    b.expert.sum(Kind::Float).double_value(&[]) > 0.0
-}
-
 /// MSE between the actions `a` and the stored ones over `b`'s expert samples (0 without any).
 fn demo_loss(a: &Tensor, b: &BatchTensors) -> Tensor {
-    let n_expert = b.expert.sum(Kind::Float).clamp_min(1.0);
     let sq = (a - &b.action).square() * &b.expert;
-    sq.sum(Kind::Float) / (n_expert * a.size()[1] as f64)
+    sq.sum(Kind::Float) / (b.n_expert.max(1) * a.size()[1] as usize) as f64
 }
 
 #[cfg(test)]
@@ -418,6 +416,7 @@ mod tests {
             reward: action.narrow(1, 1, 1).shallow_clone(),
             done: Tensor::ones([n, 1], (Kind::Float, Device::Cpu)),
             expert: Tensor::zeros([n, 1], (Kind::Float, Device::Cpu)),
+            n_expert: 0,
             action,
         }
     }
@@ -494,6 +493,7 @@ mod tests {
             done: Tensor::ones([n, 1], (Kind::Float, Device::Cpu)),
             action: expert_action.view([1, 5]).expand([n, 5], false).copy(),
             expert: Tensor::ones([n, 1], (Kind::Float, Device::Cpu)),
+            n_expert: n as usize,
         };
         // The gap of the greedy mean action, and the reported demonstration loss before the
         // first update and at the last.
@@ -552,6 +552,7 @@ mod tests {
             done: Tensor::ones([n, 1], (Kind::Float, Device::Cpu)),
             action: Tensor::from_slice(&actions).view([n, 5]),
             expert: Tensor::from_slice(&flags).view([n, 1]),
+            n_expert: flags.iter().filter(|&&f| f > 0.0).count(),
         };
         let mut sac = sac();
         let critic = equi::params::to_flat(&sac.critic_vs).unwrap();
