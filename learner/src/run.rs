@@ -571,17 +571,23 @@ impl Learning {
 
     /// `sac.pretrain_steps` behaviour-cloning updates of the actor on the buffer, which holds
     /// only demonstrations yet. Not SGD steps: the tally does not count them. Returns the last
-    /// loss.
+    /// loss, or `None` when `stop` came first: Ctrl-C does not wait minutes for the clone, and
+    /// a half-cloned actor is neither published nor checkpointed.
     fn pretrain(
         &mut self,
         cfg: &RunConfig,
         device: tch::Device,
         batch: &mut Batch,
-    ) -> Result<f64, LearnerError> {
+        stop: &AtomicBool,
+    ) -> Result<Option<f64>, LearnerError> {
         let steps = cfg.sac.pretrain_steps;
         let started = Instant::now();
         let mut loss = f64::NAN;
         for step in 1..=steps {
+            if stop.load(Ordering::Relaxed) {
+                tracing::info!(step, of = steps, "pre-training stopped");
+                return Ok(None);
+            }
             self.buffer
                 .sample_into(cfg.sac.batch_size as usize, &mut self.rng, batch);
             loss = self
@@ -598,7 +604,7 @@ impl Learning {
             }
         }
         self.sac.restart_average()?;
-        Ok(loss)
+        Ok(Some(loss))
     }
 
     fn progress(
@@ -800,31 +806,21 @@ fn sgd_thread(
         max_lead: 1,
     };
     let mut batch = Batch::default();
-    let flat = if ctx.resume {
-        publishable(flat, WeightsFrom::Checkpoint)?
-    } else if cfg.sac.pretrain_steps == 0 {
-        publishable(flat, WeightsFrom::Init)?
+    // A run stopped before its first SGD step (in its expert phase or pre-training) pre-trains
+    // when it is resumed.
+    let initial = if cfg.sac.pretrain_steps > 0 && l.tally.sgd_steps == 0 {
+        pretrained(&mut l, ctx, &incoming, &send, &mut batch)?
+    } else if ctx.resume {
+        Some(publishable(flat, WeightsFrom::Checkpoint)?)
     } else {
-        wait_for_demos(&mut l, cfg, &incoming, ctx.stop, &send)?;
-        if ctx.stop.load(Ordering::Relaxed) {
-            return Ok(());
-        }
-        let loss = l.pretrain(cfg, ctx.device, &mut batch)?;
-        let flat = publishable(
-            equi::params::to_flat(&l.sac.actor_vs)?,
-            WeightsFrom::Pretraining { loss },
-        )?;
-        if cfg.run.snapshot_every > 0 {
-            // Step 0 of the greedy learning curve: the cloned policy.
-            l.save_actors(
-                &snapshot(ctx.run_dir, "actor", 0),
-                &snapshot(ctx.run_dir, "online", 0),
-            )?;
-        }
-        flat
+        Some(publishable(flat, WeightsFrom::Init)?)
     };
-    // The initial (or resumed, or pre-trained) policy: the workers act once it is in.
-    send(l.progress(None, Some((version, flat)), false))?;
+    // The initial (or resumed, or pre-trained) policy: the workers act once it is in. After a
+    // stop before it, the run goes straight to its final checkpoint, which keeps the
+    // demonstrations stored so far.
+    if let Some(flat) = initial {
+        send(l.progress(None, Some((version, flat)), false))?;
+    }
     while l.tally.sgd_steps < cfg.run.max_train_steps && !ctx.stop.load(Ordering::Relaxed) {
         let got = l.take_all(&incoming);
         let ready = l.buffer.len() as u64 >= cfg.sac.training_offset.max(1);
@@ -883,6 +879,36 @@ fn sgd_thread(
         &ctx.run_dir.join("actor.safetensors"),
         &ctx.run_dir.join("actor_online.safetensors"),
     )
+}
+
+/// The pre-trained actor's weights, once the demonstrations are in (a resumed run trains on
+/// those its checkpoint holds) and the actor is cloned on them, its snapshot saved as step 0
+/// of the learning curve; `None` when the run stopped first.
+fn pretrained(
+    l: &mut Learning,
+    ctx: &SgdContext<'_>,
+    incoming: &Receiver<Incoming>,
+    send: &impl Fn(Progress) -> Result<(), LearnerError>,
+    batch: &mut Batch,
+) -> Result<Option<Vec<f32>>, LearnerError> {
+    let cfg = ctx.cfg;
+    if l.buffer.is_empty() {
+        wait_for_demos(l, cfg, incoming, ctx.stop, send)?;
+    }
+    let Some(loss) = l.pretrain(cfg, ctx.device, batch, ctx.stop)? else {
+        return Ok(None);
+    };
+    let flat = publishable(
+        equi::params::to_flat(&l.sac.actor_vs)?,
+        WeightsFrom::Pretraining { loss },
+    )?;
+    if cfg.run.snapshot_every > 0 {
+        l.save_actors(
+            &snapshot(ctx.run_dir, "actor", 0),
+            &snapshot(ctx.run_dir, "online", 0),
+        )?;
+    }
+    Ok(Some(flat))
 }
 
 /// `snapshots/<kind>_<step>.safetensors` in the run folder.
@@ -1166,8 +1192,9 @@ mod tests {
         let before = flat(&l.sac.actor_vs);
         assert_eq!(flat(l.sac.delivered_actor()), before);
         let loss = l
-            .pretrain(&cfg, tch::Device::Cpu, &mut Batch::default())
-            .unwrap();
+            .pretrain(&cfg, tch::Device::Cpu, &mut Batch::default(), &stop)
+            .unwrap()
+            .expect("pre-training stopped without a stop");
         assert!(loss.is_finite() && loss > 0.0, "clone loss {loss}");
         let cloned = flat(&l.sac.actor_vs);
         assert_ne!(cloned, before, "pre-training did not move the actor");
@@ -1177,6 +1204,86 @@ mod tests {
             "the average still holds the untrained actor"
         );
         assert_eq!(l.tally.sgd_steps, 0, "pre-training counted as SGD steps");
+    }
+
+    #[test]
+    fn a_run_stopped_before_pretraining_keeps_its_demonstrations_and_pretrains_when_resumed() {
+        let _rng = crate::torch_rng_lock();
+        let dir = tempfile::tempdir().unwrap();
+        let mut cfg = config();
+        cfg.sac.pretrain_steps = 3;
+        cfg.run.max_train_steps = 0;
+        cfg.run.snapshot_every = 0;
+        // Runs the SGD thread on `sent` (then a closed channel); returns the weights it
+        // published.
+        let run = |resume: bool, stopped: bool, sent: Vec<Incoming>| -> Vec<Vec<f32>> {
+            let stop = AtomicBool::new(stopped);
+            let ctx = context(&cfg, dir.path(), resume, &stop);
+            let (tx, incoming) = channel::unbounded();
+            for t in sent {
+                tx.send(t).unwrap();
+            }
+            drop(tx);
+            let (progress, published) = channel::unbounded();
+            let (count, _count) = channel::bounded(1);
+            sgd_thread(&ctx, incoming, progress, &count).unwrap();
+            published
+                .try_iter()
+                .filter_map(|p| p.weights)
+                .map(|w| w.1)
+                .collect()
+        };
+        let demos = (0..6)
+            .map(|seq| {
+                let mut t = transition(0, seq, seq == 5);
+                t.flags.set(TransitionFlags::EXPERT, true);
+                t
+            })
+            .collect();
+        // Ctrl-C while the demonstrations arrive: nothing published, nothing lost.
+        assert!(
+            run(false, true, demos).is_empty(),
+            "published before pre-training"
+        );
+        let path = dir.path().join(CHECKPOINT_FILE);
+        let stop = AtomicBool::new(false);
+        let stored = Learning::resumed(&context(&cfg, dir.path(), true, &stop), &path).unwrap();
+        assert_eq!(
+            stored.buffer.len(),
+            6,
+            "the demonstrations were not checkpointed"
+        );
+        assert_eq!(stored.tally.sgd_steps, 0);
+        let untrained = equi::params::to_flat(&stored.sac.actor_vs).unwrap();
+        // Resumed, the run pre-trains on them before it publishes its first actor.
+        let published = run(true, false, Vec::new());
+        assert_eq!(published.len(), 1);
+        assert_ne!(
+            published[0], untrained,
+            "the resumed run skipped pre-training"
+        );
+    }
+
+    #[test]
+    fn a_stop_interrupts_pretraining_before_it_moves_the_actor() {
+        let _rng = crate::torch_rng_lock();
+        let dir = tempfile::tempdir().unwrap();
+        let mut cfg = config();
+        cfg.sac.pretrain_steps = 1_000_000;
+        let stop = AtomicBool::new(true);
+        let ctx = context(&cfg, dir.path(), false, &stop);
+        let mut l = Learning::fresh(&ctx).unwrap();
+        for seq in 0..6 {
+            let mut t = transition(0, seq, seq == 5);
+            t.flags.set(TransitionFlags::EXPERT, true);
+            l.take(t);
+        }
+        let before = equi::params::to_flat(&l.sac.actor_vs).unwrap();
+        let loss = l
+            .pretrain(&cfg, tch::Device::Cpu, &mut Batch::default(), &stop)
+            .unwrap();
+        assert_eq!(loss, None, "pre-training ran on after a stop");
+        assert_eq!(equi::params::to_flat(&l.sac.actor_vs).unwrap(), before);
     }
 
     #[test]
