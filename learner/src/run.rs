@@ -1002,6 +1002,17 @@ mod tests {
         }
     }
 
+    /// One expert episode of 6 transitions from worker 0.
+    fn demonstration() -> Vec<Incoming> {
+        (0..6)
+            .map(|seq| {
+                let mut t = transition(0, seq, seq == 5);
+                t.flags.set(TransitionFlags::EXPERT, true);
+                t
+            })
+            .collect()
+    }
+
     fn transition(worker: u32, seq: u64, last: bool) -> Incoming {
         let mut flags = TransitionFlags::default();
         flags.set(TransitionFlags::LAST, last);
@@ -1183,9 +1194,7 @@ mod tests {
         let stop = AtomicBool::new(false);
         let ctx = context(&cfg, dir.path(), false, &stop);
         let mut l = Learning::fresh(&ctx).unwrap();
-        for seq in 0..6 {
-            let mut t = transition(0, seq, seq == 5);
-            t.flags.set(TransitionFlags::EXPERT, true);
+        for t in demonstration() {
             l.take(t);
         }
         let flat = |vs: &tch::nn::VarStore| equi::params::to_flat(vs).unwrap();
@@ -1233,16 +1242,9 @@ mod tests {
                 .map(|w| w.1)
                 .collect()
         };
-        let demos = (0..6)
-            .map(|seq| {
-                let mut t = transition(0, seq, seq == 5);
-                t.flags.set(TransitionFlags::EXPERT, true);
-                t
-            })
-            .collect();
         // Ctrl-C while the demonstrations arrive: nothing published, nothing lost.
         assert!(
-            run(false, true, demos).is_empty(),
+            run(false, true, demonstration()).is_empty(),
             "published before pre-training"
         );
         let path = dir.path().join(CHECKPOINT_FILE);
@@ -1273,9 +1275,7 @@ mod tests {
         let stop = AtomicBool::new(true);
         let ctx = context(&cfg, dir.path(), false, &stop);
         let mut l = Learning::fresh(&ctx).unwrap();
-        for seq in 0..6 {
-            let mut t = transition(0, seq, seq == 5);
-            t.flags.set(TransitionFlags::EXPERT, true);
+        for t in demonstration() {
             l.take(t);
         }
         let before = equi::params::to_flat(&l.sac.actor_vs).unwrap();
