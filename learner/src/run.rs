@@ -569,8 +569,8 @@ impl Learning {
         got
     }
 
-    /// `sac.pretrain_steps` behaviour-cloning updates of the actor on the buffer, which holds
-    /// only demonstrations yet. Not SGD steps: the tally does not count them. Returns the last
+    /// `sac.pretrain_steps` behaviour-cloning updates of the actor on the buffer's expert
+    /// samples (the buffer holds only demonstrations yet, unless resumed). Not SGD steps: the tally does not count them. Returns the last
     /// loss, or `None` when `stop` came first: Ctrl-C does not wait minutes for the clone, and
     /// a half-cloned actor is neither published nor checkpointed.
     fn pretrain(
