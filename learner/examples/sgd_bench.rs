@@ -4,6 +4,8 @@
 //!
 //! `cargo run --release -p learner --example sgd_bench -- --n-hidden 16 --prioritized`
 //!
+//! `--critic-only` times the critic warm-up's updates instead of full ones.
+//!
 //! Prints one table row: milliseconds per step for each phase (median over the timed steps,
 //! after warm-up steps) and the steps per second. `--default-malloc` leaves glibc's allocator
 //! as it is, for the baseline of `equi::device::keep_freed_cpu_memory`.
@@ -46,6 +48,9 @@ struct Args {
     /// Leave glibc's allocator as it is.
     #[arg(long)]
     default_malloc: bool,
+    /// Time the critic warm-up's critic-only updates (`sac.critic_warmup_steps`).
+    #[arg(long)]
+    critic_only: bool,
 }
 
 const SIDE: usize = 128;
@@ -127,7 +132,11 @@ fn main() -> Result<()> {
                 let t1 = Instant::now();
                 let tensors = BatchTensors::from_batch(&batch, device);
                 let t2 = Instant::now();
-                let update = sac.update(&tensors)?;
+                let update = if args.critic_only {
+                    sac.update_critic(&tensors)?
+                } else {
+                    sac.update(&tensors)?
+                };
                 let t3 = Instant::now();
                 buffer.update_priorities(&batch, &update.td_error);
                 let t4 = Instant::now();
@@ -150,16 +159,21 @@ fn main() -> Result<()> {
     let [sample, tensors, update, priorities] = phases.map(median);
     let total = sample + tensors + update + priorities;
     println!(
-        "| network | sampling | threads | allocator | sample ms | tensors ms | SAC update ms | priorities ms | step ms | steps/s |"
+        "| network | sampling | update | threads | allocator | sample ms | tensors ms | SAC update ms | priorities ms | step ms | steps/s |"
     );
-    println!("|---|---|---|---|---|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|");
     println!(
-        "| D4/{} | {} | {} threads | {} | {:.1} | {:.1} | {:.0} | {:.2} | {:.0} | {:.2} |",
+        "| D4/{} | {} | {} | {} threads | {} | {:.1} | {:.1} | {:.0} | {:.2} | {:.0} | {:.2} |",
         args.n_hidden,
         if args.prioritized {
             "prioritized"
         } else {
             "uniform"
+        },
+        if args.critic_only {
+            "critic only"
+        } else {
+            "full"
         },
         args.threads,
         if kept { "kept" } else { "glibc defaults" },

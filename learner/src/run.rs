@@ -65,30 +65,9 @@ pub struct LearnerSummary {
     /// Re-sent transitions dropped because they were already stored.
     pub duplicates: u64,
     pub weights_version: u64,
-    pub last: Option<UpdateStatsRow>,
     /// Seconds from the first SGD step of this process to the last, and its SGD steps.
     pub training_secs: f64,
     pub steps_this_process: u64,
-}
-
-/// One update's numbers in plain fields (for the summary file).
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
-pub struct UpdateStatsRow {
-    pub critic_loss: f64,
-    pub actor_loss: f64,
-    pub alpha: f64,
-    pub entropy: f64,
-}
-
-impl From<UpdateStats> for UpdateStatsRow {
-    fn from(s: UpdateStats) -> Self {
-        UpdateStatsRow {
-            critic_loss: s.critic_loss,
-            actor_loss: s.actor_loss,
-            alpha: s.alpha,
-            entropy: s.entropy,
-        }
-    }
 }
 
 /// What the SGD thread reports after each update (or after storing, while idle).
@@ -261,7 +240,6 @@ pub fn run(
                         ack.sgd_step = p.tally.sgd_steps;
                         if let Some(s) = p.stats {
                             last_stats = Some(s);
-                            summary.last = Some(s.into());
                         }
                         if let Some((version, params)) = p.weights {
                             weights.publish(
@@ -310,13 +288,16 @@ pub fn run(
                 }
                 let s = last_stats.unwrap_or(UpdateStats {
                     critic_loss: f64::NAN,
-                    actor_loss: f64::NAN,
-                    alpha_loss: f64::NAN,
+                    actor_loss: None,
+                    alpha_loss: None,
                     alpha: cfg.sac.init_alpha,
-                    entropy: f64::NAN,
+                    entropy: None,
                     q_mean: f64::NAN,
                     demo_loss: None,
                 });
+                // NaN is the report's "not measured" (before the first update, or the actor's
+                // side during the critic warm-up).
+                let or_nan = |v: Option<f64>| v.map_or(f32::NAN, |v| v as f32);
                 stats_pub.send(LearnerStats {
                     sgd_steps: summary.sgd_steps,
                     env_steps_stored: summary.stored,
@@ -325,12 +306,12 @@ pub fn run(
                     sgd_steps_per_s: sgd_rate,
                     update_to_data: summary.sgd_steps as f32 / (summary.agent_steps.max(1)) as f32,
                     critic_loss: s.critic_loss as f32,
-                    actor_loss: s.actor_loss as f32,
-                    alpha_loss: s.alpha_loss as f32,
+                    actor_loss: or_nan(s.actor_loss),
+                    alpha_loss: or_nan(s.alpha_loss),
                     alpha: s.alpha as f32,
-                    entropy: s.entropy as f32,
+                    entropy: or_nan(s.entropy),
                     q_mean: s.q_mean as f32,
-                    demo_loss: s.demo_loss.map_or(f32::NAN, |v| v as f32),
+                    demo_loss: or_nan(s.demo_loss),
                     ..Default::default()
                 })?;
                 stats_pub.tick()?;
@@ -401,15 +382,22 @@ struct Learning {
 }
 
 impl Learning {
-    /// Samples a batch, updates SAC on it and gives its entries their new priorities.
+    /// Samples a batch, updates SAC on it (the critic alone in the first
+    /// `sac.critic_warmup_steps`) and gives its entries their new priorities.
     fn sgd_step(
         &mut self,
-        batch_size: usize,
+        cfg: &RunConfig,
         device: tch::Device,
         batch: &mut Batch,
     ) -> Result<UpdateStats, LearnerError> {
-        self.buffer.sample_into(batch_size, &mut self.rng, batch);
-        let update = self.sac.update(&BatchTensors::from_batch(batch, device))?;
+        self.buffer
+            .sample_into(cfg.sac.batch_size as usize, &mut self.rng, batch);
+        let tensors = BatchTensors::from_batch(batch, device);
+        let update = if self.tally.sgd_steps < cfg.sac.critic_warmup_steps {
+            self.sac.update_critic(&tensors)?
+        } else {
+            self.sac.update(&tensors)?
+        };
         self.buffer.update_priorities(batch, &update.td_error);
         self.tally.sgd_steps += 1;
         self.sac.average_actor(self.tally.sgd_steps)?;
@@ -801,6 +789,13 @@ fn sgd_thread(
     l.tally.weights_version = version;
     let send = |p: Progress| progress.send(p).map_err(|_| LearnerError::SgdThread);
 
+    if cfg.sac.critic_warmup_steps >= cfg.run.max_train_steps && cfg.sac.critic_warmup_steps > 0 {
+        tracing::warn!(
+            warmup = cfg.sac.critic_warmup_steps,
+            steps = cfg.run.max_train_steps,
+            "sac.critic_warmup_steps covers the whole run: the actor will not train (lower it)"
+        );
+    }
     let limiter = RateLimiter {
         ratio: cfg.sac.update_to_data,
         max_lead: 1,
@@ -825,7 +820,7 @@ fn sgd_thread(
         let got = l.take_all(&incoming);
         let ready = l.buffer.len() as u64 >= cfg.sac.training_offset.max(1);
         if ready && limiter.learner_may_update(l.tally.agent_steps, l.tally.sgd_steps) {
-            let stats = l.sgd_step(cfg.sac.batch_size as usize, ctx.device, &mut batch)?;
+            let stats = l.sgd_step(cfg, ctx.device, &mut batch)?;
             let step = l.tally.sgd_steps;
             let publish =
                 step % cfg.run.weights_every.max(1) == 0 || step == cfg.run.max_train_steps;
@@ -1031,9 +1026,9 @@ mod tests {
         }
     }
 
-    fn update(l: &mut Learning) -> UpdateStats {
+    fn update(l: &mut Learning, cfg: &RunConfig) -> UpdateStats {
         tch::manual_seed(11);
-        l.sgd_step(4, tch::Device::Cpu, &mut Batch::default())
+        l.sgd_step(cfg, tch::Device::Cpu, &mut Batch::default())
             .unwrap()
     }
 
@@ -1063,6 +1058,50 @@ mod tests {
     }
 
     #[test]
+    fn the_critic_warmup_trains_the_critic_alone_then_the_actor_follows() {
+        let _rng = crate::torch_rng_lock();
+        let dir = tempfile::tempdir().unwrap();
+        let mut cfg = config();
+        cfg.sac.critic_warmup_steps = 2;
+        let stop = AtomicBool::new(false);
+        let ctx = context(&cfg, dir.path(), false, &stop);
+        let mut l = Learning::fresh(&ctx).unwrap();
+        for seq in 0..6 {
+            l.take(transition(0, seq, seq == 5));
+        }
+        let flat = |vs: &tch::nn::VarStore| equi::params::to_flat(vs).unwrap();
+        let (actor, alpha) = (flat(&l.sac.actor_vs), l.sac.alpha());
+        let (mut critic, mut target) = (flat(&l.sac.critic_vs), flat(&l.sac.target_vs));
+        for step in 1..=2 {
+            let s = update(&mut l, &cfg);
+            assert!(s.critic_loss.is_finite(), "step {step}");
+            assert_eq!((s.actor_loss, s.alpha_loss, s.entropy), (None, None, None));
+            assert_eq!(flat(&l.sac.actor_vs), actor, "step {step} moved the actor");
+            assert_eq!(l.sac.alpha(), alpha, "step {step} moved α");
+            assert_ne!(
+                flat(&l.sac.critic_vs),
+                critic,
+                "step {step} left the critic"
+            );
+            assert_ne!(
+                flat(&l.sac.target_vs),
+                target,
+                "step {step} left the target"
+            );
+            (critic, target) = (flat(&l.sac.critic_vs), flat(&l.sac.target_vs));
+        }
+        let s = update(&mut l, &cfg);
+        assert!(s.actor_loss.is_some_and(f64::is_finite) && s.entropy.is_some());
+        assert_ne!(
+            flat(&l.sac.actor_vs),
+            actor,
+            "after the warm-up the actor trains"
+        );
+        assert_ne!(l.sac.alpha(), alpha);
+        assert_eq!(l.tally.sgd_steps, 3, "warm-up steps are SGD steps");
+    }
+
+    #[test]
     fn a_checkpoint_round_trip_gives_identical_networks_optimisers_and_buffer() {
         let _rng = crate::torch_rng_lock();
         let dir = tempfile::tempdir().unwrap();
@@ -1077,8 +1116,8 @@ mod tests {
             a.take(transition(0, seq, seq == 5));
         }
         a.take(transition(1, 0, false)); // mid-episode, and stored all the same
-        update(&mut a);
-        update(&mut a);
+        update(&mut a, &cfg);
+        update(&mut a, &cfg);
         let path = dir.path().join(CHECKPOINT_FILE);
         a.checkpoint(&cfg, &path).unwrap();
         assert_eq!(a.durable_next[..2], [6, 1]);
@@ -1117,7 +1156,7 @@ mod tests {
         b.buffer.sample_into(16, &mut rb, &mut bb);
         assert_eq!(ba, bb, "the buffers differ");
         assert!(b.buffer.per_params().is_some(), "priorities were lost");
-        assert_eq!(update(&mut a), update(&mut b));
+        assert_eq!(update(&mut a, &cfg), update(&mut b, &cfg));
         assert_eq!(flat(&a), flat(&b), "the averages moved apart");
 
         // The run delivers the average and keeps the actor itself beside it.

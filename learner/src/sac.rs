@@ -10,6 +10,10 @@
 //! 3. temperature: L = −mean(log α · (log π + H_target)), detached log π;
 //! 4. target: θ′ ← (1 − τ) θ′ + τ θ after every update.
 //!
+//! [`Sac::update_critic`] is steps 1 and 4 alone: the critic warm-up (`sac.critic_warmup_steps`,
+//! not in the reference), in which the critic learns the values of the policy the workers act
+//! with before that policy starts to follow it.
+//!
 //! Not in the reference: with `sac.actor_average` = β > 0, [`Sac::average_actor`] keeps φ̄,
 //! an exponential moving average of the actor's weights φ over the updates so far, and that
 //! is the policy a run delivers. The workers act with φ itself, so SAC still collects with
@@ -61,17 +65,19 @@ impl Default for SacHyper {
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct UpdateStats {
     pub critic_loss: f64,
-    pub actor_loss: f64,
-    pub alpha_loss: f64,
+    /// The actor's and the temperature's losses; None on a critic-only update.
+    pub actor_loss: Option<f64>,
+    pub alpha_loss: Option<f64>,
     /// α after the update.
     pub alpha: f64,
-    /// −mean log π of the actor's samples: the policy's entropy estimate, nats.
-    pub entropy: f64,
+    /// −mean log π of the actor's samples: the policy's entropy estimate, nats (None on a
+    /// critic-only update).
+    pub entropy: Option<f64>,
     /// Mean min(Q1, Q2) of the batch's stored (s, a), before the update.
     pub q_mean: f64,
     /// SACfD's demonstration loss, unweighted: the mean squared distance of the actor's
-    /// sampled actions from the expert's over the batch's expert samples (None without any),
-    /// measured whether or not `demo_weight` trains on it.
+    /// sampled actions from the expert's over the batch's expert samples (None without any,
+    /// or on a critic-only update), measured whether or not `demo_weight` trains on it.
     pub demo_loss: Option<f64>,
 }
 
@@ -224,25 +230,7 @@ impl<A: SacActor + ?Sized, C: SacCritic + ?Sized> Sac<A, C> {
     pub fn update(&mut self, b: &BatchTensors) -> Result<Update, SacError> {
         let h = self.hyper;
         let alpha = self.log_alpha.exp().detach();
-
-        // 1. critic
-        let y = tch::no_grad(|| -> Result<Tensor, SacError> {
-            let next = self.actor.sample(&b.next_obs)?;
-            let (q1t, q2t) = self.target.forward(&b.next_obs, &next.action)?;
-            let v = q1t.minimum(&q2t) - &alpha * next.log_prob;
-            Ok(&b.reward + (1.0 - &b.done) * h.gamma * v)
-        })?;
-        let (q1, q2) = self.critic.forward(&b.obs, &b.action)?;
-        let critic_loss =
-            q1.mse_loss(&y, tch::Reduction::Mean) + q2.mse_loss(&y, tch::Reduction::Mean);
-        let q_mean = q1.minimum(&q2).mean(Kind::Float).double_value(&[]);
-        let td_error = tch::no_grad(|| ((&q1 - &y).abs() + (&q2 - &y).abs()) * 0.5)
-            .to_device(Device::Cpu)
-            .reshape([-1]);
-        let td_error = Vec::<f32>::try_from(td_error)?;
-        self.critic_opt.zero_grad();
-        critic_loss.backward();
-        self.critic_opt.step();
+        let critic = self.critic_step(b, &alpha)?;
 
         // 2. actor (gradients that reach the critic here are cleared by its next zero_grad).
         // The critic's encoder does not see the action, so its features need no graph: the
@@ -272,13 +260,56 @@ impl<A: SacActor + ?Sized, C: SacCritic + ?Sized> Sac<A, C> {
         self.soft_update_target()?;
 
         let stats = UpdateStats {
-            critic_loss: critic_loss.double_value(&[]),
-            actor_loss: actor_loss.double_value(&[]),
-            alpha_loss: alpha_loss.double_value(&[]),
+            actor_loss: Some(actor_loss.double_value(&[])),
+            alpha_loss: Some(alpha_loss.double_value(&[])),
             alpha: self.alpha(),
-            entropy: -logp.mean(Kind::Float).double_value(&[]),
-            q_mean,
+            entropy: Some(-logp.mean(Kind::Float).double_value(&[])),
             demo_loss: (b.n_expert > 0).then(|| demo.double_value(&[])),
+            ..critic.stats
+        };
+        Ok(Update {
+            stats,
+            td_error: critic.td_error,
+        })
+    }
+
+    /// A critic-only update on `b` (steps 1 and 4): the critic and its target learn, the
+    /// actor and α stay as they are, and the update costs about half a full one.
+    pub fn update_critic(&mut self, b: &BatchTensors) -> Result<Update, SacError> {
+        let alpha = self.log_alpha.exp().detach();
+        let update = self.critic_step(b, &alpha)?;
+        self.soft_update_target()?;
+        Ok(update)
+    }
+
+    /// Step 1: one Adam step of the twin critics toward the soft Bellman target, with the
+    /// TD errors before it; the stats of the actor's side are None.
+    fn critic_step(&mut self, b: &BatchTensors, alpha: &Tensor) -> Result<Update, SacError> {
+        let y = tch::no_grad(|| -> Result<Tensor, SacError> {
+            let next = self.actor.sample(&b.next_obs)?;
+            let (q1t, q2t) = self.target.forward(&b.next_obs, &next.action)?;
+            let v = q1t.minimum(&q2t) - alpha * next.log_prob;
+            Ok(&b.reward + (1.0 - &b.done) * self.hyper.gamma * v)
+        })?;
+        let (q1, q2) = self.critic.forward(&b.obs, &b.action)?;
+        let critic_loss =
+            q1.mse_loss(&y, tch::Reduction::Mean) + q2.mse_loss(&y, tch::Reduction::Mean);
+        let q_mean = q1.minimum(&q2).mean(Kind::Float).double_value(&[]);
+        let td_error = tch::no_grad(|| ((&q1 - &y).abs() + (&q2 - &y).abs()) * 0.5)
+            .to_device(Device::Cpu)
+            .reshape([-1]);
+        let td_error = Vec::<f32>::try_from(td_error)?;
+        self.critic_opt.zero_grad();
+        critic_loss.backward();
+        self.critic_opt.step();
+        let stats = UpdateStats {
+            critic_loss: critic_loss.double_value(&[]),
+            actor_loss: None,
+            alpha_loss: None,
+            alpha: self.alpha(),
+            entropy: None,
+            q_mean,
+            demo_loss: None,
         };
         Ok(Update { stats, td_error })
     }
@@ -441,12 +472,12 @@ mod tests {
         );
         // α's gradient is (entropy − H_target): below the target entropy α grows, above it α
         // shrinks. Adam's first step moves log α by about lr in that direction.
-        let expected = (-5.0 - first.entropy).signum();
+        let entropy = first.entropy.unwrap();
+        let expected = (-5.0 - entropy).signum();
         let moved = (first.alpha.ln() - 0.01f64.ln()) / 1e-3;
         assert!(
             (moved - expected).abs() < 0.05,
-            "entropy {}, log-alpha moved {moved} lr",
-            first.entropy
+            "entropy {entropy}, log-alpha moved {moved} lr"
         );
     }
 

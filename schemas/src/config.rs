@@ -286,6 +286,12 @@ pub struct SacConfig {
     /// (0 = none, the reference). They are not SGD steps: the update-to-data ratio and
     /// `run.max_train_steps` count only the SAC updates after them.
     pub pretrain_steps: u64,
+    /// The first SGD steps that train the critic alone (0 = none, the reference): the actor
+    /// and α stay as they are (a cloned actor keeps acting as cloned) while the critic learns
+    /// the values of the policy the workers act with, so that the actor does not start out
+    /// following an untrained critic. They are SGD steps, counted by the rate limit and
+    /// `run.max_train_steps`; each costs about half a full one.
+    pub critic_warmup_steps: u64,
 }
 
 impl Default for SacConfig {
@@ -305,6 +311,7 @@ impl Default for SacConfig {
             demo_loss_weight: 1.0,
             actor_average: 0.0,
             pretrain_steps: 0,
+            critic_warmup_steps: 0,
         }
     }
 }

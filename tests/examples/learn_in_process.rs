@@ -258,9 +258,9 @@ fn main() -> anyhow::Result<()> {
                 gap[3],
                 gap[4],
                 s.critic_loss,
-                s.actor_loss,
+                s.actor_loss.unwrap_or(f64::NAN),
                 s.alpha,
-                s.entropy,
+                s.entropy.unwrap_or(f64::NAN),
             );
             (episodes, successes) = (0, 0);
         }
