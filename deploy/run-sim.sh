@@ -5,7 +5,8 @@
 #   N         sim workers (default 1)            --task     block_picking (default), ...
 #   --group   d4 (default), c4, c8, d8, so2, o2  --steps    SGD steps (preset's default)
 #   --preset  paper (default; needs a GPU for real time) or quick (a narrow net for CPUs)
-#   --config  a TOML file instead of the preset  --eval     greedy evaluation episodes (50)
+#   --config  a TOML file instead of the preset  --eval     greedy evaluation episodes (50;
+#                                                           0 skips it)
 #   --curve   episodes per actor snapshot (run.snapshot_every) for the greedy learning
 #             curve eval_success.png (20; 0 skips it)
 #   --bin-dir use the binaries in this folder and skip set-up and build (tests do this)
@@ -35,10 +36,16 @@ while [ $# -gt 0 ]; do
     --set) sets+=("${2:?--set needs section.key=value}"); shift ;;
     --bin-dir) bin=$(cd "${2:?--bin-dir needs a folder}" && pwd); shift ;;
     --runs-dir) runs=${2:?--runs-dir needs a folder}; shift ;;
-    -h|--help) sed -n '2,15p' "$0"; exit 0 ;;
+    -h|--help) sed -n '2,18p' "$0"; exit 0 ;;
     *) echo "run-sim.sh: unknown argument '$1' (see --help)" >&2; exit 2 ;;
   esac
   shift
+done
+# Checked now, not after the training: a bad count would otherwise fail at the evaluation.
+for flag in "--eval $eval_episodes" "--curve $curve_episodes"; do
+  case ${flag#* } in
+    ''|*[!0-9]*) echo "run-sim.sh: ${flag%% *} needs a number of episodes (0 skips it), got '${flag#* }'" >&2; exit 2 ;;
+  esac
 done
 if [ -z "$config" ]; then
   config="deploy/presets/$preset.toml"
@@ -131,14 +138,16 @@ for f in "$dir"/worker-*.failed; do
 done
 tail -1 "$dir/learner.log"
 
-step "greedy evaluation: $eval_episodes episodes"
-"$bin/sim-worker" --config "$dir/config.toml" eval --weights "$dir/actor.safetensors" \
-  --episodes "$eval_episodes" --out "$dir/eval.json"
-# With sac.actor_average the run delivers the averaged actor; the actor itself, the one the
-# workers acted with, is evaluated on the same episodes beside it.
-if [ -e "$dir/actor_online.safetensors" ]; then
-  "$bin/sim-worker" --config "$dir/config.toml" eval --weights "$dir/actor_online.safetensors" \
-    --episodes "$eval_episodes" --out "$dir/eval_online.json"
+if [ "$eval_episodes" -gt 0 ]; then
+  step "greedy evaluation: $eval_episodes episodes"
+  "$bin/sim-worker" --config "$dir/config.toml" eval --weights "$dir/actor.safetensors" \
+    --episodes "$eval_episodes" --out "$dir/eval.json"
+  # With sac.actor_average the run delivers the averaged actor; the actor itself, the one the
+  # workers acted with, is evaluated on the same episodes beside it.
+  if [ -e "$dir/actor_online.safetensors" ]; then
+    "$bin/sim-worker" --config "$dir/config.toml" eval --weights "$dir/actor_online.safetensors" \
+      --episodes "$eval_episodes" --out "$dir/eval_online.json"
+  fi
 fi
 # The greedy learning curve: every actor snapshot evaluated on the same episodes.
 snapshots=("$dir"/snapshots/actor_*.safetensors)

@@ -142,41 +142,69 @@ fn a_worker_that_keeps_dying_stops_the_run_with_its_log() {
     );
 }
 
+/// An episode count that is not a number is refused at once, before any training that would
+/// end in an evaluation that cannot run.
+#[test]
+fn a_bad_episode_count_is_refused_before_the_run() {
+    let bin_dir = tests::binary("learner").parent().unwrap().to_owned();
+    for (flag, value) in [("--eval", "fifty"), ("--curve", "-1")] {
+        let args: Vec<String> = [flag, value, "--bin-dir", &bin_dir.display().to_string()]
+            .map(String::from)
+            .into();
+        let (status, out) = tests::run_script("deploy/run-sim.sh", &args, 30);
+        assert_eq!(status.code(), Some(2), "{flag} {value}:\n{out}");
+        assert!(
+            out.contains(&format!(
+                "{flag} needs a number of episodes (0 skips it), got '{value}'"
+            )),
+            "{out}"
+        );
+    }
+}
+
 /// Same seed, same run: the worker acts only with the newest published weights, so neither
 /// the actions nor the learner's batches depend on timing, and two runs end with the same
 /// actor bit for bit — the pre-trained actor, and both the delivered average and the online
-/// actor (`quick` sets `sac.pretrain_steps` and `sac.actor_average`), each evaluated.
+/// actor (`quick` sets `sac.pretrain_steps` and `sac.actor_average`). The first run evaluates
+/// both; the second skips the evaluation (`--eval 0`).
 #[test]
 fn two_runs_with_one_seed_train_the_same_actor() {
     let bin_dir = tests::binary("learner").parent().unwrap().to_owned();
-    let actor = |runs: &std::path::Path| {
-        let mut args: Vec<String> = "1 --preset quick --steps 30 --eval 1 --curve 0 --seed 3"
-            .split_whitespace()
-            .map(String::from)
-            .collect();
+    let actor = |runs: &std::path::Path, eval: u32| {
+        let mut args: Vec<String> =
+            format!("1 --preset quick --steps 30 --eval {eval} --curve 0 --seed 3")
+                .split_whitespace()
+                .map(String::from)
+                .collect();
         args.extend(tests::short_run_sets(2));
         args.extend(["--bin-dir".into(), bin_dir.display().to_string()]);
         args.extend(["--runs-dir".into(), runs.display().to_string()]);
         let (status, out) = tests::run_script("deploy/run-sim.sh", &args, 240);
         assert!(status.success(), "run-sim.sh failed: {status}\n{out}");
+        let evals: &[&str] = if eval > 0 {
+            &["eval.json", "eval_online.json"]
+        } else {
+            &[]
+        };
         let dir = tests::the_run_dir(
             runs,
             "block_picking__sacfd-equi-d4__3__",
-            &[
-                "actor.safetensors",
-                "actor_online.safetensors",
-                "eval.json",
-                "eval_online.json",
-            ],
+            &[&["actor.safetensors", "actor_online.safetensors"], evals].concat(),
         );
+        if eval == 0 {
+            assert!(
+                !out.contains("greedy evaluation") && !dir.join("eval.json").exists(),
+                "--eval 0 evaluated:\n{out}"
+            );
+        }
         let read = |f: &str| std::fs::read(dir.join(f)).unwrap();
         let (average, online) = (read("actor.safetensors"), read("actor_online.safetensors"));
         assert!(average != online, "the delivered actor is the online one");
         [average, online]
     };
     let (a, b) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
-    let first = actor(a.path());
-    let second = actor(b.path());
+    let first = actor(a.path(), 1);
+    let second = actor(b.path(), 0);
     assert!(
         first == second,
         "two runs of seed 3 trained different actors"
