@@ -789,7 +789,7 @@ fn sgd_thread(
     l.tally.weights_version = version;
     let send = |p: Progress| progress.send(p).map_err(|_| LearnerError::SgdThread);
 
-    if cfg.sac.critic_warmup_steps >= cfg.run.max_train_steps && cfg.sac.critic_warmup_steps > 0 {
+    if cfg.sac.critic_warmup_steps > 0 && cfg.sac.critic_warmup_steps >= cfg.run.max_train_steps {
         tracing::warn!(
             warmup = cfg.sac.critic_warmup_steps,
             steps = cfg.run.max_train_steps,

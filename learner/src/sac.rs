@@ -89,6 +89,14 @@ pub struct Update {
     pub td_error: Vec<f32>,
 }
 
+/// What the critic's step measured, before the update: its loss, the mean min(Q1, Q2) of the
+/// stored actions and the per-sample TD errors.
+struct CriticStep {
+    loss: f64,
+    q_mean: f64,
+    td_error: Vec<f32>,
+}
+
 /// A mini-batch on the learner's device.
 pub struct BatchTensors {
     /// `[B, 2, S, S]`: depth (metres) and the holding flag tiled as a plane (spec §1.1).
@@ -260,12 +268,13 @@ impl<A: SacActor + ?Sized, C: SacCritic + ?Sized> Sac<A, C> {
         self.soft_update_target()?;
 
         let stats = UpdateStats {
+            critic_loss: critic.loss,
             actor_loss: Some(actor_loss.double_value(&[])),
             alpha_loss: Some(alpha_loss.double_value(&[])),
             alpha: self.alpha(),
             entropy: Some(-logp.mean(Kind::Float).double_value(&[])),
+            q_mean: critic.q_mean,
             demo_loss: (b.n_expert > 0).then(|| demo.double_value(&[])),
-            ..critic.stats
         };
         Ok(Update {
             stats,
@@ -277,14 +286,25 @@ impl<A: SacActor + ?Sized, C: SacCritic + ?Sized> Sac<A, C> {
     /// actor and α stay as they are, and the update costs about half a full one.
     pub fn update_critic(&mut self, b: &BatchTensors) -> Result<Update, SacError> {
         let alpha = self.log_alpha.exp().detach();
-        let update = self.critic_step(b, &alpha)?;
+        let critic = self.critic_step(b, &alpha)?;
         self.soft_update_target()?;
-        Ok(update)
+        let stats = UpdateStats {
+            critic_loss: critic.loss,
+            actor_loss: None,
+            alpha_loss: None,
+            alpha: self.alpha(),
+            entropy: None,
+            q_mean: critic.q_mean,
+            demo_loss: None,
+        };
+        Ok(Update {
+            stats,
+            td_error: critic.td_error,
+        })
     }
 
-    /// Step 1: one Adam step of the twin critics toward the soft Bellman target, with the
-    /// TD errors before it; the stats of the actor's side are None.
-    fn critic_step(&mut self, b: &BatchTensors, alpha: &Tensor) -> Result<Update, SacError> {
+    /// Step 1: one Adam step of the twin critics toward the soft Bellman target.
+    fn critic_step(&mut self, b: &BatchTensors, alpha: &Tensor) -> Result<CriticStep, SacError> {
         let y = tch::no_grad(|| -> Result<Tensor, SacError> {
             let next = self.actor.sample(&b.next_obs)?;
             let (q1t, q2t) = self.target.forward(&b.next_obs, &next.action)?;
@@ -302,16 +322,11 @@ impl<A: SacActor + ?Sized, C: SacCritic + ?Sized> Sac<A, C> {
         self.critic_opt.zero_grad();
         critic_loss.backward();
         self.critic_opt.step();
-        let stats = UpdateStats {
-            critic_loss: critic_loss.double_value(&[]),
-            actor_loss: None,
-            alpha_loss: None,
-            alpha: self.alpha(),
-            entropy: None,
+        Ok(CriticStep {
+            loss: critic_loss.double_value(&[]),
             q_mean,
-            demo_loss: None,
-        };
-        Ok(Update { stats, td_error })
+            td_error,
+        })
     }
 
     /// One behaviour-cloning update of the actor alone on `b`'s expert samples (the
