@@ -113,21 +113,15 @@ mod tests {
     use super::*;
     use std::fs;
 
-    fn dir(name: &str) -> PathBuf {
-        let d = std::env::temp_dir().join(format!("equiloop-ckpt-{name}-{}", std::process::id()));
-        let _ = fs::remove_dir_all(&d);
-        fs::create_dir_all(&d).unwrap();
-        d
-    }
-
     #[test]
     fn round_trip_replaces_the_old_file_and_leaves_no_temporary() {
-        let d = dir("round");
+        let tmp = tempfile::tempdir().unwrap();
+        let d = tmp.path();
         let p = d.join("learner.ckpt");
         write_atomic(&p, b"first").unwrap();
         write_atomic(&p, b"second version").unwrap();
         assert_eq!(read_verified(&p).unwrap(), b"second version");
-        let names: Vec<_> = fs::read_dir(&d)
+        let names: Vec<_> = fs::read_dir(d)
             .unwrap()
             .map(|e| e.unwrap().file_name())
             .collect();
@@ -136,7 +130,8 @@ mod tests {
 
     #[test]
     fn corrupt_truncated_and_foreign_files_are_refused_naming_the_file() {
-        let d = dir("bad");
+        let tmp = tempfile::tempdir().unwrap();
+        let d = tmp.path();
         let p = d.join("c.ckpt");
         write_atomic(&p, &[7u8; 100]).unwrap();
         let good = fs::read(&p).unwrap();

@@ -76,16 +76,24 @@ fn main() -> anyhow::Result<()> {
     let resume = args.resume.is_some();
     let summary = learner::run::run(&cfg, net, compute.device.tch(), &run_dir, resume, stop)
         .context("learner")?;
+    // A rate over a span this short (a run of one or two steps) would say nothing.
+    let pace = if summary.training_secs >= 1.0 {
+        format!(
+            "{:.2} SGD steps/s over {:.0} s",
+            summary.steps_this_process as f64 / summary.training_secs,
+            summary.training_secs
+        )
+    } else {
+        format!("training took {:.2} s", summary.training_secs)
+    };
     println!(
-        "learner done: {} SGD steps, {} transitions stored ({} agent steps), {} rejected, {} duplicates dropped, weights v{}; {:.1} SGD steps/s over {:.0} s",
+        "learner done: {} SGD steps, {} transitions stored ({} agent steps), {} rejected, {} duplicates dropped, weights v{}; {pace}",
         summary.sgd_steps,
         summary.stored,
         summary.agent_steps,
         summary.rejected,
         summary.duplicates,
         summary.weights_version,
-        summary.steps_this_process as f64 / summary.training_secs.max(1e-9),
-        summary.training_secs
     );
     Ok(())
 }

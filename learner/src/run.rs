@@ -578,14 +578,16 @@ impl Learning {
             }
             self.buffer
                 .sample_into(cfg.sac.batch_size as usize, &mut self.rng, batch);
-            loss = self
+            let clone = self
                 .sac
                 .clone_step(&BatchTensors::from_batch(batch, device))?;
+            loss = clone.demo_loss;
             if step % 50 == 0 || step == steps {
                 tracing::info!(
                     step,
                     of = steps,
                     loss,
+                    entropy = clone.entropy,
                     secs = started.elapsed().as_secs_f64(),
                     "pre-training the actor on the demonstrations"
                 );
@@ -719,6 +721,7 @@ fn build_sac(
         tau: cfg.sac.tau,
         demo_weight,
         actor_average: cfg.sac.actor_average,
+        pretrain_entropy: cfg.sac.pretrain_entropy,
     };
     Ok(Sac::new(
         ctx.device,

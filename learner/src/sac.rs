@@ -43,6 +43,8 @@ pub struct SacHyper {
     pub demo_weight: f64,
     /// Decay β of the actor's weight average (0 = none, the reference).
     pub actor_average: f64,
+    /// Whether the pre-training's clone loss keeps SAC's entropy term α log π.
+    pub pretrain_entropy: bool,
 }
 
 impl Default for SacHyper {
@@ -57,6 +59,7 @@ impl Default for SacHyper {
             tau: 0.01,
             demo_weight: 0.0,
             actor_average: 0.0,
+            pretrain_entropy: false,
         }
     }
 }
@@ -95,6 +98,15 @@ struct CriticStep {
     loss: f64,
     q_mean: f64,
     td_error: Vec<f32>,
+}
+
+/// What one behaviour-cloning update measured, before the update.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CloneStep {
+    /// SACfD's demonstration loss, unweighted.
+    pub demo_loss: f64,
+    /// −mean log π of the actor's samples, nats.
+    pub entropy: f64,
 }
 
 /// A mini-batch on the learner's device.
@@ -330,14 +342,26 @@ impl<A: SacActor + ?Sized, C: SacCritic + ?Sized> Sac<A, C> {
     }
 
     /// One behaviour-cloning update of the actor alone on `b`'s expert samples (the
-    /// pre-training before the policy first acts): SACfD's demonstration loss, unweighted.
-    /// Returns the loss before the update.
-    pub fn clone_step(&mut self, b: &BatchTensors) -> Result<f64, SacError> {
-        let loss = demo_loss(&self.actor.sample(&b.obs)?.action, b);
+    /// pre-training before the policy first acts): SACfD's demonstration loss, unweighted,
+    /// and with `pretrain_entropy` SAC's entropy term α log π too — the actor's SAC loss
+    /// without Q. The demonstration loss alone shrinks the spread toward 0 (entropy −50 after
+    /// 300 updates on Block Picking) and SAC's first updates then blow it up to the target
+    /// entropy; with the term the clone settles where the two balance, as in SAC.
+    pub fn clone_step(&mut self, b: &BatchTensors) -> Result<CloneStep, SacError> {
+        let sample = self.actor.sample(&b.obs)?;
+        let demo = demo_loss(&sample.action, b);
+        let mut loss = demo.shallow_clone();
+        if self.hyper.pretrain_entropy {
+            let alpha = self.log_alpha.exp().detach();
+            loss += (&alpha * &sample.log_prob).mean(Kind::Float);
+        }
         self.actor_opt.zero_grad();
         loss.backward();
         self.actor_opt.step();
-        Ok(loss.double_value(&[]))
+        Ok(CloneStep {
+            demo_loss: demo.double_value(&[]),
+            entropy: -sample.log_prob.mean(Kind::Float).double_value(&[]),
+        })
     }
 
     /// θ′ ← (1 − τ) θ′ + τ θ.
@@ -577,21 +601,18 @@ mod tests {
         );
     }
 
-    /// Half the batch is the expert's action, half an agent's other one, on the same state:
-    /// cloning goes to the expert's alone, and nothing but the actor changes.
-    #[test]
-    fn cloning_fits_the_expert_samples_only_and_touches_only_the_actor() {
-        let _rng = crate::torch_rng_lock();
-        let (expert, agent) = (
-            [-0.8f32, 0.6, -0.5, 0.7, 0.4],
-            [0.5f32, -0.5, 0.5, -0.5, 0.0],
-        );
+    const EXPERT: [f32; 5] = [-0.8, 0.6, -0.5, 0.7, 0.4];
+
+    /// Half the batch is the expert's action `EXPERT`, half an agent's other one, on the same
+    /// state.
+    fn expert_and_agent_batch() -> BatchTensors {
+        let agent = [0.5f32, -0.5, 0.5, -0.5, 0.0];
         let n = 64;
         let actions: Vec<f32> = (0..n)
-            .flat_map(|i| if i % 2 == 0 { expert } else { agent })
+            .flat_map(|i| if i % 2 == 0 { EXPERT } else { agent })
             .collect();
         let flags: Vec<f32> = (0..n).map(|i| f32::from(u8::from(i % 2 == 0))).collect();
-        let batch = BatchTensors {
+        BatchTensors {
             obs: Tensor::zeros([n, 2, 2, 2], (Kind::Float, Device::Cpu)),
             next_obs: Tensor::zeros([n, 2, 2, 2], (Kind::Float, Device::Cpu)),
             reward: Tensor::zeros([n, 1], (Kind::Float, Device::Cpu)),
@@ -599,31 +620,77 @@ mod tests {
             action: Tensor::from_slice(&actions).view([n, 5]),
             expert: Tensor::from_slice(&flags).view([n, 1]),
             n_expert: flags.iter().filter(|&&f| f > 0.0).count(),
-        };
+        }
+    }
+
+    /// The largest gap between the mean greedy action on `b` and `EXPERT`.
+    fn greedy_gap(sac: &Sac<MlpActor, MlpCritic>, b: &BatchTensors) -> f64 {
+        let a = sac
+            .actor
+            .greedy(&b.obs)
+            .unwrap()
+            .mean_dim(0, false, Kind::Float);
+        (a - Tensor::from_slice(&EXPERT))
+            .abs()
+            .max()
+            .double_value(&[])
+    }
+
+    /// Cloning on `expert_and_agent_batch` goes to the expert's action alone, and nothing but
+    /// the actor changes.
+    #[test]
+    fn cloning_fits_the_expert_samples_only_and_touches_only_the_actor() {
+        let _rng = crate::torch_rng_lock();
+        let batch = expert_and_agent_batch();
         let mut sac = sac();
         let critic = equi::params::to_flat(&sac.critic_vs).unwrap();
         let target = equi::params::to_flat(&sac.target_vs).unwrap();
         let alpha = sac.alpha();
-        let first = sac.clone_step(&batch).unwrap();
+        let first = sac.clone_step(&batch).unwrap().demo_loss;
         let mut last = first;
         for _ in 0..300 {
-            last = sac.clone_step(&batch).unwrap();
+            last = sac.clone_step(&batch).unwrap().demo_loss;
         }
         assert!(last < first / 4.0, "the loss went from {first} to {last}");
-        let a = sac
-            .actor
-            .greedy(&batch.obs)
-            .unwrap()
-            .mean_dim(0, false, Kind::Float);
-        let gap = (a - Tensor::from_slice(&expert))
-            .abs()
-            .max()
-            .double_value(&[]);
         // The mean of the two actions is ≥ 0.5 from the expert's in every component but dθ.
+        let gap = greedy_gap(&sac, &batch);
         assert!(gap < 0.2, "the greedy action is {gap} from the expert's");
         assert_eq!(equi::params::to_flat(&sac.critic_vs).unwrap(), critic);
         assert_eq!(equi::params::to_flat(&sac.target_vs).unwrap(), target);
         assert_eq!(sac.alpha(), alpha);
+    }
+
+    /// The demonstration loss alone collapses the clone's spread; with SAC's entropy term the
+    /// clone keeps one near where α log π and the loss balance, as greedy as before.
+    #[test]
+    fn the_entropy_term_keeps_the_clones_spread() {
+        let _rng = crate::torch_rng_lock();
+        let batch = expert_and_agent_batch();
+        let clone = |pretrain_entropy: bool| {
+            let mut sac = sac_with(SacHyper {
+                pretrain_entropy,
+                ..SacHyper::default()
+            });
+            let mut last = sac.clone_step(&batch).unwrap();
+            for _ in 0..1500 {
+                last = sac.clone_step(&batch).unwrap();
+            }
+            (last, greedy_gap(&sac, &batch))
+        };
+        // Measured: entropy −9.1 nats alone, −2.8 with the term, still falling alone and
+        // settled with it; both greedy actions within 0.02 of the expert's.
+        let (plain, plain_gap) = clone(false);
+        let (kept, kept_gap) = clone(true);
+        assert!(
+            kept.entropy > plain.entropy + 4.0,
+            "entropy {} with the term, {} without",
+            kept.entropy,
+            plain.entropy
+        );
+        assert!(
+            plain_gap < 0.1 && kept_gap < 0.1,
+            "greedy gaps {plain_gap} / {kept_gap}"
+        );
     }
 
     #[test]

@@ -282,10 +282,17 @@ pub struct SacConfig {
     /// as `actor_online.safetensors`; the workers act with the actor itself either way.
     pub actor_average: f64,
     /// Behaviour-cloning updates of the actor on the demonstrations before the policy first
-    /// acts: the demonstration loss alone, MSE(a ~ π(s), a_expert), with the actor's Adam
-    /// (0 = none, the reference). They are not SGD steps: the update-to-data ratio and
+    /// acts: the demonstration loss, MSE(a ~ π(s), a_expert), with `pretrain_entropy` SAC's
+    /// entropy term too, with the actor's Adam (0 = none, the reference). They are not SGD steps: the update-to-data ratio and
     /// `run.max_train_steps` count only the SAC updates after them.
     pub pretrain_steps: u64,
+    /// Whether the pre-training's loss keeps SAC's entropy term α₀ log π, the actor's SAC loss
+    /// without Q (false = the demonstration loss alone). Alone, that loss shrinks the clone's
+    /// spread toward nothing (entropy −50 nats on Block Picking) and SAC's first updates blow
+    /// it up to the target entropy; with the term the clone starts SAC near its balance
+    /// (entropy −4). Not in `quick`: on Block Picking it lifted seed 0 (94 / 100 % averaged /
+    /// online, 86 / 92 % without) and sank seed 3 (48 / 36 %, 88 / 74 % without).
+    pub pretrain_entropy: bool,
     /// The first SGD steps that train the critic alone (0 = none, the reference): the actor
     /// and α stay as they are (a cloned actor keeps acting as cloned) while the critic learns
     /// the values of the policy the workers act with, so that the actor does not start out
@@ -311,6 +318,7 @@ impl Default for SacConfig {
             demo_loss_weight: 1.0,
             actor_average: 0.0,
             pretrain_steps: 0,
+            pretrain_entropy: false,
             critic_warmup_steps: 0,
         }
     }
