@@ -53,6 +53,11 @@ pub struct WorkerConfig {
     pub update_to_data: f64,
     /// Env steps a worker may run ahead of its share of the learner's updates.
     pub max_lead: u64,
+    /// The learner's `sac.training_offset`: it updates once it holds this many transitions.
+    /// Until its first update each worker may send ⌈offset / workers⌉ (demonstrations
+    /// included) without waiting, so that a run with fewer demonstrations than the offset
+    /// fills the buffer instead of waiting for an update that waits for data.
+    pub training_offset: u64,
     /// The learner publishes weights every this many SGD steps (`[run] weights_every`). A
     /// rate-limited worker acts only with the newest published, so that a run is the same
     /// whatever the timing: same seed, same run.
@@ -676,7 +681,7 @@ pub fn run_worker<E: Env>(
                 if !f.paused()
                     && f.policy.version() > 0
                     && streamer.outbox.len() < streamer.outbox_capacity
-                    && may_step(cfg, streamer.agent_steps, f.sgd_steps)
+                    && may_step(cfg, streamer.seq, streamer.agent_steps, f.sgd_steps)
                     && newest_weights(cfg, f.policy_sgd_step, f.sgd_steps)
                 {
                     break;
@@ -737,12 +742,18 @@ pub fn run_worker<E: Env>(
 }
 
 /// The worker's share of the update-to-data ratio: with `W` workers, each may have taken
-/// `sgd / (ratio · W) + max_lead` agent steps.
-fn may_step(cfg: &WorkerConfig, agent_steps: u64, sgd_steps: u64) -> bool {
+/// `sgd / (ratio · W) + max_lead` agent steps — and before the learner's first update, as
+/// many as it takes to send its share of the training offset (`sent` counts every
+/// transition this worker sent, demonstrations included).
+fn may_step(cfg: &WorkerConfig, sent: u64, agent_steps: u64, sgd_steps: u64) -> bool {
     if cfg.update_to_data <= 0.0 {
         return true;
     }
-    let share = sgd_steps as f64 / (cfg.update_to_data * f64::from(cfg.workers.max(1)));
+    let workers = cfg.workers.max(1);
+    if sgd_steps == 0 && sent < cfg.training_offset.div_ceil(u64::from(workers)) {
+        return true;
+    }
+    let share = sgd_steps as f64 / (cfg.update_to_data * f64::from(workers));
     (agent_steps as f64) < share + cfg.max_lead as f64
 }
 
@@ -792,6 +803,43 @@ pub fn net_config(cfg: &schemas::RunConfig) -> Result<NetConfig, UnsupportedMode
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Two simulated workers at the paper's ratio, the learner updating from 100 transitions.
+    fn rate_limited() -> WorkerConfig {
+        WorkerConfig {
+            run: "rate".to_owned(),
+            worker_id: 0,
+            kind: WorkerKind::Sim,
+            workers: 2,
+            expert_episodes: 0,
+            max_episode_steps: 50,
+            gamma: 0.99,
+            seed: 0,
+            net: net_config(&schemas::RunConfig::default()).unwrap(),
+            device: tch::Device::Cpu,
+            update_to_data: 1.0,
+            max_lead: 1,
+            training_offset: 100,
+            weights_every: 1,
+            max_train_steps: 1000,
+            learner_timeout: Duration::from_secs(1),
+            outbox_capacity: 16,
+        }
+    }
+
+    #[test]
+    fn before_the_first_update_a_worker_fills_its_share_of_the_training_offset() {
+        let cfg = rate_limited();
+        // No demonstrations: each of the two workers steps on to 50 transitions, the 100 the
+        // learner waits for, and then waits for updates.
+        assert!(may_step(&cfg, 0, 0, 0) && may_step(&cfg, 49, 49, 0));
+        assert!(!may_step(&cfg, 50, 50, 0));
+        // Demonstrations beyond the share: one step ahead of the learner, as after it.
+        assert!(may_step(&cfg, 70, 0, 0) && !may_step(&cfg, 71, 1, 0));
+        // Once the learner updates, only its progress lets a worker on.
+        assert!(!may_step(&cfg, 10, 10, 1));
+        assert!(may_step(&cfg, 60, 10, 20) && !may_step(&cfg, 61, 11, 20));
+    }
 
     /// dθ of the greedy action on a random observation and on its mirror image.
     fn dtheta_and_mirrored(dtheta_sign: bool) -> (f64, f64) {

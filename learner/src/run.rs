@@ -734,19 +734,7 @@ fn build_sac(
 /// Refuses to resume a checkpoint of another configuration; only `run.max_train_steps` may
 /// change (to extend a run).
 fn check_same_run(path: &Path, saved: &str, now: &str) -> Result<(), LearnerError> {
-    fn keys(toml: &str) -> std::collections::BTreeMap<String, String> {
-        let mut section = String::new();
-        let mut out = std::collections::BTreeMap::new();
-        for line in toml.lines().map(str::trim).filter(|l| !l.is_empty()) {
-            if let Some(name) = line.strip_prefix('[').and_then(|l| l.strip_suffix(']')) {
-                section = name.to_owned();
-            } else if let Some((k, v)) = line.split_once('=') {
-                out.insert(format!("{section}.{}", k.trim()), v.trim().to_owned());
-            }
-        }
-        out
-    }
-    let (a, b) = (keys(saved), keys(now));
+    let (a, b) = (schemas::toml_keys(saved), schemas::toml_keys(now));
     let differing: Vec<String> = a
         .keys()
         .chain(b.keys())

@@ -5,7 +5,8 @@
 //! plots with plotters ([`plot`]); `monitor plot <metrics.jsonl>...` renders the same
 //! figures offline, with mean ± standard error over runs when given several files;
 //! `monitor eval-curve <run>...` draws greedy success against SGD steps from the evaluated
-//! actor snapshots ([`evals`]).
+//! actor snapshots ([`evals`]); `monitor summary <run>...` prints finished runs' results as
+//! a Markdown table ([`summary`]).
 //!
 //! It never slows the run: it only subscribes, every service it reads overwrites (or, for
 //! transitions, skips it) when it lags, and it publishes nothing.
@@ -25,6 +26,7 @@ pub mod live;
 pub mod metrics;
 pub mod plot;
 pub mod state;
+pub mod summary;
 
 /// The success rate over the most recent `window` episodes (1.0 = all succeeded), or `None`
 /// before the first episode.

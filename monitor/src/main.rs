@@ -60,6 +60,16 @@ enum Cmd {
         #[arg(long, default_value = "eval_success.png")]
         out: PathBuf,
     },
+    /// Print finished runs' results as a Markdown table (one row per run folder: greedy
+    /// evaluations, the snapshots' greedy curve, training episodes), with means under it.
+    Summary {
+        /// Run folders.
+        #[arg(required = true)]
+        runs: Vec<PathBuf>,
+        /// The greedy success rate counted as reached in the means line.
+        #[arg(long, default_value_t = 0.9)]
+        target: f64,
+    },
 }
 
 fn main() -> Result<()> {
@@ -90,6 +100,14 @@ fn main() -> Result<()> {
                 .context("read the snapshot evaluations")?;
             plot::eval_curve(&points, &out).context("render the evaluation curve")?;
             println!("wrote {}", out.display());
+        }
+        Some(Cmd::Summary { runs, target }) => {
+            let rows = runs
+                .iter()
+                .map(|r| monitor::summary::read(r))
+                .collect::<Result<Vec<_>, _>>()
+                .context("summarise the runs")?;
+            print!("{}", monitor::summary::markdown(&rows, target));
         }
         None => {
             let run = args.run.context("--run is required to attach")?;

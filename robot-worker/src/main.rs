@@ -145,6 +145,7 @@ fn act(args: &Args) -> anyhow::Result<()> {
         // The robot never waits for SGD (paper §5: SGD runs while the arm moves).
         update_to_data: 0.0,
         max_lead: 1,
+        training_offset: cfg.sac.training_offset,
         weights_every: cfg.run.weights_every,
         max_train_steps: cfg.run.max_train_steps,
         learner_timeout: std::time::Duration::from_secs(args.learner_timeout_s),

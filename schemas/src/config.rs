@@ -12,6 +12,7 @@
 //! assert!(err.to_string().contains("run.toml") && err.to_string().contains("sac.batchsize"));
 //! ```
 
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
@@ -247,6 +248,22 @@ impl Default for NetworkConfig {
             depth_offset: 0.0,
         }
     }
+}
+
+/// `section.key` → value (as written) of every `key = value` line of a flat, sectioned TOML
+/// like [`RunConfig::to_toml`]'s: what two configs' texts are compared by, even when one of
+/// them no longer parses (a checkpoint's of an older version).
+pub fn toml_keys(toml: &str) -> BTreeMap<String, String> {
+    let mut section = "";
+    let mut out = BTreeMap::new();
+    for line in toml.lines().map(str::trim) {
+        if let Some(name) = line.strip_prefix('[').and_then(|l| l.strip_suffix(']')) {
+            section = name;
+        } else if let Some((k, v)) = line.split_once('=') {
+            out.insert(format!("{section}.{}", k.trim()), v.trim().to_owned());
+        }
+    }
+    out
 }
 
 /// SAC hyper-parameters (spec §2.1).
@@ -629,6 +646,24 @@ fn key_at(text: &str, err: &toml::de::Error) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn toml_keys_names_every_value_by_its_section() {
+        let mut cfg = RunConfig::default();
+        cfg.sac.pretrain_entropy = true;
+        cfg.run.name = "a_run".to_owned();
+        let keys = toml_keys(&cfg.to_toml());
+        assert_eq!(keys["sac.pretrain_entropy"], "true");
+        assert_eq!(keys["run.name"], "\"a_run\"");
+        assert_eq!(keys["network.n_hidden"], cfg.network.n_hidden.to_string());
+        assert_eq!(
+            toml_keys("[a]\nx = 1\n\n[b]\nx = \"p = q\"\n"),
+            BTreeMap::from([
+                ("a.x".to_owned(), "1".to_owned()),
+                ("b.x".to_owned(), "\"p = q\"".to_owned())
+            ])
+        );
+    }
 
     #[test]
     fn overrides_apply_on_top_of_the_file_and_bad_ones_name_the_key() {

@@ -155,6 +155,7 @@ fn act(args: &Args) -> anyhow::Result<()> {
         device: tch::Device::Cpu,
         update_to_data: cfg.sac.update_to_data,
         max_lead: 1,
+        training_offset: cfg.sac.training_offset,
         weights_every: cfg.run.weights_every,
         max_train_steps: cfg.run.max_train_steps,
         learner_timeout: std::time::Duration::from_secs(args.learner_timeout_s),

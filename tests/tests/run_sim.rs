@@ -6,6 +6,19 @@
 
 use tests::number_before;
 
+/// `--set`s for plain SAC over uniform replay, without pre-training or the averaged actor.
+fn plain_sac_sets() -> Vec<String> {
+    [
+        "sac.algorithm=\"sac\"",
+        "buffer.sampling=\"uniform\"",
+        "sac.pretrain_steps=0",
+        "sac.actor_average=0",
+    ]
+    .into_iter()
+    .flat_map(|set| ["--set".to_owned(), set.to_owned()])
+    .collect()
+}
+
 #[test]
 fn run_sim_trains_over_the_bus_with_two_workers_and_evaluates() {
     let runs = tempfile::tempdir().unwrap();
@@ -20,17 +33,10 @@ fn run_sim_trains_over_the_bus_with_two_workers_and_evaluates() {
             .map(String::from)
             .collect();
     args.extend(tests::short_run_sets(2));
-    // Plain SAC over uniform replay, without pre-training or the averaged actor (the paper's
-    // method), so the system tests cover it too (run_robot and the test below run the quick
-    // preset's SACfD over prioritized replay, pre-trained and averaged).
-    for set in [
-        "sac.algorithm=\"sac\"",
-        "buffer.sampling=\"uniform\"",
-        "sac.pretrain_steps=0",
-        "sac.actor_average=0",
-    ] {
-        args.extend(["--set".into(), set.into()]);
-    }
+    // Plain SAC (the paper's method), so the system tests cover it too (run_robot and the
+    // test below run the quick preset's SACfD over prioritized replay, pre-trained and
+    // averaged).
+    args.extend(plain_sac_sets());
     args.extend(["--bin-dir".into(), bin_dir.display().to_string()]);
     args.extend(["--runs-dir".into(), runs.path().display().to_string()]);
     let (status, out) = tests::run_script("deploy/run-sim.sh", &args, 240);
@@ -208,5 +214,74 @@ fn two_runs_with_one_seed_train_the_same_actor() {
     assert!(
         first == second,
         "two runs of seed 3 trained different actors"
+    );
+}
+
+/// A sweep runs `run-sim.sh` once per seed into its folder and tables the runs (one row per
+/// seed, the means under them) in `summary.md`; a seed list that is not one is refused.
+#[test]
+fn a_sweep_runs_every_seed_and_tables_the_runs() {
+    let out = tempfile::tempdir().unwrap();
+    let bin_dir = tests::binary("learner").parent().unwrap().to_owned();
+    let mut args: Vec<String> = "3,5 1 --preset quick --steps 10 --eval 1 --curve 1"
+        .split_whitespace()
+        .map(String::from)
+        .collect();
+    args.extend(tests::short_run_sets(1));
+    args.extend(["--set".into(), "run.snapshot_every=10".into()]);
+    args.extend(["--bin-dir".into(), bin_dir.display().to_string()]);
+    args.extend(["--out".into(), out.path().display().to_string()]);
+    let (status, log) = tests::run_script("deploy/sweep-sim.sh", &args, 300);
+    assert!(status.success(), "sweep-sim.sh failed: {status}\n{log}");
+    let table = std::fs::read_to_string(out.path().join("summary.md")).unwrap();
+    let rows: Vec<&str> = table.lines().skip(2).collect();
+    assert_eq!(rows.len(), 3, "{table}");
+    for (row, seed) in rows.iter().zip([3, 5]) {
+        assert!(
+            row.starts_with(&format!("| block_picking__sacfd-equi-d4__{seed}__"))
+                && row.contains(&format!(" | {seed} | – | 10 | ")),
+            "{table}"
+        );
+    }
+    assert!(rows[2].starts_with("| **2 runs** |"), "{table}");
+
+    for bad in ["3,x", "5-2", "1-2-3"] {
+        let (status, log) = tests::run_script("deploy/sweep-sim.sh", &[bad.to_owned()], 30);
+        assert_eq!(status.code(), Some(2), "{bad}:\n{log}");
+        assert!(
+            log.contains(bad.rsplit(',').next().unwrap()),
+            "{bad}:\n{log}"
+        );
+    }
+}
+
+/// Without demonstrations the learner's buffer starts empty: the worker steps on until it
+/// holds `sac.training_offset` transitions (it used to wait one step ahead of an update that
+/// waited for data, forever), then the learner catches up to the ratio.
+#[test]
+fn plain_sac_without_demonstrations_fills_the_training_offset_first() {
+    let runs = tempfile::tempdir().unwrap();
+    let bin_dir = tests::binary("learner").parent().unwrap().to_owned();
+    let mut args: Vec<String> = "1 --preset quick --steps 15 --eval 0 --curve 0"
+        .split_whitespace()
+        .map(String::from)
+        .collect();
+    args.extend(tests::short_run_sets(0));
+    args.extend(plain_sac_sets());
+    args.extend(["--bin-dir".into(), bin_dir.display().to_string()]);
+    args.extend(["--runs-dir".into(), runs.path().display().to_string()]);
+    let (status, out) = tests::run_script("deploy/run-sim.sh", &args, 120);
+    assert!(status.success(), "run-sim.sh failed: {status}\n{out}");
+    let dir = tests::the_run_dir(runs.path(), "block_picking__sac-equi-d4__0__", &[]);
+    let log = std::fs::read_to_string(dir.join("learner.log")).unwrap();
+    let done = log
+        .lines()
+        .find(|l| l.starts_with("learner done"))
+        .unwrap_or_else(|| panic!("no summary line:\n{log}"));
+    // The 10 transitions of the offset, then one per update (the last ones may be in flight).
+    let agent = number_before(done, " agent steps)");
+    assert!(
+        done.starts_with("learner done: 15 SGD steps") && (15..=17).contains(&agent),
+        "{done}"
     );
 }
