@@ -393,6 +393,7 @@ impl Learning {
         self.buffer
             .sample_into(cfg.sac.batch_size as usize, &mut self.rng, batch);
         let tensors = BatchTensors::from_batch(batch, device);
+        seed_update_noise(cfg.run.seed, NoiseStream::Sgd, self.tally.sgd_steps);
         let update = if self.tally.sgd_steps < cfg.sac.critic_warmup_steps {
             self.sac.update_critic(&tensors)?
         } else {
@@ -461,8 +462,6 @@ impl Learning {
         ] {
             opt.restore(st).map_err(|e| mismatch(what, e.to_string()))?;
         }
-        // torch's generator is not archived (see crate::state): reseed it deterministically.
-        tch::manual_seed((ctx.cfg.run.seed ^ state.tally.sgd_steps.rotate_left(32)) as i64);
         let mut durable_next = [0; MAX_WORKERS];
         durable_next.copy_from_slice(&state.sequencing.next_seq);
         tracing::info!(
@@ -558,9 +557,12 @@ impl Learning {
     }
 
     /// `sac.pretrain_steps` behaviour-cloning updates of the actor on the buffer's expert
-    /// samples (the buffer holds only demonstrations yet, unless resumed). Not SGD steps: the tally does not count them. Returns the last
-    /// loss, or `None` when `stop` came first: Ctrl-C does not wait minutes for the clone, and
-    /// a half-cloned actor is neither published nor checkpointed.
+    /// samples (the buffer holds only demonstrations yet, unless resumed). Not SGD steps: the
+    /// tally does not count them. Returns the last loss, or `None` when `stop` came first:
+    /// Ctrl-C does not wait minutes for the clone. A stopped clone is undone — the actor, its
+    /// optimiser and the sampling RNG are put back as they were — so a half-cloned actor is
+    /// neither published nor checkpointed, and the resumed run clones exactly as one never
+    /// stopped.
     fn pretrain(
         &mut self,
         cfg: &RunConfig,
@@ -570,14 +572,24 @@ impl Learning {
     ) -> Result<Option<f64>, LearnerError> {
         let steps = cfg.sac.pretrain_steps;
         let started = Instant::now();
+        let before = (
+            equi::params::to_flat(&self.sac.actor_vs)?,
+            self.sac.actor_opt.state().map_err(SacError::from)?,
+            self.rng.clone(),
+        );
         let mut loss = f64::NAN;
         for step in 1..=steps {
             if stop.load(Ordering::Relaxed) {
-                tracing::info!(step, of = steps, "pre-training stopped");
+                let (actor, opt, rng) = before;
+                equi::params::load_flat(&mut self.sac.actor_vs, &actor)?;
+                self.sac.actor_opt.restore(&opt).map_err(SacError::from)?;
+                self.rng = rng;
+                tracing::info!(step, of = steps, "pre-training stopped and undone");
                 return Ok(None);
             }
             self.buffer
                 .sample_into(cfg.sac.batch_size as usize, &mut self.rng, batch);
+            seed_update_noise(cfg.run.seed, NoiseStream::Pretrain, step);
             let clone = self
                 .sac
                 .clone_step(&BatchTensors::from_batch(batch, device))?;
@@ -660,6 +672,28 @@ impl std::fmt::Display for WeightsFrom {
 
 /// The actor's weights if every one is finite; NaN or infinite weights are never published
 /// (the learner stops with a diagnostic instead).
+/// Which updates a [`seed_update_noise`] seed is for.
+#[derive(Clone, Copy)]
+enum NoiseStream {
+    Pretrain = 1,
+    Sgd = 2,
+}
+
+/// Seeds torch's generator, the source of the policy's sampling noise in an update, from the
+/// run seed and the update's index alone. libtorch's generator state cannot be archived
+/// through tch, so this is what makes update k draw the same noise in a run never stopped and
+/// in one resumed from a checkpoint: the resumed learner repeats the uninterrupted one bit for
+/// bit. A SplitMix64 finaliser keeps neighbouring steps' seeds unrelated.
+fn seed_update_noise(run_seed: u64, stream: NoiseStream, index: u64) {
+    let mut z = run_seed
+        .wrapping_mul(0x9e37_79b9_7f4a_7c15)
+        .wrapping_add((stream as u64) << 56)
+        .wrapping_add(index);
+    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+    tch::manual_seed((z ^ (z >> 31)) as i64);
+}
+
 fn publishable(flat: Vec<f32>, from: WeightsFrom) -> Result<Vec<f32>, LearnerError> {
     if flat.iter().all(|v| v.is_finite()) {
         Ok(flat)
@@ -1018,7 +1052,6 @@ mod tests {
     }
 
     fn update(l: &mut Learning, cfg: &RunConfig) -> UpdateStats {
-        tch::manual_seed(11);
         l.sgd_step(cfg, tch::Device::Cpu, &mut Batch::default())
             .unwrap()
     }
@@ -1147,8 +1180,21 @@ mod tests {
         b.buffer.sample_into(16, &mut rb, &mut bb);
         assert_eq!(ba, bb, "the buffers differ");
         assert!(b.buffer.per_params().is_some(), "priorities were lost");
-        assert_eq!(update(&mut a, &cfg), update(&mut b, &cfg));
+        // Each update seeds its own noise from the run seed and its index, so the torch draws
+        // made above (by Tensor::rand, and by `a` before `b` here) do not matter: the resumed
+        // learner repeats the one never stopped bit for bit.
+        for _ in 0..2 {
+            assert_eq!(update(&mut a, &cfg), update(&mut b, &cfg));
+        }
         assert_eq!(flat(&a), flat(&b), "the averages moved apart");
+        for (what, va, vb) in [
+            ("actor", &a.sac.actor_vs, &b.sac.actor_vs),
+            ("critic", &a.sac.critic_vs, &b.sac.critic_vs),
+            ("target", &a.sac.target_vs, &b.sac.target_vs),
+        ] {
+            let (fa, fb) = (equi::params::to_flat(va), equi::params::to_flat(vb));
+            assert_eq!(fa.unwrap(), fb.unwrap(), "the {what}s moved apart");
+        }
 
         // The run delivers the average and keeps the actor itself beside it.
         let file = |name: &str| dir.path().join(name);
@@ -1297,23 +1343,58 @@ mod tests {
     }
 
     #[test]
-    fn a_stop_interrupts_pretraining_before_it_moves_the_actor() {
+    fn a_stopped_clone_is_undone_and_the_resumed_clone_repeats_the_uninterrupted_one() {
         let _rng = crate::torch_rng_lock();
         let dir = tempfile::tempdir().unwrap();
-        let mut cfg = config();
-        cfg.sac.pretrain_steps = 1_000_000;
-        let stop = AtomicBool::new(true);
-        let ctx = context(&cfg, dir.path(), false, &stop);
-        let mut l = Learning::fresh(&ctx).unwrap();
-        for t in demonstration() {
-            l.take(t);
-        }
-        let before = equi::params::to_flat(&l.sac.actor_vs).unwrap();
-        let loss = l
-            .pretrain(&cfg, tch::Device::Cpu, &mut Batch::default(), &stop)
-            .unwrap();
+        let mut long = config();
+        long.sac.pretrain_steps = 1_000_000;
+        let mut short = long.clone();
+        short.sac.pretrain_steps = 3;
+        let stop = AtomicBool::new(false);
+        let demonstrated = || {
+            let mut l = Learning::fresh(&context(&short, dir.path(), false, &stop)).unwrap();
+            for t in demonstration() {
+                l.take(t);
+            }
+            l
+        };
+        let flat = |l: &Learning| equi::params::to_flat(&l.sac.actor_vs).unwrap();
+        let mut stopped = demonstrated();
+        let (actor, opt, rng) = (
+            flat(&stopped),
+            stopped.sac.actor_opt.state().unwrap(),
+            stopped.rng.clone(),
+        );
+        // Ctrl-C in the middle of a clone that could not finish in time.
+        let started = Instant::now();
+        let loss = std::thread::scope(|s| {
+            s.spawn(|| {
+                std::thread::sleep(Duration::from_millis(300));
+                stop.store(true, Ordering::Relaxed);
+            });
+            stopped
+                .pretrain(&long, tch::Device::Cpu, &mut Batch::default(), &stop)
+                .unwrap()
+        });
         assert_eq!(loss, None, "pre-training ran on after a stop");
-        assert_eq!(equi::params::to_flat(&l.sac.actor_vs).unwrap(), before);
+        assert!(started.elapsed() >= Duration::from_millis(300));
+        assert_eq!(flat(&stopped), actor, "the half-cloned actor was kept");
+        assert_eq!(stopped.sac.actor_opt.state().unwrap(), opt);
+        assert_eq!(stopped.rng, rng, "the sampling stream moved on");
+        // Cloned again, it clones bit for bit as a learner that was never stopped.
+        stop.store(false, Ordering::Relaxed);
+        let mut never_stopped = demonstrated();
+        for l in [&mut stopped, &mut never_stopped] {
+            l.pretrain(&short, tch::Device::Cpu, &mut Batch::default(), &stop)
+                .unwrap()
+                .expect("pre-training stopped without a stop");
+        }
+        assert_ne!(
+            flat(&never_stopped),
+            actor,
+            "pre-training did not move the actor"
+        );
+        assert_eq!(flat(&stopped), flat(&never_stopped));
     }
 
     #[test]

@@ -179,6 +179,8 @@ pub enum SacError {
     Network(#[from] equi::EquiError),
     #[error("libtorch: {0}")]
     Torch(#[from] tch::TchError),
+    #[error("restoring an optimiser: {0}")]
+    Optimiser(#[from] crate::adam::AdamStateMismatch),
 }
 
 /// A frozen copy of `vs`'s variables under the same names. Made without initialising a

@@ -5,8 +5,9 @@
 //! ([`crate::checkpoint`]).
 //!
 //! torch's global generator (the policy's sampling noise in SGD) is not archived — libtorch
-//! does not expose it through tch; a resumed learner reseeds it from the run seed and the SGD
-//! step, so a resume is deterministic, though not bit-identical to a run never stopped.
+//! does not expose it through tch. It needs no archiving: every update seeds it from the run
+//! seed and the update's index, so a resumed learner makes the updates of one never stopped,
+//! bit for bit, given the same transitions.
 
 use std::path::{Path, PathBuf};
 
