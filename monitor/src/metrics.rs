@@ -2,7 +2,7 @@
 //! (`charts/episodic_return`, `losses/critic`, `perf/sgd_steps_per_s`).
 
 use std::fs::File;
-use std::io::{BufRead, BufReader, BufWriter, Write};
+use std::io::{BufWriter, Read, Seek, SeekFrom, Write};
 use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
@@ -83,8 +83,10 @@ impl MetricsWriter {
         let file = std::fs::OpenOptions::new()
             .create(true)
             .append(true)
+            .read(true)
             .open(path)
             .map_err(io)?;
+        drop_torn_record(&file).map_err(io)?;
         Ok(MetricsWriter {
             path: path.to_owned(),
             out: BufWriter::new(file),
@@ -113,27 +115,53 @@ impl MetricsWriter {
     }
 }
 
-/// Reads every record of a JSONL metrics file; blank lines are skipped.
+/// Cuts a last line that has no newline: a record torn by a writer that was killed in the
+/// middle of it. Appended to, it would glue the next record onto the fragment and leave a
+/// malformed line in the middle of the file.
+fn drop_torn_record(mut file: &File) -> std::io::Result<()> {
+    let len = file.metadata()?.len();
+    if len == 0 {
+        return Ok(());
+    }
+    let mut text = Vec::new();
+    file.seek(SeekFrom::Start(0))?;
+    file.read_to_end(&mut text)?;
+    if text.last() == Some(&b'\n') {
+        return Ok(());
+    }
+    let keep = text.iter().rposition(|&b| b == b'\n').map_or(0, |i| i + 1);
+    tracing::warn!(
+        bytes = len - keep as u64,
+        "dropping a torn last record of the metrics file"
+    );
+    file.set_len(keep as u64)
+}
+
+/// Reads every record of a JSONL metrics file; blank lines are skipped. A last line without a
+/// newline that does not parse is a record still being written (the file of a running run) and
+/// is left for the next read; any other malformed line is an error naming it.
 pub fn read(path: &Path) -> Result<Vec<Record>, MetricsError> {
-    let file = File::open(path).map_err(|source| MetricsError::Io {
+    let text = std::fs::read_to_string(path).map_err(|source| MetricsError::Io {
         path: path.to_owned(),
         source,
     })?;
+    let lines: Vec<&str> = text.split('\n').collect();
     let mut out = Vec::new();
-    for (i, line) in BufReader::new(file).lines().enumerate() {
-        let line = line.map_err(|source| MetricsError::Io {
-            path: path.to_owned(),
-            source,
-        })?;
+    for (i, line) in lines.iter().enumerate() {
         if line.trim().is_empty() {
             continue;
         }
-        let r = serde_json::from_str(&line).map_err(|e| MetricsError::Parse {
-            path: path.to_owned(),
-            line: i + 1,
-            message: e.to_string(),
-        })?;
-        out.push(r);
+        match serde_json::from_str(line) {
+            Ok(r) => out.push(r),
+            Err(_) if i + 1 == lines.len() => break,
+            Err(e) => {
+                return Err(MetricsError::Parse {
+                    path: path.to_owned(),
+                    line: i + 1,
+                    message: e.to_string(),
+                });
+            }
+        }
     }
     Ok(out)
 }
@@ -187,6 +215,48 @@ mod tests {
         let back = read(&path).unwrap();
         assert_eq!(back.len(), 1);
         assert_eq!(back[0].value, 0.5);
+    }
+
+    fn record(value: f64) -> Record {
+        Record {
+            name: SUCCESS.into(),
+            value,
+            env_step: 1,
+            sgd_step: 1,
+            wall_s: 1.0,
+            worker: None,
+            expert: false,
+        }
+    }
+
+    #[test]
+    fn a_record_still_being_written_is_left_for_the_next_read() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("m.jsonl");
+        let whole = serde_json::to_string(&record(1.0)).unwrap();
+        let half = &whole[..whole.len() / 2];
+        std::fs::write(&path, format!("{whole}\n{whole}\n{half}")).unwrap();
+        assert_eq!(read(&path).unwrap(), vec![record(1.0), record(1.0)]);
+        // Terminated, the same fragment is a malformed line.
+        std::fs::write(&path, format!("{whole}\n{half}\n")).unwrap();
+        let e = read(&path).unwrap_err().to_string();
+        assert!(e.contains("m.jsonl:2"), "{e}");
+    }
+
+    #[test]
+    fn appending_after_a_torn_record_drops_the_fragment() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("m.jsonl");
+        let whole = serde_json::to_string(&record(1.0)).unwrap();
+        std::fs::write(&path, format!("{whole}\n{}", &whole[..10])).unwrap();
+        let mut w = MetricsWriter::append(&path).unwrap();
+        w.write(&record(2.0)).unwrap();
+        w.flush().unwrap();
+        assert_eq!(read(&path).unwrap(), vec![record(1.0), record(2.0)]);
+        // A fragment that is the whole file goes too.
+        std::fs::write(&path, &whole[..10]).unwrap();
+        MetricsWriter::append(&path).unwrap();
+        assert_eq!(std::fs::read(&path).unwrap(), b"");
     }
 
     #[test]
