@@ -149,20 +149,9 @@ impl Evaluation {
         self.return_sum / f64::from(self.episodes.max(1))
     }
 
-    /// The `eval.json` of a run: task, episodes, successes, success rate, mean return.
-    pub fn to_json(&self, task: schemas::Task) -> String {
-        format!(
-            "{{\"task\": \"{task}\", \"episodes\": {}, \"successes\": {}, \"success_rate\": {}, \"mean_discounted_return\": {}}}\n",
-            self.episodes,
-            self.successes,
-            self.success_rate(),
-            self.mean_return()
-        )
-    }
-
-    /// Writes [`Evaluation::to_json`] to `path` atomically (a temporary file renamed).
-    pub fn write_json(&self, task: schemas::Task, path: &std::path::Path) -> std::io::Result<()> {
-        schemas::files::replace_file(path, self.to_json(task).as_bytes())
+    /// The tally as the `eval.json` of a run holds it.
+    pub fn result(&self, task: schemas::Task) -> schemas::EvalResult {
+        schemas::EvalResult::new(task, self.episodes, self.successes, self.mean_return())
     }
 }
 
@@ -272,7 +261,7 @@ mod tests {
     }
 
     #[test]
-    fn an_evaluation_tallies_episodes_and_writes_its_json() {
+    fn an_evaluation_tallies_episodes_into_its_result() {
         let mut e = Evaluation::default();
         for (success, r) in [(true, 0.9), (false, 0.0), (true, 0.8), (false, 0.0)] {
             e.add(&EpisodeSummary {
@@ -285,18 +274,9 @@ mod tests {
             e.to_string(),
             "2/4 successes (50.0 %), mean discounted return 0.425"
         );
-        let dir = std::env::temp_dir().join(format!("eval-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let path = dir.join("eval.json");
-        e.write_json(schemas::Task::BlockPicking, &path).unwrap();
-        let text = std::fs::read_to_string(&path).unwrap();
-        assert!(
-            text.contains("\"episodes\": 4")
-                && text.contains("\"successes\": 2")
-                && text.contains("\"success_rate\": 0.5"),
-            "{text}"
-        );
-        std::fs::remove_dir_all(&dir).unwrap();
+        let r = e.result(schemas::Task::BlockPicking);
+        assert_eq!((r.episodes, r.successes, r.success_rate), (4, 2, 0.5));
+        assert!((r.mean_discounted_return - e.mean_return()).abs() < 1e-12);
     }
 
     #[test]

@@ -9,6 +9,8 @@ use std::path::{Path, PathBuf};
 pub enum EvalsError {
     #[error("{}: {detail}", path.display())]
     Read { path: PathBuf, detail: String },
+    #[error(transparent)]
+    Eval(#[from] schemas::EvalFileError),
     /// The run has no evaluated snapshots: set `run.snapshot_every` and evaluate them.
     #[error(
         "{}: no snapshots/actor_<step>.eval.json (run with run.snapshot_every > 0; run-sim.sh evaluates the snapshots)",
@@ -44,14 +46,10 @@ pub fn read_run(run: &Path) -> Result<Vec<(u64, f64)>, EvalsError> {
         else {
             continue;
         };
-        let text = std::fs::read_to_string(&path).map_err(|e| read_err(&path, e.to_string()))?;
-        let json: serde_json::Value =
-            serde_json::from_str(&text).map_err(|e| read_err(&path, e.to_string()))?;
-        let rate = json
-            .get("success_rate")
-            .and_then(serde_json::Value::as_f64)
-            .ok_or_else(|| read_err(&path, "no number 'success_rate'".to_owned()))?;
-        points.push((step, rate));
+        // A file gone since the listing (a run folder being cleaned) has no point to give.
+        if let Some(r) = schemas::EvalResult::read(&path)? {
+            points.push((step, r.success_rate));
+        }
     }
     if points.is_empty() {
         return Err(EvalsError::None {
@@ -71,22 +69,22 @@ mod tests {
         let run = tempfile::tempdir().unwrap();
         let dir = run.path().join("snapshots");
         std::fs::create_dir_all(&dir).unwrap();
-        for (step, rate) in [(200, 0.5), (100, 0.25)] {
-            std::fs::write(
-                dir.join(format!("actor_{step:07}.eval.json")),
-                format!(
-                    "{{\"task\": \"block_picking\", \"episodes\": 4, \"success_rate\": {rate}}}"
-                ),
-            )
-            .unwrap();
+        for (step, successes) in [(200, 2), (100, 1)] {
+            schemas::EvalResult::new(schemas::Task::BlockPicking, 4, successes, 0.3)
+                .write(&dir.join(format!("actor_{step:07}.eval.json")))
+                .unwrap();
         }
         std::fs::write(dir.join("actor_0000100.safetensors"), b"weights").unwrap();
         assert_eq!(read_run(run.path()).unwrap(), vec![(100, 0.25), (200, 0.5)]);
 
-        std::fs::write(dir.join("actor_0000300.eval.json"), "{\"episodes\": 4}").unwrap();
+        std::fs::write(
+            dir.join("actor_0000300.eval.json"),
+            "{\"task\": \"block_picking\", \"episodes\": 4}",
+        )
+        .unwrap();
         let e = read_run(run.path()).unwrap_err().to_string();
         assert!(
-            e.contains("actor_0000300.eval.json") && e.contains("success_rate"),
+            e.contains("actor_0000300.eval.json") && e.contains("successes"),
             "{e}"
         );
         let empty = tempfile::tempdir().unwrap();

@@ -4,15 +4,17 @@
 //! off several runs, as Markdown for `docs/BENCHMARKS.md`.
 
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::Path;
+
+use schemas::EvalResult;
 
 use crate::{evals, metrics};
 
 /// Why a run folder could not be summarised.
 #[derive(Debug, thiserror::Error)]
 pub enum SummaryError {
-    #[error("{}: {detail}", path.display())]
-    Read { path: PathBuf, detail: String },
+    #[error(transparent)]
+    Eval(#[from] schemas::EvalFileError),
     #[error(transparent)]
     Config(#[from] schemas::ConfigError),
     #[error(transparent)]
@@ -21,29 +23,15 @@ pub enum SummaryError {
     Evals(#[from] evals::EvalsError),
 }
 
-/// A greedy evaluation's result.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Greedy {
-    pub successes: u64,
-    pub episodes: u64,
-    pub mean_discounted_return: f64,
-}
-
-impl Greedy {
-    pub fn rate(&self) -> f64 {
-        self.successes as f64 / self.episodes.max(1) as f64
-    }
-}
-
 /// What one run folder says of its result.
 #[derive(Clone, Debug, PartialEq)]
 pub struct RunSummary {
     pub name: String,
     pub seed: u64,
     /// `eval.json`: the delivered actor (the average when the run kept one).
-    pub delivered: Option<Greedy>,
+    pub delivered: Option<EvalResult>,
     /// `eval_online.json`: the actor the workers acted with, when the run averaged.
-    pub online: Option<Greedy>,
+    pub online: Option<EvalResult>,
     /// (SGD step, greedy success rate) of the evaluated snapshots.
     pub curve: Vec<(u64, f64)>,
     /// Successful and all episodes the workers' policy acted (the expert's left out).
@@ -77,8 +65,8 @@ pub fn read(run: &Path) -> Result<RunSummary, SummaryError> {
             .file_name()
             .map_or_else(|| run.display().to_string(), |n| n.to_string_lossy().into()),
         seed: cfg.run.seed,
-        delivered: greedy(&run.join("eval.json"))?,
-        online: greedy(&run.join("eval_online.json"))?,
+        delivered: EvalResult::read(&run.join("eval.json"))?,
+        online: EvalResult::read(&run.join("eval_online.json"))?,
         curve,
         training_successes,
         training_episodes,
@@ -87,41 +75,17 @@ pub fn read(run: &Path) -> Result<RunSummary, SummaryError> {
     })
 }
 
-/// An `eval.json`, or `None` when the file is absent (the evaluation was skipped).
-fn greedy(path: &Path) -> Result<Option<Greedy>, SummaryError> {
-    let err = |detail: String| SummaryError::Read {
-        path: path.to_owned(),
-        detail,
-    };
-    let text = match std::fs::read_to_string(path) {
-        Ok(t) => t,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
-        Err(e) => return Err(err(e.to_string())),
-    };
-    let json: serde_json::Value = serde_json::from_str(&text).map_err(|e| err(e.to_string()))?;
-    let number = |key: &str| {
-        json.get(key)
-            .and_then(serde_json::Value::as_f64)
-            .ok_or_else(|| err(format!("no number '{key}'")))
-    };
-    Ok(Some(Greedy {
-        successes: number("successes")? as u64,
-        episodes: number("episodes")? as u64,
-        mean_discounted_return: number("mean_discounted_return")?,
-    }))
-}
-
 /// The runs as a Markdown table, with a line of means (and how many runs reached `target`)
 /// under two or more.
 pub fn markdown(runs: &[RunSummary], target: f64) -> String {
     let pct = |r: f64| format!("{:.0} %", 100.0 * r);
-    let cell = |g: &Option<Greedy>| {
+    let cell = |g: &Option<EvalResult>| {
         g.map_or_else(
             || "–".to_owned(),
             |g| {
                 format!(
                     "{} ({}/{}, {:.3})",
-                    pct(g.rate()),
+                    pct(g.success_rate),
                     g.successes,
                     g.episodes,
                     g.mean_discounted_return
@@ -178,8 +142,12 @@ pub fn markdown(runs: &[RunSummary], target: f64) -> String {
         );
     }
     if runs.len() > 1 {
-        let mean_of = |pick: fn(&RunSummary) -> Option<Greedy>| {
-            let rates: Vec<f64> = runs.iter().filter_map(pick).map(|g| g.rate()).collect();
+        let mean_of = |pick: fn(&RunSummary) -> Option<EvalResult>| {
+            let rates: Vec<f64> = runs
+                .iter()
+                .filter_map(pick)
+                .map(|g| g.success_rate)
+                .collect();
             if rates.is_empty() {
                 return "–".to_owned();
             }
@@ -210,7 +178,7 @@ mod tests {
 
     /// A finished run folder: its config, two training episodes (one successful) beside one
     /// expert episode, `eval.json` and, when given, `eval_online.json` and one snapshot.
-    fn run_folder(dir: &Path, seed: u64, delivered: u64, online: Option<u64>) {
+    fn run_folder(dir: &Path, seed: u64, delivered: u32, online: Option<u32>) {
         std::fs::create_dir_all(dir.join("snapshots")).unwrap();
         let mut cfg = schemas::RunConfig::default();
         cfg.run.seed = seed;
@@ -236,16 +204,15 @@ mod tests {
             line(1.0, 90, false),
         ];
         std::fs::write(dir.join("metrics.jsonl"), lines.join("\n") + "\n").unwrap();
-        let eval = |successes: u64| {
-            format!(
-                "{{\"task\": \"block_picking\", \"episodes\": 50, \"successes\": {successes}, \"success_rate\": {}, \"mean_discounted_return\": 0.5}}",
-                successes as f64 / 50.0
-            )
+        let eval = |successes: u32, file: &str| {
+            EvalResult::new(schemas::Task::BlockPicking, 50, successes, 0.5)
+                .write(&dir.join(file))
+                .unwrap();
         };
-        std::fs::write(dir.join("eval.json"), eval(delivered)).unwrap();
+        eval(delivered, "eval.json");
         if let Some(online) = online {
-            std::fs::write(dir.join("eval_online.json"), eval(online)).unwrap();
-            std::fs::write(dir.join("snapshots/actor_0000100.eval.json"), eval(online)).unwrap();
+            eval(online, "eval_online.json");
+            eval(online, "snapshots/actor_0000100.eval.json");
         }
     }
 
@@ -293,7 +260,11 @@ mod tests {
         let e = read(root.path()).unwrap_err().to_string();
         assert!(e.contains("config.toml"), "{e}");
         run_folder(root.path(), 0, 10, None);
-        std::fs::write(root.path().join("eval.json"), "{\"episodes\": 50}").unwrap();
+        std::fs::write(
+            root.path().join("eval.json"),
+            "{\"task\": \"block_picking\", \"episodes\": 50}",
+        )
+        .unwrap();
         let e = read(root.path()).unwrap_err().to_string();
         assert!(e.contains("eval.json") && e.contains("successes"), "{e}");
     }

@@ -231,7 +231,8 @@ fn eval(
     println!("evaluation of {} on the robot: {tally}", weights.display());
     if let Some(out) = out {
         tally
-            .write_json(cfg.env.task, out)
+            .result(cfg.env.task)
+            .write(out)
             .with_context(|| format!("writing {}", out.display()))?;
     }
     Ok(())

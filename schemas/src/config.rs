@@ -300,8 +300,9 @@ pub struct SacConfig {
     pub actor_average: f64,
     /// Behaviour-cloning updates of the actor on the demonstrations before the policy first
     /// acts: the demonstration loss, MSE(a ~ π(s), a_expert), with `pretrain_entropy` SAC's
-    /// entropy term too, with the actor's Adam (0 = none, the reference). They are not SGD steps: the update-to-data ratio and
-    /// `run.max_train_steps` count only the SAC updates after them.
+    /// entropy term too, with the actor's Adam (0 = none, the reference). They are not SGD
+    /// steps: the update-to-data ratio and `run.max_train_steps` count only the SAC updates
+    /// after them.
     pub pretrain_steps: u64,
     /// Whether the pre-training's loss keeps SAC's entropy term α₀ log π, the actor's SAC loss
     /// without Q (false = the demonstration loss alone). Alone, that loss shrinks the clone's

@@ -22,6 +22,8 @@
 //! - [`control`]: commands, [`Control`];
 //! - [`camera`]: the camera bridge's depth frames, [`camera::DepthFrameHeader`] (+ the depth slice).
 //!
+//! Run files that one process writes and another reads: [`EvalResult`] (`eval.json`).
+//!
 //! Every message starts with a [`Stamp`]: [`SCHEMA_VERSION`], the [`RunId`], the send time.
 //!
 //! ```
@@ -39,6 +41,7 @@ pub mod camera;
 pub mod config;
 pub mod control;
 pub mod env;
+pub mod eval;
 pub mod files;
 pub mod learner_to_actor;
 pub mod stamp;
@@ -53,6 +56,7 @@ pub use config::{
 };
 pub use control::{Command, Control, TARGET_ALL, TARGET_LEARNER};
 pub use env::{Action, Observation, ObservationError, PhysicalAction, Task, UnknownName};
+pub use eval::{EvalFileError, EvalResult};
 pub use learner_to_actor::{
     Ack, LearnerStats, NO_SEQ, RateCounter, WeightsError, WeightsHeader, params_checksum,
 };

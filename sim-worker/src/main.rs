@@ -213,7 +213,8 @@ fn eval(
     println!("evaluation of {}: {tally}", weights.display());
     if let Some(out) = out {
         tally
-            .write_json(cfg.env.task, out)
+            .result(cfg.env.task)
+            .write(out)
             .with_context(|| format!("writing {}", out.display()))?;
     }
     Ok(())
