@@ -4,7 +4,7 @@
 # Usage: deploy/sweep-sim.sh SEEDS [--out DIR] [run-sim.sh options but --seed / --runs-dir]
 #   SEEDS  comma-separated seeds and ranges: 0-5, 0,3 or 0-2,7
 #   --out  the sweep's folder (default runs/sweep__<time>): its run folders and summary.md
-# Example: deploy/sweep-sim.sh 0-5 --preset quick --eval 50 --curve 10 --set sac.demo_loss_weight=5
+# Example: deploy/sweep-sim.sh 0-5 --preset quick --eval 50 --curve 10 --set sac.demo_loss_weight=1
 # A run that fails stops the sweep; the table then covers the runs before it. The table is
 # `monitor summary` of the run folders (greedy evaluations, the snapshots' greedy curve,
 # training episodes, the settings that differ between the runs, means under them).
