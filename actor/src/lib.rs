@@ -142,7 +142,7 @@ impl Evaluation {
     }
 
     pub fn success_rate(&self) -> f64 {
-        f64::from(self.successes) / f64::from(self.episodes.max(1))
+        schemas::eval::success_rate(self.successes, self.episodes)
     }
 
     pub fn mean_return(&self) -> f64 {

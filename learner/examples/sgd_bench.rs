@@ -4,7 +4,8 @@
 //!
 //! `cargo run --release -p learner --example sgd_bench -- --n-hidden 16 --prioritized`
 //!
-//! `--critic-only` times the critic warm-up's updates instead of full ones.
+//! `--critic-only` times the critic warm-up's updates instead of full ones, `--joint` full
+//! ones in `sac.joint_update`'s order.
 //!
 //! Prints one table row: milliseconds per step for each phase (median over the timed steps,
 //! after warm-up steps) and the steps per second. `--default-malloc` leaves glibc's allocator
@@ -51,6 +52,9 @@ struct Args {
     /// Time the critic warm-up's critic-only updates (`sac.critic_warmup_steps`).
     #[arg(long)]
     critic_only: bool,
+    /// Time full updates with `sac.joint_update`.
+    #[arg(long)]
+    joint: bool,
 }
 
 const SIDE: usize = 128;
@@ -112,6 +116,7 @@ fn main() -> Result<()> {
     };
     let hyper = SacHyper {
         demo_weight: args.demo_weight,
+        joint_update: args.joint,
         ..SacHyper::default()
     };
     // The learner's SGD thread is not the process's main thread: neither is this one
@@ -170,10 +175,10 @@ fn main() -> Result<()> {
         } else {
             "uniform"
         },
-        if args.critic_only {
-            "critic only"
-        } else {
-            "full"
+        match (args.critic_only, args.joint) {
+            (true, _) => "critic only",
+            (false, true) => "full, joint",
+            (false, false) => "full",
         },
         args.threads,
         if kept { "kept" } else { "glibc defaults" },

@@ -756,6 +756,7 @@ fn build_sac(
         demo_weight,
         actor_average: cfg.sac.actor_average,
         pretrain_entropy: cfg.sac.pretrain_entropy,
+        joint_update: cfg.sac.joint_update,
     };
     Ok(Sac::new(
         ctx.device,

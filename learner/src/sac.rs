@@ -6,7 +6,9 @@
 //! 1. critic: L = MSE(Q1, y) + MSE(Q2, y) with
 //!    y = r + (1 − done)·γ·(min Q_target(s′, a′) − α log π(a′|s′)), a′ ~ π(·|s′);
 //! 2. actor: L = mean(α log π(a|s) − min(Q1, Q2)(s, a)), a ~ π(·|s) reparameterised, with the
-//!    critic just updated;
+//!    critic just updated — or, with `joint_update` (not in the reference; rlkit's order), with
+//!    the critic before step 1's Adam step, read off step 1's own encoder pass, which saves a
+//!    second pass of the critic's encoder over s (~10 % of an update);
 //! 3. temperature: L = −mean(log α · (log π + H_target)), detached log π;
 //! 4. target: θ′ ← (1 − τ) θ′ + τ θ after every update.
 //!
@@ -45,6 +47,9 @@ pub struct SacHyper {
     pub actor_average: f64,
     /// Whether the pre-training's clone loss keeps SAC's entropy term α log π.
     pub pretrain_entropy: bool,
+    /// Whether the actor's loss reads the critic before this update's critic step (from that
+    /// step's own forward pass) instead of after it.
+    pub joint_update: bool,
 }
 
 impl Default for SacHyper {
@@ -60,6 +65,7 @@ impl Default for SacHyper {
             demo_weight: 0.0,
             actor_average: 0.0,
             pretrain_entropy: false,
+            joint_update: false,
         }
     }
 }
@@ -92,10 +98,11 @@ pub struct Update {
     pub td_error: Vec<f32>,
 }
 
-/// What the critic's step measured, before the update: its loss, the mean min(Q1, Q2) of the
-/// stored actions and the per-sample TD errors.
-struct CriticStep {
-    loss: f64,
+/// Step 1's forward pass, before the critic's Adam step: its loss, the encoder's features of
+/// s, the mean min(Q1, Q2) of the stored actions and the per-sample TD errors.
+struct CriticPass {
+    loss: Tensor,
+    features: Tensor,
     q_mean: f64,
     td_error: Vec<f32>,
 }
@@ -252,14 +259,19 @@ impl<A: SacActor + ?Sized, C: SacCritic + ?Sized> Sac<A, C> {
     pub fn update(&mut self, b: &BatchTensors) -> Result<Update, SacError> {
         let h = self.hyper;
         let alpha = self.log_alpha.exp().detach();
-        let critic = self.critic_step(b, &alpha)?;
+        let critic = self.critic_pass(b, &alpha)?;
 
         // 2. actor (gradients that reach the critic here are cleared by its next zero_grad).
         // The critic's encoder does not see the action, so its features need no graph: the
         // actor's gradient is the same, without a backward pass through the encoder.
+        let features = if h.joint_update {
+            critic.features.detach()
+        } else {
+            self.critic_step(&critic);
+            tch::no_grad(|| self.critic.encode(&b.obs))?
+        };
         let sample = self.actor.sample(&b.obs)?;
         let (a, logp) = (sample.action, sample.log_prob);
-        let features = tch::no_grad(|| self.critic.encode(&b.obs))?;
         let (q1, q2) = self.critic.q(&features, &a)?;
         let mut actor_loss = (&alpha * &logp - q1.minimum(&q2)).mean(Kind::Float);
         let demo = demo_loss(&a, b);
@@ -269,6 +281,10 @@ impl<A: SacActor + ?Sized, C: SacCritic + ?Sized> Sac<A, C> {
         }
         self.actor_opt.zero_grad();
         actor_loss.backward();
+        if h.joint_update {
+            // Only now: the actor's backward pass needed the Q heads' weights as they were.
+            self.critic_step(&critic);
+        }
         self.actor_opt.step();
 
         // 3. temperature
@@ -282,7 +298,7 @@ impl<A: SacActor + ?Sized, C: SacCritic + ?Sized> Sac<A, C> {
         self.soft_update_target()?;
 
         let stats = UpdateStats {
-            critic_loss: critic.loss,
+            critic_loss: critic.loss.double_value(&[]),
             actor_loss: Some(actor_loss.double_value(&[])),
             alpha_loss: Some(alpha_loss.double_value(&[])),
             alpha: self.alpha(),
@@ -300,10 +316,11 @@ impl<A: SacActor + ?Sized, C: SacCritic + ?Sized> Sac<A, C> {
     /// actor and α stay as they are, and the update costs about half a full one.
     pub fn update_critic(&mut self, b: &BatchTensors) -> Result<Update, SacError> {
         let alpha = self.log_alpha.exp().detach();
-        let critic = self.critic_step(b, &alpha)?;
+        let critic = self.critic_pass(b, &alpha)?;
+        self.critic_step(&critic);
         self.soft_update_target()?;
         let stats = UpdateStats {
-            critic_loss: critic.loss,
+            critic_loss: critic.loss.double_value(&[]),
             actor_loss: None,
             alpha_loss: None,
             alpha: self.alpha(),
@@ -317,30 +334,35 @@ impl<A: SacActor + ?Sized, C: SacCritic + ?Sized> Sac<A, C> {
         })
     }
 
-    /// Step 1: one Adam step of the twin critics toward the soft Bellman target.
-    fn critic_step(&mut self, b: &BatchTensors, alpha: &Tensor) -> Result<CriticStep, SacError> {
+    /// Step 1's forward pass: the twin critics' loss toward the soft Bellman target.
+    fn critic_pass(&mut self, b: &BatchTensors, alpha: &Tensor) -> Result<CriticPass, SacError> {
         let y = tch::no_grad(|| -> Result<Tensor, SacError> {
             let next = self.actor.sample(&b.next_obs)?;
             let (q1t, q2t) = self.target.forward(&b.next_obs, &next.action)?;
             let v = q1t.minimum(&q2t) - alpha * next.log_prob;
             Ok(&b.reward + (1.0 - &b.done) * self.hyper.gamma * v)
         })?;
-        let (q1, q2) = self.critic.forward(&b.obs, &b.action)?;
-        let critic_loss =
-            q1.mse_loss(&y, tch::Reduction::Mean) + q2.mse_loss(&y, tch::Reduction::Mean);
+        let features = self.critic.encode(&b.obs)?;
+        let (q1, q2) = self.critic.q(&features, &b.action)?;
+        let loss = q1.mse_loss(&y, tch::Reduction::Mean) + q2.mse_loss(&y, tch::Reduction::Mean);
         let q_mean = q1.minimum(&q2).mean(Kind::Float).double_value(&[]);
         let td_error = tch::no_grad(|| ((&q1 - &y).abs() + (&q2 - &y).abs()) * 0.5)
             .to_device(Device::Cpu)
             .reshape([-1]);
         let td_error = Vec::<f32>::try_from(td_error)?;
-        self.critic_opt.zero_grad();
-        critic_loss.backward();
-        self.critic_opt.step();
-        Ok(CriticStep {
-            loss: critic_loss.double_value(&[]),
+        Ok(CriticPass {
+            loss,
+            features,
             q_mean,
             td_error,
         })
+    }
+
+    /// Step 1's Adam step of the twin critics on `pass`'s loss.
+    fn critic_step(&mut self, pass: &CriticPass) {
+        self.critic_opt.zero_grad();
+        pass.loss.backward();
+        self.critic_opt.step();
     }
 
     /// One behaviour-cloning update of the actor alone on `b`'s expert samples (the
@@ -753,6 +775,45 @@ mod tests {
             (flat(&sac.actor_vs), flat(&sac.critic_vs), sac.alpha())
         };
         assert!(train(0.0) == train(0.9), "the average changed the training");
+    }
+
+    /// One joint update is the reference's critic step and, for the actor and α, the update
+    /// against a critic that does not move (critic lr 0): the same draws in the same order.
+    #[test]
+    fn the_joint_update_trains_the_actor_against_the_critic_before_its_step() {
+        let _rng = crate::torch_rng_lock();
+        let train = |joint_update: bool, lr_critic: f64, updates: usize| {
+            let mut sac = sac_with(SacHyper {
+                joint_update,
+                lr_critic,
+                ..SacHyper::default()
+            });
+            for _ in 0..updates {
+                sac.update(&bandit_batch()).unwrap();
+            }
+            let flat = |vs: &nn::VarStore| equi::params::to_flat(vs).unwrap();
+            (flat(&sac.actor_vs), flat(&sac.critic_vs), sac.alpha())
+        };
+        let joint = train(true, 1e-3, 1);
+        let after = train(false, 1e-3, 1);
+        let before = train(false, 0.0, 1);
+        assert!(
+            joint.1 == after.1,
+            "the critic step differs from the reference's"
+        );
+        assert!(
+            joint.0 != after.0,
+            "the actor saw the critic after its step"
+        );
+        assert!(
+            joint.0 == before.0 && joint.2 == before.2,
+            "the actor did not see the critic before its step"
+        );
+        // With a critic that never moves, the two orders are one and the same training.
+        assert!(
+            train(true, 0.0, 3) == train(false, 0.0, 3),
+            "the orders differ"
+        );
     }
 
     #[test]

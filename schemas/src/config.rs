@@ -317,6 +317,13 @@ pub struct SacConfig {
     /// following an untrained critic. They are SGD steps, counted by the rate limit and
     /// `run.max_train_steps`; each costs about half a full one.
     pub critic_warmup_steps: u64,
+    /// Whether the actor's loss reads the critic as it was before this update's critic step,
+    /// off that step's own forward pass (rlkit's order), instead of the critic just updated
+    /// (false, the reference). It saves a second pass of the critic's encoder over the batch,
+    /// about a tenth of an update on a CPU. Not in `quick`: on Block Picking seeds 9 and 10 it
+    /// delivered 84 and 88 % greedy against the preset's 94 and 96 % (online 66 and 96 %
+    /// against 80 and 88 %), too few runs to call it harmless.
+    pub joint_update: bool,
 }
 
 impl Default for SacConfig {
@@ -338,6 +345,7 @@ impl Default for SacConfig {
             pretrain_steps: 0,
             pretrain_entropy: false,
             critic_warmup_steps: 0,
+            joint_update: false,
         }
     }
 }

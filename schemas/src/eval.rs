@@ -42,13 +42,18 @@ pub enum EvalFileError {
     Invalid { path: PathBuf, detail: String },
 }
 
+/// `successes / episodes`, 0 for no episodes.
+pub fn success_rate(successes: u32, episodes: u32) -> f64 {
+    f64::from(successes) / f64::from(episodes.max(1))
+}
+
 impl EvalResult {
     pub fn new(task: Task, episodes: u32, successes: u32, mean_discounted_return: f64) -> Self {
         Self {
             task,
             episodes,
             successes,
-            success_rate: f64::from(successes) / f64::from(episodes.max(1)),
+            success_rate: success_rate(successes, episodes),
             mean_discounted_return,
         }
     }
