@@ -261,9 +261,10 @@ impl<A: SacActor + ?Sized, C: SacCritic + ?Sized> Sac<A, C> {
         let alpha = self.log_alpha.exp().detach();
         let critic = self.critic_pass(b, &alpha)?;
 
-        // 2. actor (gradients that reach the critic here are cleared by its next zero_grad).
-        // The critic's encoder does not see the action, so its features need no graph: the
-        // actor's gradient is the same, without a backward pass through the encoder.
+        // 2. actor (gradients that reach the critic here are cleared by its next zero_grad),
+        // after step 1's Adam step (the reference) or before it (`joint_update`). The critic's
+        // encoder does not see the action, so its features need no graph: the actor's gradient
+        // is the same, without a backward pass through the encoder.
         let features = if h.joint_update {
             critic.features.detach()
         } else {

@@ -320,9 +320,9 @@ pub struct SacConfig {
     /// Whether the actor's loss reads the critic as it was before this update's critic step,
     /// off that step's own forward pass (rlkit's order), instead of the critic just updated
     /// (false, the reference). It saves a second pass of the critic's encoder over the batch,
-    /// about a tenth of an update on a CPU. Not in `quick`: on Block Picking seeds 9 and 10 it
-    /// delivered 84 and 88 % greedy against the preset's 94 and 96 % (online 66 and 96 %
-    /// against 80 and 88 %), too few runs to call it harmless.
+    /// about a tenth of an update on a CPU. Not in `quick`: on Block Picking seeds 9-11 it
+    /// delivered 84, 88 and 100 % greedy against the preset's 94, 96 and 98 %, its online
+    /// actors 66, 96 and 50 % against 80, 88 and 98 %.
     pub joint_update: bool,
 }
 
