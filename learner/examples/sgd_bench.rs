@@ -53,7 +53,7 @@ struct Args {
     #[arg(long)]
     critic_only: bool,
     /// Time full updates with `sac.joint_update`.
-    #[arg(long)]
+    #[arg(long, conflicts_with = "critic_only")]
     joint: bool,
 }
 
@@ -175,10 +175,12 @@ fn main() -> Result<()> {
         } else {
             "uniform"
         },
-        match (args.critic_only, args.joint) {
-            (true, _) => "critic only",
-            (false, true) => "full, joint",
-            (false, false) => "full",
+        if args.critic_only {
+            "critic only"
+        } else if args.joint {
+            "full, joint"
+        } else {
+            "full"
         },
         args.threads,
         if kept { "kept" } else { "glibc defaults" },
