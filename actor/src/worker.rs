@@ -742,9 +742,11 @@ pub fn run_worker<E: Env>(
 }
 
 /// The worker's share of the update-to-data ratio: with `W` workers, each may have taken
-/// `sgd / (ratio · W) + max_lead` agent steps — and before the learner's first update, as
+/// `sgd / (ratio · W) + lead` agent steps — and before the learner's first update, as
 /// many as it takes to send its share of the training offset (`sent` counts every
-/// transition this worker sent, demonstrations included).
+/// transition this worker sent, demonstrations included). The lead is `max_lead`, and at a
+/// ratio below 1 at least the ⌈1 / ratio⌉ steps that earn the learner its next update:
+/// with less, the worker would wait for an update that waits for its steps.
 fn may_step(cfg: &WorkerConfig, sent: u64, agent_steps: u64, sgd_steps: u64) -> bool {
     if cfg.update_to_data <= 0.0 {
         return true;
@@ -754,7 +756,8 @@ fn may_step(cfg: &WorkerConfig, sent: u64, agent_steps: u64, sgd_steps: u64) -> 
         return true;
     }
     let share = sgd_steps as f64 / (cfg.update_to_data * f64::from(workers));
-    (agent_steps as f64) < share + cfg.max_lead as f64
+    let lead = cfg.max_lead.max((1.0 / cfg.update_to_data).ceil() as u64);
+    (agent_steps as f64) < share + lead as f64
 }
 
 /// Whether weights taken at SGD step `policy_sgd_step` are the newest published by a learner at
@@ -839,6 +842,42 @@ mod tests {
         // Once the learner updates, only its progress lets a worker on.
         assert!(!may_step(&cfg, 10, 10, 1));
         assert!(may_step(&cfg, 60, 10, 20) && !may_step(&cfg, 61, 11, 20));
+    }
+
+    #[test]
+    fn workers_and_learner_never_wait_for_each_other_at_any_ratio() {
+        // The learner's rule (`learner::rate`): it may update while sgd < ⌊ratio · env⌋.
+        for ratio in [0.25, 0.5, 1.0, 2.0] {
+            for workers in [1u32, 2, 3] {
+                let cfg = WorkerConfig {
+                    update_to_data: ratio,
+                    workers,
+                    training_offset: 0,
+                    ..rate_limited()
+                };
+                let (mut agent, mut sgd) = (vec![0u64; workers as usize], 0u64);
+                for _ in 0..5_000 {
+                    let env: u64 = agent.iter().sum();
+                    if let Some(w) =
+                        (0..agent.len()).find(|&w| may_step(&cfg, agent[w], agent[w], sgd))
+                    {
+                        agent[w] += 1;
+                    } else if sgd < (ratio * env as f64).floor() as u64 {
+                        sgd += 1;
+                    } else {
+                        panic!(
+                            "ratio {ratio}, {workers} workers: deadlock at env {env}, sgd {sgd}"
+                        );
+                    }
+                }
+                let env: u64 = agent.iter().sum();
+                let measured = sgd as f64 / env as f64;
+                assert!(
+                    (measured - ratio).abs() < 0.01 * ratio,
+                    "ratio {ratio}: {measured}"
+                );
+            }
+        }
     }
 
     /// dθ of the greedy action on a random observation and on its mirror image.

@@ -35,13 +35,20 @@ impl RateLimiter {
     }
 
     /// Whether a simulated worker may take another step, given the learner's progress.
-    /// Workers run `max_lead` steps ahead of what the learner has consumed.
+    /// Workers run [`RateLimiter::lead`] steps ahead of what the learner has consumed.
     pub fn worker_may_step(&self, env_steps: u64, sgd_steps: u64) -> bool {
         if self.ratio <= 0.0 {
             return true;
         }
         let consumed = (sgd_steps as f64 / self.ratio).floor() as u64;
-        env_steps < consumed + self.max_lead
+        env_steps < consumed + self.lead()
+    }
+
+    /// How far a worker may run ahead: `max_lead`, and at a ratio below 1 at least the
+    /// ⌈1 / ratio⌉ steps that earn the learner its next update (with less, each side would
+    /// wait for the other).
+    pub fn lead(&self) -> u64 {
+        self.max_lead.max((1.0 / self.ratio).ceil() as u64)
     }
 }
 
@@ -65,8 +72,8 @@ mod tests {
 
     #[test]
     fn a_simulated_loop_under_the_limiter_keeps_the_ratio() {
-        for ratio in [0.5, 1.0, 2.0] {
-            let r = RateLimiter { ratio, max_lead: 3 };
+        for (ratio, max_lead) in [(0.25, 1), (0.5, 1), (0.5, 3), (1.0, 1), (2.0, 1)] {
+            let r = RateLimiter { ratio, max_lead };
             let (mut env, mut sgd) = (0u64, 0u64);
             for _ in 0..10_000 {
                 if r.worker_may_step(env, sgd) {
