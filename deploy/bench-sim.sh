@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Whole-system throughput: env (agent) steps/s of the learner with 1, 2 and 4 sim workers over
-# the bus, at the paper's update-to-data ratio of 1 (so SGD sets the pace).
+# the bus, at the paper's update-to-data ratio of 1 (so SGD sets the pace; `quick` itself runs
+# at 0.5).
 # Usage: deploy/bench-sim.sh [SGD_STEPS (default 200)] [run-sim.sh options, e.g. --set k=v]
 #   BIN_DIR=folder uses the binaries there instead of building target/release.
 # Prints a Markdown table for docs/BENCHMARKS.md.
@@ -19,7 +20,7 @@ echo "|---|---|---|---|---|"
 for n in 1 2 4; do
   out=$(mktemp -d)
   deploy/run-sim.sh "$n" --preset quick --steps "$steps" --eval 1 --bin-dir "$bin" \
-    --runs-dir "$out" "$@" >/dev/null
+    --runs-dir "$out" --set sac.update_to_data=1 "$@" >/dev/null
   line=$(grep -h "^learner done" "$out"/*/learner.log)
   sgd=$(sed -n 's/^learner done: \([0-9]*\) SGD steps.*/\1/p' <<<"$line")
   agent=$(sed -n 's/.*(\([0-9]*\) agent steps).*/\1/p' <<<"$line")

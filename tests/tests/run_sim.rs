@@ -28,14 +28,14 @@ fn run_sim_trains_over_the_bus_with_two_workers_and_evaluates() {
         "run `cargo build --workspace --bins` first (deploy/test.sh does)"
     );
     let mut args: Vec<String> =
-        "2 --preset quick --steps 100 --eval 2 --seed 7 --curve 2 --set run.snapshot_every=50"
+        "2 --preset quick --steps 50 --eval 2 --seed 7 --curve 2 --set run.snapshot_every=25"
             .split_whitespace()
             .map(String::from)
             .collect();
     args.extend(tests::short_run_sets(2));
-    // Plain SAC (the paper's method), so the system tests cover it too (run_robot and the
-    // test below run the quick preset's SACfD over prioritized replay, pre-trained and
-    // averaged).
+    // Plain SAC (the paper's method, at quick's update-to-data ratio 0.5), so the system tests
+    // cover it too (run_robot and the test below run the quick preset's SACfD over
+    // prioritized replay, pre-trained and averaged).
     args.extend(plain_sac_sets());
     args.extend(["--bin-dir".into(), bin_dir.display().to_string()]);
     args.extend(["--runs-dir".into(), runs.path().display().to_string()]);
@@ -54,8 +54,8 @@ fn run_sim_trains_over_the_bus_with_two_workers_and_evaluates() {
             "eval_success.png",
         ],
     );
-    // Snapshots at steps 50 and 100, each evaluated on 2 episodes.
-    for step in [50, 100] {
+    // Snapshots at steps 25 and 50, each evaluated on 2 episodes.
+    for step in [25, 50] {
         let snap = dir.join(format!("snapshots/actor_{step:07}"));
         assert!(
             snap.with_extension("safetensors").exists(),
@@ -80,7 +80,7 @@ fn run_sim_trains_over_the_bus_with_two_workers_and_evaluates() {
     // Zero lost: what the learner stored is what the workers sent.
     let summary = tests::summary_line(&dir.join("learner.log"), "learner done");
     let summary = summary.as_str();
-    assert_eq!(number_before(summary, "SGD steps"), 100);
+    assert_eq!(number_before(summary, "SGD steps"), 50);
     let stored = number_before(summary, "transitions stored");
     let agent = number_before(summary, "agent steps)");
     let logs: Vec<String> = (0..2)
@@ -91,10 +91,11 @@ fn run_sim_trains_over_the_bus_with_two_workers_and_evaluates() {
         .map(|log| number_before(log, "transitions sent"))
         .sum();
     assert_eq!(stored, sent, "learner stored {stored}, workers sent {sent}");
-    // The update-to-data ratio held: 100 SGD steps for 100 agent steps, within ±5 %.
-    let ratio = 100.0 / agent as f64;
+    // The update-to-data ratio held: 50 SGD steps for 100 agent steps (quick's 0.5), within
+    // ±5 %; two workers each a step or two ahead of the learner do not stall it.
+    let ratio = 50.0 / agent as f64;
     assert!(
-        (0.95..=1.05).contains(&ratio),
+        (0.475..=0.525).contains(&ratio),
         "update-to-data {ratio} ({agent} agent steps)"
     );
     // Both workers acted with newer and newer weights (v1 is the initial policy).
@@ -104,7 +105,7 @@ fn run_sim_trains_over_the_bus_with_two_workers_and_evaluates() {
             .find(|l| l.contains("transitions sent"))
             .unwrap();
         let (v, swaps) = tests::weights_of(line);
-        assert!(v > 50 && swaps > 10, "worker {i}: {line}");
+        assert!(v > 25 && swaps > 10, "worker {i}: {line}");
     }
 }
 
@@ -278,10 +279,11 @@ fn plain_sac_without_demonstrations_fills_the_training_offset_first() {
         .lines()
         .find(|l| l.starts_with("learner done"))
         .unwrap_or_else(|| panic!("no summary line:\n{log}"));
-    // The 10 transitions of the offset, then one per update (the last ones may be in flight).
+    // The 10 transitions of the offset, then two per update (quick's ratio 0.5; the last ones
+    // may be in flight).
     let agent = number_before(done, " agent steps)");
     assert!(
-        done.starts_with("learner done: 15 SGD steps") && (15..=17).contains(&agent),
+        done.starts_with("learner done: 15 SGD steps") && (30..=32).contains(&agent),
         "{done}"
     );
 }
