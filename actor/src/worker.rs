@@ -741,12 +741,18 @@ pub fn run_worker<E: Env>(
     Ok(summary)
 }
 
+/// How many agent steps a rate-limited worker may run ahead of its share of the learner's
+/// updates: `max_lead`, and at a ratio below 1 at least the ⌈1 / ratio⌉ steps that earn the
+/// learner its next update (with less, the worker would wait for an update that waits for
+/// its steps).
+pub fn lead(update_to_data: f64, max_lead: u64) -> u64 {
+    max_lead.max((1.0 / update_to_data).ceil() as u64)
+}
+
 /// The worker's share of the update-to-data ratio: with `W` workers, each may have taken
-/// `sgd / (ratio · W) + lead` agent steps — and before the learner's first update, as
+/// `sgd / (ratio · W)` plus [`lead`] agent steps — and before the learner's first update, as
 /// many as it takes to send its share of the training offset (`sent` counts every
-/// transition this worker sent, demonstrations included). The lead is `max_lead`, and at a
-/// ratio below 1 at least the ⌈1 / ratio⌉ steps that earn the learner its next update:
-/// with less, the worker would wait for an update that waits for its steps.
+/// transition this worker sent, demonstrations included).
 fn may_step(cfg: &WorkerConfig, sent: u64, agent_steps: u64, sgd_steps: u64) -> bool {
     if cfg.update_to_data <= 0.0 {
         return true;
@@ -756,8 +762,7 @@ fn may_step(cfg: &WorkerConfig, sent: u64, agent_steps: u64, sgd_steps: u64) -> 
         return true;
     }
     let share = sgd_steps as f64 / (cfg.update_to_data * f64::from(workers));
-    let lead = cfg.max_lead.max((1.0 / cfg.update_to_data).ceil() as u64);
-    (agent_steps as f64) < share + lead as f64
+    (agent_steps as f64) < share + lead(cfg.update_to_data, cfg.max_lead) as f64
 }
 
 /// Whether weights taken at SGD step `policy_sgd_step` are the newest published by a learner at

@@ -35,20 +35,13 @@ impl RateLimiter {
     }
 
     /// Whether a simulated worker may take another step, given the learner's progress.
-    /// Workers run [`RateLimiter::lead`] steps ahead of what the learner has consumed.
+    /// Workers run [`actor::worker::lead`] steps ahead of what the learner has consumed.
     pub fn worker_may_step(&self, env_steps: u64, sgd_steps: u64) -> bool {
         if self.ratio <= 0.0 {
             return true;
         }
         let consumed = (sgd_steps as f64 / self.ratio).floor() as u64;
-        env_steps < consumed + self.lead()
-    }
-
-    /// How far a worker may run ahead: `max_lead`, and at a ratio below 1 at least the
-    /// ⌈1 / ratio⌉ steps that earn the learner its next update (with less, each side would
-    /// wait for the other).
-    pub fn lead(&self) -> u64 {
-        self.max_lead.max((1.0 / self.ratio).ceil() as u64)
+        env_steps < consumed + actor::worker::lead(self.ratio, self.max_lead)
     }
 }
 
