@@ -39,8 +39,6 @@ pub struct WorkerConfig {
     pub worker_id: u32,
     /// Simulated or the real robot (shown by the monitor).
     pub kind: WorkerKind,
-    /// How many workers share the run (for the rate limit and the expert split).
-    pub workers: u32,
     /// Successful expert episodes this worker contributes.
     pub expert_episodes: u32,
     pub max_episode_steps: u32,
@@ -49,15 +47,8 @@ pub struct WorkerConfig {
     pub seed: u64,
     pub net: NetConfig,
     pub device: tch::Device,
-    /// SGD updates per real env step; 0 disables waiting (the robot).
-    pub update_to_data: f64,
-    /// Env steps a worker may run ahead of its share of the learner's updates.
-    pub max_lead: u64,
-    /// The learner's `sac.training_offset`: it updates once it holds this many transitions.
-    /// Until its first update each worker may send ⌈offset / workers⌉ (demonstrations
-    /// included) without waiting, so that a run with fewer demonstrations than the offset
-    /// fills the buffer instead of waiting for an update that waits for data.
-    pub training_offset: u64,
+    /// How the worker keeps pace with the learner's updates.
+    pub pace: Pace,
     /// The learner publishes weights every this many SGD steps (`[run] weights_every`). A
     /// rate-limited worker acts only with the newest published, so that a run is the same
     /// whatever the timing: same seed, same run.
@@ -681,7 +672,9 @@ pub fn run_worker<E: Env>(
                 if !f.paused()
                     && f.policy.version() > 0
                     && streamer.outbox.len() < streamer.outbox_capacity
-                    && may_step(cfg, streamer.seq, streamer.agent_steps, f.sgd_steps)
+                    && cfg
+                        .pace
+                        .may_step(streamer.seq, streamer.agent_steps, f.sgd_steps)
                     && newest_weights(cfg, f.policy_sgd_step, f.sgd_steps)
                 {
                     break;
@@ -741,28 +734,52 @@ pub fn run_worker<E: Env>(
     Ok(summary)
 }
 
-/// How many agent steps a rate-limited worker may run ahead of its share of the learner's
-/// updates: `max_lead`, and at a ratio below 1 at least the ⌈1 / ratio⌉ steps that earn the
-/// learner its next update (with less, the worker would wait for an update that waits for
-/// its steps).
-pub fn lead(update_to_data: f64, max_lead: u64) -> u64 {
-    max_lead.max((1.0 / update_to_data).ceil() as u64)
+/// How a worker keeps pace with the learner's updates (DESIGN §7). The learner's side of the
+/// rule, and the test that runs both sides together, are in `learner::rate`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Pace {
+    /// SGD updates per real env step; 0 disables waiting (the robot).
+    pub update_to_data: f64,
+    /// How many workers share the ratio.
+    pub workers: u32,
+    /// Env steps a worker may run ahead of its share of the learner's updates.
+    pub max_lead: u64,
+    /// The learner's `sac.training_offset`: it updates once it holds this many transitions.
+    /// Until its first update each worker may send ⌈offset / workers⌉ (demonstrations
+    /// included) without waiting, so that a run with fewer demonstrations than the offset
+    /// fills the buffer instead of waiting for an update that waits for data.
+    pub training_offset: u64,
 }
 
-/// The worker's share of the update-to-data ratio: with `W` workers, each may have taken
-/// `sgd / (ratio · W)` plus [`lead`] agent steps — and before the learner's first update, as
-/// many as it takes to send its share of the training offset (`sent` counts every
-/// transition this worker sent, demonstrations included).
-fn may_step(cfg: &WorkerConfig, sent: u64, agent_steps: u64, sgd_steps: u64) -> bool {
-    if cfg.update_to_data <= 0.0 {
-        return true;
+impl Pace {
+    /// Whether the worker waits for the learner at all (not on the robot).
+    pub fn rate_limited(&self) -> bool {
+        self.update_to_data > 0.0
     }
-    let workers = cfg.workers.max(1);
-    if sgd_steps == 0 && sent < cfg.training_offset.div_ceil(u64::from(workers)) {
-        return true;
+
+    /// How many agent steps the worker may run ahead of its share of the learner's updates:
+    /// `max_lead`, and at a ratio below 1 at least the ⌈1 / ratio⌉ steps that earn the
+    /// learner its next update (with less, the worker would wait for an update that waits
+    /// for its steps).
+    pub fn lead(&self) -> u64 {
+        self.max_lead.max((1.0 / self.update_to_data).ceil() as u64)
     }
-    let share = sgd_steps as f64 / (cfg.update_to_data * f64::from(workers));
-    (agent_steps as f64) < share + lead(cfg.update_to_data, cfg.max_lead) as f64
+
+    /// Whether the worker may take another step: with `W` workers, each may have taken
+    /// `sgd / (ratio · W)` plus [`Pace::lead`] agent steps — and before the learner's first
+    /// update, as many as it takes to send its share of the training offset (`sent` counts
+    /// every transition this worker sent, demonstrations included).
+    pub fn may_step(&self, sent: u64, agent_steps: u64, sgd_steps: u64) -> bool {
+        if !self.rate_limited() {
+            return true;
+        }
+        let workers = self.workers.max(1);
+        if sgd_steps == 0 && sent < self.training_offset.div_ceil(u64::from(workers)) {
+            return true;
+        }
+        let share = sgd_steps as f64 / (self.update_to_data * f64::from(workers));
+        (agent_steps as f64) < share + self.lead() as f64
+    }
 }
 
 /// Whether weights taken at SGD step `policy_sgd_step` are the newest published by a learner at
@@ -770,7 +787,7 @@ fn may_step(cfg: &WorkerConfig, sent: u64, agent_steps: u64, sgd_steps: u64) -> 
 /// services: this keeps a rate-limited worker's actions independent of delivery order. The
 /// robot never waits.
 fn newest_weights(cfg: &WorkerConfig, policy_sgd_step: u64, sgd_steps: u64) -> bool {
-    cfg.update_to_data <= 0.0 || policy_sgd_step >= sgd_steps - sgd_steps % cfg.weights_every.max(1)
+    !cfg.pace.rate_limited() || policy_sgd_step >= sgd_steps - sgd_steps % cfg.weights_every.max(1)
 }
 
 /// Why a configuration names networks this build cannot make.
@@ -818,16 +835,18 @@ mod tests {
             run: "rate".to_owned(),
             worker_id: 0,
             kind: WorkerKind::Sim,
-            workers: 2,
             expert_episodes: 0,
             max_episode_steps: 50,
             gamma: 0.99,
             seed: 0,
             net: net_config(&schemas::RunConfig::default()).unwrap(),
             device: tch::Device::Cpu,
-            update_to_data: 1.0,
-            max_lead: 1,
-            training_offset: 100,
+            pace: Pace {
+                update_to_data: 1.0,
+                workers: 2,
+                max_lead: 1,
+                training_offset: 100,
+            },
             weights_every: 1,
             max_train_steps: 1000,
             learner_timeout: Duration::from_secs(1),
@@ -840,49 +859,13 @@ mod tests {
         let cfg = rate_limited();
         // No demonstrations: each of the two workers steps on to 50 transitions, the 100 the
         // learner waits for, and then waits for updates.
-        assert!(may_step(&cfg, 0, 0, 0) && may_step(&cfg, 49, 49, 0));
-        assert!(!may_step(&cfg, 50, 50, 0));
+        assert!(cfg.pace.may_step(0, 0, 0) && cfg.pace.may_step(49, 49, 0));
+        assert!(!cfg.pace.may_step(50, 50, 0));
         // Demonstrations beyond the share: one step ahead of the learner, as after it.
-        assert!(may_step(&cfg, 70, 0, 0) && !may_step(&cfg, 71, 1, 0));
+        assert!(cfg.pace.may_step(70, 0, 0) && !cfg.pace.may_step(71, 1, 0));
         // Once the learner updates, only its progress lets a worker on.
-        assert!(!may_step(&cfg, 10, 10, 1));
-        assert!(may_step(&cfg, 60, 10, 20) && !may_step(&cfg, 61, 11, 20));
-    }
-
-    #[test]
-    fn workers_and_learner_never_wait_for_each_other_at_any_ratio() {
-        // The learner's rule (`learner::rate`): it may update while sgd < ⌊ratio · env⌋.
-        for ratio in [0.25, 0.5, 1.0, 2.0] {
-            for workers in [1u32, 2, 3] {
-                let cfg = WorkerConfig {
-                    update_to_data: ratio,
-                    workers,
-                    training_offset: 0,
-                    ..rate_limited()
-                };
-                let (mut agent, mut sgd) = (vec![0u64; workers as usize], 0u64);
-                for _ in 0..5_000 {
-                    let env: u64 = agent.iter().sum();
-                    if let Some(w) =
-                        (0..agent.len()).find(|&w| may_step(&cfg, agent[w], agent[w], sgd))
-                    {
-                        agent[w] += 1;
-                    } else if sgd < (ratio * env as f64).floor() as u64 {
-                        sgd += 1;
-                    } else {
-                        panic!(
-                            "ratio {ratio}, {workers} workers: deadlock at env {env}, sgd {sgd}"
-                        );
-                    }
-                }
-                let env: u64 = agent.iter().sum();
-                let measured = sgd as f64 / env as f64;
-                assert!(
-                    (measured - ratio).abs() < 0.01 * ratio,
-                    "ratio {ratio}: {measured}"
-                );
-            }
-        }
+        assert!(!cfg.pace.may_step(10, 10, 1));
+        assert!(cfg.pace.may_step(60, 10, 20) && !cfg.pace.may_step(61, 11, 20));
     }
 
     /// dθ of the greedy action on a random observation and on its mirror image.

@@ -5,21 +5,17 @@
 //! measured at the paper's ratio; on the robot the worker never waits — SGD runs while the arm
 //! moves, and the learner simply does as many updates as the ratio allows.
 
-/// Keeps `sgd_steps ≈ ratio × env_steps`.
+/// Keeps `sgd_steps ≈ ratio × env_steps`: the learner's side of the rule. The worker's side,
+/// waiting when it runs ahead, is [`actor::worker::Pace`].
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct RateLimiter {
     /// SGD updates per real env step (default 1.0).
     pub ratio: f64,
-    /// How many env steps a simulated worker may run ahead of the learner before it waits.
-    pub max_lead: u64,
 }
 
 impl Default for RateLimiter {
     fn default() -> Self {
-        RateLimiter {
-            ratio: 1.0,
-            max_lead: 1,
-        }
+        RateLimiter { ratio: 1.0 }
     }
 }
 
@@ -33,55 +29,64 @@ impl RateLimiter {
     pub fn learner_may_update(&self, env_steps: u64, sgd_steps: u64) -> bool {
         sgd_steps < self.sgd_budget(env_steps)
     }
-
-    /// Whether a simulated worker may take another step, given the learner's progress.
-    /// Workers run [`actor::worker::lead`] steps ahead of what the learner has consumed.
-    pub fn worker_may_step(&self, env_steps: u64, sgd_steps: u64) -> bool {
-        if self.ratio <= 0.0 {
-            return true;
-        }
-        let consumed = (sgd_steps as f64 / self.ratio).floor() as u64;
-        env_steps < consumed + actor::worker::lead(self.ratio, self.max_lead)
-    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use actor::worker::Pace;
 
-    #[test]
-    fn one_to_one_keeps_learner_and_workers_in_lockstep() {
-        let r = RateLimiter::default();
-        assert!(!r.learner_may_update(0, 0));
-        assert!(r.learner_may_update(1, 0));
-        assert!(!r.learner_may_update(1, 1));
-        assert!(r.worker_may_step(0, 0));
-        assert!(
-            !r.worker_may_step(1, 0),
-            "the worker waits for the first update"
-        );
-        assert!(r.worker_may_step(1, 1));
+    fn pace(update_to_data: f64, workers: u32, max_lead: u64) -> Pace {
+        Pace {
+            update_to_data,
+            workers,
+            max_lead,
+            training_offset: 0,
+        }
     }
 
     #[test]
-    fn a_simulated_loop_under_the_limiter_keeps_the_ratio() {
+    fn one_to_one_keeps_learner_and_workers_in_lockstep() {
+        let (r, w) = (RateLimiter::default(), pace(1.0, 1, 1));
+        assert!(!r.learner_may_update(0, 0));
+        assert!(r.learner_may_update(1, 0));
+        assert!(!r.learner_may_update(1, 1));
+        assert!(w.may_step(0, 0, 0));
+        assert!(
+            !w.may_step(1, 1, 0),
+            "the worker waits for the first update"
+        );
+        assert!(w.may_step(1, 1, 1));
+    }
+
+    /// The learner and W simulated workers, each following its own side of the rule, never
+    /// wait for each other and keep the ratio: below 1 a worker must run ahead far enough to
+    /// earn the learner its next update.
+    #[test]
+    fn workers_and_learner_never_wait_for_each_other_at_any_ratio() {
         for (ratio, max_lead) in [(0.25, 1), (0.5, 1), (0.5, 3), (1.0, 1), (2.0, 1)] {
-            let r = RateLimiter { ratio, max_lead };
-            let (mut env, mut sgd) = (0u64, 0u64);
-            for _ in 0..10_000 {
-                if r.worker_may_step(env, sgd) {
-                    env += 1;
-                } else if r.learner_may_update(env, sgd) {
-                    sgd += 1;
-                } else {
-                    panic!("deadlock at env {env}, sgd {sgd}, ratio {ratio}");
+            for workers in [1u32, 2, 3] {
+                let (r, w) = (RateLimiter { ratio }, pace(ratio, workers, max_lead));
+                let (mut agent, mut sgd) = (vec![0u64; workers as usize], 0u64);
+                for _ in 0..5_000 {
+                    let env: u64 = agent.iter().sum();
+                    if let Some(i) = (0..agent.len()).find(|&i| w.may_step(agent[i], agent[i], sgd))
+                    {
+                        agent[i] += 1;
+                    } else if r.learner_may_update(env, sgd) {
+                        sgd += 1;
+                    } else {
+                        panic!(
+                            "ratio {ratio}, {workers} workers: deadlock at env {env}, sgd {sgd}"
+                        );
+                    }
                 }
+                let measured = sgd as f64 / agent.iter().sum::<u64>() as f64;
+                assert!(
+                    (measured - ratio).abs() < 0.01 * ratio,
+                    "ratio {ratio}, {workers} workers: measured {measured}"
+                );
             }
-            let measured = sgd as f64 / env as f64;
-            assert!(
-                (measured - ratio).abs() < 0.01,
-                "ratio {ratio}: measured {measured}"
-            );
         }
     }
 }

@@ -824,7 +824,6 @@ fn sgd_thread(
     }
     let limiter = RateLimiter {
         ratio: cfg.sac.update_to_data,
-        max_lead: 1,
     };
     let mut batch = Batch::default();
     // A run stopped before its first SGD step (in its expert phase or pre-training) pre-trains

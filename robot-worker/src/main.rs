@@ -135,7 +135,6 @@ fn act(args: &Args) -> anyhow::Result<()> {
         run: cfg.run.name.clone(),
         worker_id: 0,
         kind: schemas::WorkerKind::Robot,
-        workers: 1,
         expert_episodes: cfg.env.expert_episodes,
         max_episode_steps: cfg.env.max_episode_steps,
         gamma: cfg.sac.gamma,
@@ -143,9 +142,12 @@ fn act(args: &Args) -> anyhow::Result<()> {
         net: actor::worker::net_config(&cfg)?,
         device: tch::Device::Cpu,
         // The robot never waits for SGD (paper §5: SGD runs while the arm moves).
-        update_to_data: 0.0,
-        max_lead: 1,
-        training_offset: cfg.sac.training_offset,
+        pace: actor::worker::Pace {
+            update_to_data: 0.0,
+            workers: 1,
+            max_lead: 1,
+            training_offset: cfg.sac.training_offset,
+        },
         weights_every: cfg.run.weights_every,
         max_train_steps: cfg.run.max_train_steps,
         learner_timeout: std::time::Duration::from_secs(args.learner_timeout_s),
