@@ -158,7 +158,9 @@ if [ "$curve_episodes" -gt 0 ] && [ -e "${snapshots[0]}" ]; then
       --episodes "$curve_episodes" --out "${s%.safetensors}.eval.json" | sed 's|^evaluation of [^:]*/|  |' \
       || echo "run-sim.sh: warning: could not evaluate $s" >&2
   done
-  "$bin/monitor" eval-curve "$dir" --out "$dir/eval_success.png" >/dev/null \
+  # Against env steps when the monitor's metrics say how many there were at each snapshot.
+  x=sgd; [ -s "$dir/metrics.jsonl" ] && x=env
+  "$bin/monitor" eval-curve "$dir" --x "$x" --out "$dir/eval_success.png" >/dev/null \
     || echo "run-sim.sh: warning: could not plot the snapshot evaluations (the run itself is complete)" >&2
 fi
 if [ -s "$dir/metrics.jsonl" ]; then

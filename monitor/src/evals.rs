@@ -1,6 +1,7 @@
 //! The greedy-success learning curve: the evaluations `run-sim.sh` writes next to the
 //! learner's actor snapshots (`<run>/snapshots/actor_<step>.eval.json`, one `eval.json` per
-//! snapshot), read back as (SGD step, success rate) points.
+//! snapshot), read back as (SGD step, success rate) points, and the env steps the run had
+//! taken at each snapshot, from its `metrics.jsonl`.
 
 use std::path::{Path, PathBuf};
 
@@ -11,6 +12,14 @@ pub enum EvalsError {
     Read { path: PathBuf, detail: String },
     #[error(transparent)]
     Eval(#[from] schemas::EvalFileError),
+    #[error(transparent)]
+    Metrics(#[from] crate::metrics::MetricsError),
+    /// The metrics end before the snapshot: the monitor was stopped or attached late.
+    #[error(
+        "{}: no metrics at or after SGD step {sgd_step} (the monitor stopped early?): plot against SGD steps with --x sgd",
+        run.display()
+    )]
+    NoEnvSteps { run: PathBuf, sgd_step: u64 },
     /// The run has no evaluated snapshots: set `run.snapshot_every` and evaluate them.
     #[error(
         "{}: no snapshots/actor_<step>.eval.json (run with run.snapshot_every > 0; run-sim.sh evaluates the snapshots)",
@@ -60,6 +69,33 @@ pub fn read_run(run: &Path) -> Result<Vec<(u64, f64)>, EvalsError> {
     Ok(points)
 }
 
+/// The env steps `run` had taken at each of `sgd_steps`, demonstrations excluded (the paper
+/// counts the agent's steps), from its `metrics.jsonl`: the first value the monitor recorded at
+/// or after each SGD step. At update-to-data ratio r that is about step / r.
+pub fn env_steps_at(run: &Path, sgd_steps: &[u64]) -> Result<Vec<u64>, EvalsError> {
+    let records = crate::metrics::read(&run.join("metrics.jsonl"))?;
+    let demonstrations: f64 = records
+        .iter()
+        .filter(|r| r.expert && r.name == crate::metrics::EPISODE_LENGTH)
+        .map(|r| r.value)
+        .sum();
+    sgd_steps
+        .iter()
+        .map(|&s| {
+            let env = records
+                .iter()
+                .filter(|r| r.sgd_step >= s)
+                .map(|r| r.env_step)
+                .min()
+                .ok_or_else(|| EvalsError::NoEnvSteps {
+                    run: run.to_owned(),
+                    sgd_step: s,
+                })?;
+            Ok(env.saturating_sub(demonstrations as u64))
+        })
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -90,5 +126,39 @@ mod tests {
         let empty = tempfile::tempdir().unwrap();
         let e = read_run(empty.path()).unwrap_err().to_string();
         assert!(e.contains("run.snapshot_every"), "{e}");
+    }
+
+    #[test]
+    fn env_steps_at_a_snapshot_count_the_agents_steps_from_the_metrics() {
+        use crate::metrics::{EPISODE_LENGTH, Record, SGD_STEPS};
+        let run = tempfile::tempdir().unwrap();
+        let rec = |name: &str, value, env_step, sgd_step, expert| Record {
+            name: name.into(),
+            value,
+            env_step,
+            sgd_step,
+            wall_s: 0.0,
+            worker: None,
+            expert,
+        };
+        // Two demonstrations of 6 and 4 steps, then the agent at 1 SGD step per 2 env steps.
+        let mut records = vec![
+            rec(EPISODE_LENGTH, 6.0, 6, 0, true),
+            rec(EPISODE_LENGTH, 4.0, 10, 0, true),
+            rec(EPISODE_LENGTH, 9.0, 19, 4, false),
+        ];
+        records.extend((1..=60).map(|s| rec(SGD_STEPS, s as f64, 10 + 2 * s, s, false)));
+        let mut w =
+            crate::metrics::MetricsWriter::append(&run.path().join("metrics.jsonl")).unwrap();
+        for r in &records {
+            w.write(r).unwrap();
+        }
+        w.flush().unwrap();
+        assert_eq!(
+            env_steps_at(run.path(), &[0, 25, 50]).unwrap(),
+            vec![0, 50, 100]
+        );
+        let e = env_steps_at(run.path(), &[100]).unwrap_err().to_string();
+        assert!(e.contains("SGD step 100") && e.contains("--x sgd"), "{e}");
     }
 }

@@ -4,7 +4,7 @@
 //! shows a live status line, writes the metrics as JSONL ([`metrics`]) and renders PNG
 //! plots with plotters ([`plot`]); `monitor plot <metrics.jsonl>...` renders the same
 //! figures offline, with mean ± standard error over runs when given several files;
-//! `monitor eval-curve <run>...` draws greedy success against SGD steps from the evaluated
+//! `monitor eval-curve <run>...` draws greedy success against env steps from the evaluated
 //! actor snapshots ([`evals`]); `monitor summary <run>...` prints finished runs' results as
 //! a Markdown table ([`summary`]).
 //!

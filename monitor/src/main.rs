@@ -34,6 +34,13 @@ struct Args {
     cmd: Option<Cmd>,
 }
 
+/// The x axis of `eval-curve`.
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+enum XAxis {
+    Env,
+    Sgd,
+}
+
 #[derive(Subcommand, Debug)]
 enum Cmd {
     /// Render the learning curves of one or more metrics files (one per run; several give
@@ -49,13 +56,16 @@ enum Cmd {
         #[arg(long, default_value_t = 40)]
         bins: usize,
     },
-    /// Render greedy success against SGD steps from runs' evaluated actor snapshots
-    /// (`<run>/snapshots/actor_<step>.eval.json`, written by `run-sim.sh`); several runs give
-    /// mean ± standard error.
+    /// Render greedy success against env steps from runs' evaluated actor snapshots
+    /// (`<run>/snapshots/actor_<step>.eval.json`, written by `run-sim.sh`, and the env steps at
+    /// each from `<run>/metrics.jsonl`); several runs give mean ± standard error.
     EvalCurve {
         /// Run folders.
         #[arg(required = true)]
         runs: Vec<PathBuf>,
+        /// The x axis: env steps (demonstrations not counted) or the learner's SGD steps.
+        #[arg(long, value_enum, default_value_t = XAxis::Env)]
+        x: XAxis,
         /// The PNG to write.
         #[arg(long, default_value = "eval_success.png")]
         out: PathBuf,
@@ -92,13 +102,27 @@ fn main() -> Result<()> {
                 println!("wrote {}", f.display());
             }
         }
-        Some(Cmd::EvalCurve { runs, out }) => {
+        Some(Cmd::EvalCurve { runs, out, x }) => {
             let points = runs
                 .iter()
                 .map(|r| monitor::evals::read_run(r))
                 .collect::<Result<Vec<_>, _>>()
                 .context("read the snapshot evaluations")?;
-            plot::eval_curve(&points, &out).context("render the evaluation curve")?;
+            let env_steps = match x {
+                XAxis::Sgd => None,
+                XAxis::Env => Some(
+                    runs.iter()
+                        .zip(&points)
+                        .map(|(r, p)| {
+                            let steps: Vec<u64> = p.iter().map(|(s, _)| *s).collect();
+                            monitor::evals::env_steps_at(r, &steps)
+                        })
+                        .collect::<Result<Vec<_>, _>>()
+                        .context("read the env steps at the snapshots (or plot with --x sgd)")?,
+                ),
+            };
+            plot::eval_curve(&points, env_steps.as_deref(), &out)
+                .context("render the evaluation curve")?;
             println!("wrote {}", out.display());
         }
         Some(Cmd::Summary { runs, target }) => {

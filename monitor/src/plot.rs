@@ -138,16 +138,45 @@ pub fn at_points(runs: &[Vec<(u64, f64)>]) -> Curve {
 }
 
 /// The greedy-success curve of one or more runs' evaluated snapshots (see
-/// [`crate::evals`]) into the PNG `path`.
-pub fn eval_curve(runs: &[Vec<(u64, f64)>], path: &Path) -> Result<(), PlotError> {
+/// [`crate::evals`]) into the PNG `path`, against env steps when they are given (see
+/// [`snapshot_curve`]).
+pub fn eval_curve(
+    runs: &[Vec<(u64, f64)>],
+    env_steps: Option<&[Vec<u64>]>,
+    path: &Path,
+) -> Result<(), PlotError> {
+    let x_label = match env_steps {
+        Some(_) => "env steps (demonstrations not counted)",
+        None => "SGD steps",
+    };
     plot_curve(
         path,
         "Greedy success of the actor snapshots",
         "success rate",
-        "SGD steps",
+        x_label,
         (0.0, 1.05),
-        &at_points(runs),
+        &snapshot_curve(runs, env_steps),
     )
+}
+
+/// Mean ± s.e. over the runs' snapshots at each SGD step, placed at that step or, given
+/// `env_steps` (`env_steps[r][i]` for `runs[r][i]`), at the runs' mean env steps there: so
+/// that curves at different update-to-data ratios compare.
+pub fn snapshot_curve(runs: &[Vec<(u64, f64)>], env_steps: Option<&[Vec<u64>]>) -> Curve {
+    let mut c = at_points(runs);
+    let Some(env) = env_steps else { return c };
+    for x in &mut c.x {
+        let at: Vec<f64> = runs
+            .iter()
+            .zip(env)
+            .filter_map(|(r, e)| {
+                let i = r.iter().position(|(s, _)| *s as f64 == *x)?;
+                Some(e[i] as f64)
+            })
+            .collect();
+        *x = at.iter().sum::<f64>() / at.len() as f64;
+    }
+    c
 }
 
 /// The (env step, value) pairs of `metric` in one run's records, expert episodes excluded
@@ -396,7 +425,18 @@ mod tests {
         assert_eq!((c.mean[2], c.se[2]), (1.0, None), "one run only at 300");
         let dir = tempfile::tempdir().unwrap();
         let png = dir.path().join("eval_success.png");
-        eval_curve(&[vec![(100, 0.5), (200, 0.75)]], &png).unwrap();
+        eval_curve(&[vec![(100, 0.5), (200, 0.75)]], None, &png).unwrap();
+        assert_eq!(&std::fs::read(&png).unwrap()[1..4], b"PNG");
+        // Against env steps: grouped by SGD step, placed at the runs' mean env steps.
+        let runs = [
+            vec![(0, 0.5), (50, 0.75)],
+            vec![(0, 0.5), (50, 1.0), (60, 1.0)],
+        ];
+        let env = [vec![0, 100], vec![1, 102, 122]];
+        let c = snapshot_curve(&runs, Some(&env));
+        assert_eq!(c.x, vec![0.5, 101.0, 122.0]);
+        assert!((c.mean[1] - 0.875).abs() < 1e-12);
+        eval_curve(&runs, Some(&env), &png).unwrap();
         assert_eq!(&std::fs::read(&png).unwrap()[1..4], b"PNG");
     }
 
