@@ -240,11 +240,13 @@ impl Env for Traced<'_> {
         if self.show {
             let scene = self.env.scene();
             let (g, yaw) = scene.gripper_pose();
-            let rel = scene.object_pose(0).map_or([f32::NAN; 3], |o| {
+            let object = scene.object_pose(0);
+            let rel = object.as_ref().map_or([f32::NAN; 3], |o| {
                 [0, 1, 2].map(|i| 100.0 * (g[i] - o.position[i]))
             });
+            let object_yaw = object.map_or(f32::NAN, |o| o.yaw);
             println!(
-                "  t {:2}  p {:+.2} dx {:+.2} dy {:+.2} dz {:+.2} dθ {:+.2}  gripper {:4.1} {:+5.1} {:4.1} cm  −object {:+5.1} {:+5.1} {:+5.1} cm  yaw {:+4.0}°  holding {}  r {}{}",
+                "  t {:2}  p {:+.2} dx {:+.2} dy {:+.2} dz {:+.2} dθ {:+.2}  gripper {:4.1} {:+5.1} {:4.1} cm  −object {:+5.1} {:+5.1} {:+5.1} cm  yaw {:+4.0}° (object {:+4.0}°)  holding {}  r {}{}",
                 self.env.steps(),
                 a.p,
                 a.dx,
@@ -258,6 +260,7 @@ impl Env for Traced<'_> {
                 rel[1],
                 rel[2],
                 yaw.to_degrees(),
+                object_yaw.to_degrees(),
                 u8::from(step.obs.holding),
                 step.reward,
                 match (step.done, step.success, step.timeout) {
