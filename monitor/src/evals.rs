@@ -74,11 +74,7 @@ pub fn read_run(run: &Path) -> Result<Vec<(u64, f64)>, EvalsError> {
 /// or after each SGD step. At update-to-data ratio r that is about step / r.
 pub fn env_steps_at(run: &Path, sgd_steps: &[u64]) -> Result<Vec<u64>, EvalsError> {
     let records = crate::metrics::read(&run.join("metrics.jsonl"))?;
-    let demonstrations: f64 = records
-        .iter()
-        .filter(|r| r.expert && r.name == crate::metrics::EPISODE_LENGTH)
-        .map(|r| r.value)
-        .sum();
+    let demonstrations = crate::metrics::demonstration_steps(&records);
     sgd_steps
         .iter()
         .map(|&s| {
@@ -91,7 +87,7 @@ pub fn env_steps_at(run: &Path, sgd_steps: &[u64]) -> Result<Vec<u64>, EvalsErro
                     run: run.to_owned(),
                     sgd_step: s,
                 })?;
-            Ok(env.saturating_sub(demonstrations as u64))
+            Ok(env.saturating_sub(demonstrations))
         })
         .collect()
 }

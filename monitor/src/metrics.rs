@@ -137,6 +137,16 @@ fn drop_torn_record(mut file: &File) -> std::io::Result<()> {
     file.set_len(keep as u64)
 }
 
+/// The env steps the scripted expert took in `records`, the demonstrations: the paper counts
+/// the agent's steps only, so the curves' env-step axes leave these out.
+pub fn demonstration_steps(records: &[Record]) -> u64 {
+    records
+        .iter()
+        .filter(|r| r.expert && r.name == EPISODE_LENGTH)
+        .map(|r| r.value.round() as u64)
+        .sum()
+}
+
 /// Reads every record of a JSONL metrics file; blank lines are skipped. A last line without a
 /// newline that does not parse is a record still being written (the file of a running run) and
 /// is left for the next read; any other malformed line is an error naming it.

@@ -2,6 +2,7 @@
 //! height-map observation. Text is drawn with the bundled DejaVu Sans, so no system font is
 //! needed.
 
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::Once;
 
@@ -165,36 +166,38 @@ pub fn eval_curve(
 pub fn snapshot_curve(runs: &[Vec<(u64, f64)>], env_steps: Option<&[Vec<u64>]>) -> Curve {
     let mut c = at_points(runs);
     let Some(env) = env_steps else { return c };
-    for x in &mut c.x {
-        let at: Vec<f64> = runs
-            .iter()
-            .zip(env)
-            .filter_map(|(r, e)| {
-                let i = r.iter().position(|(s, _)| *s as f64 == *x)?;
-                Some(e[i] as f64)
-            })
-            .collect();
-        *x = at.iter().sum::<f64>() / at.len() as f64;
+    // Keyed like `at_points`: every SGD step any run has, in ascending order.
+    let mut env_at: BTreeMap<u64, Vec<f64>> = BTreeMap::new();
+    for (run, env) in runs.iter().zip(env) {
+        for ((step, _), e) in run.iter().zip(env) {
+            env_at.entry(*step).or_default().push(*e as f64);
+        }
     }
+    c.x = env_at
+        .values()
+        .map(|e| e.iter().sum::<f64>() / e.len() as f64)
+        .collect();
     c
 }
 
-/// The (env step, value) pairs of `metric` in one run's records, expert episodes excluded
-/// unless the run has nothing else.
+/// The (env step, value) pairs of `metric` in one run's records: the agent's episodes, at the
+/// env steps after the demonstrations (the paper's axis), or, while the run has only
+/// demonstrations, theirs.
 pub fn series(records: &[Record], metric: &str) -> Vec<(u64, f64)> {
-    let pick = |expert_ok: bool| -> Vec<(u64, f64)> {
-        records
-            .iter()
-            .filter(|r| r.name == metric && (expert_ok || !r.expert))
-            .map(|r| (r.env_step, r.value))
-            .collect()
-    };
-    let learned = pick(false);
-    if learned.is_empty() {
-        pick(true)
-    } else {
-        learned
+    let demonstrations = metrics::demonstration_steps(records);
+    let learned: Vec<(u64, f64)> = records
+        .iter()
+        .filter(|r| r.name == metric && !r.expert)
+        .map(|r| (r.env_step.saturating_sub(demonstrations), r.value))
+        .collect();
+    if !learned.is_empty() {
+        return learned;
     }
+    records
+        .iter()
+        .filter(|r| r.name == metric)
+        .map(|r| (r.env_step, r.value))
+        .collect()
 }
 
 /// Draws `c` as a line with a ±1 standard-error band into a PNG.
@@ -300,12 +303,18 @@ pub fn learning_curves(
         if per_run.iter().all(Vec::is_empty) {
             continue;
         }
+        let agent = runs.iter().flatten().any(|r| r.name == metric && !r.expert);
+        let x_label = if agent {
+            "env steps (demonstrations not counted)"
+        } else {
+            "env steps of the demonstrations"
+        };
         let path = out.join(file);
         plot_curve(
             &path,
             title,
             y_label,
-            "env steps",
+            x_label,
             (0.0, 1.05),
             &curve(&per_run, bins),
         )?;
@@ -438,6 +447,35 @@ mod tests {
         assert!((c.mean[1] - 0.875).abs() < 1e-12);
         eval_curve(&runs, Some(&env), &png).unwrap();
         assert_eq!(&std::fs::read(&png).unwrap()[1..4], b"PNG");
+    }
+
+    #[test]
+    fn a_series_counts_the_agents_env_steps_after_the_demonstrations() {
+        let rec = |name: &str, value, env_step, expert| Record {
+            name: name.into(),
+            value,
+            env_step,
+            sgd_step: 0,
+            wall_s: 0.0,
+            worker: Some(0),
+            expert,
+        };
+        let demos = [
+            rec(metrics::EPISODE_LENGTH, 6.0, 6, true),
+            rec(metrics::SUCCESS, 1.0, 6, true),
+            rec(metrics::EPISODE_LENGTH, 4.0, 10, true),
+            rec(metrics::SUCCESS, 1.0, 10, true),
+        ];
+        assert_eq!(
+            series(&demos, metrics::SUCCESS),
+            vec![(6, 1.0), (10, 1.0)],
+            "before the agent acts, the demonstrations' own steps"
+        );
+        let mut run = demos.to_vec();
+        run.push(rec(metrics::EPISODE_LENGTH, 50.0, 60, false));
+        run.push(rec(metrics::SUCCESS, 0.0, 60, false));
+        run.push(rec(metrics::SUCCESS, 1.0, 67, false));
+        assert_eq!(series(&run, metrics::SUCCESS), vec![(50, 0.0), (57, 1.0)]);
     }
 
     #[test]
