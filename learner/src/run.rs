@@ -757,6 +757,7 @@ fn build_sac(
         actor_average: cfg.sac.actor_average,
         pretrain_entropy: cfg.sac.pretrain_entropy,
         joint_update: cfg.sac.joint_update,
+        backup_entropy: cfg.sac.backup_entropy,
     };
     Ok(Sac::new(
         ctx.device,

@@ -4,7 +4,8 @@
 //!
 //! The networks are `equi`'s [`SacActor`] and [`SacCritic`]. One update, top to bottom:
 //! 1. critic: L = MSE(Q1, y) + MSE(Q2, y) with
-//!    y = r + (1 − done)·γ·(min Q_target(s′, a′) − α log π(a′|s′)), a′ ~ π(·|s′);
+//!    y = r + (1 − done)·γ·(min Q_target(s′, a′) − α log π(a′|s′)), a′ ~ π(·|s′) — or, with
+//!    `backup_entropy` off (not in the reference; jaxrl's knob), without the −α log π′ term;
 //! 2. actor: L = mean(α log π(a|s) − min(Q1, Q2)(s, a)), a ~ π(·|s) reparameterised, with the
 //!    critic just updated — or, with `joint_update` (not in the reference; rlkit's order), with
 //!    the critic before step 1's Adam step, read off step 1's own encoder pass, which saves a
@@ -50,6 +51,9 @@ pub struct SacHyper {
     /// Whether the actor's loss reads the critic before this update's critic step (from that
     /// step's own forward pass) instead of after it.
     pub joint_update: bool,
+    /// Whether the critic's target keeps −α log π′ (the reference) or backs up the return
+    /// alone.
+    pub backup_entropy: bool,
 }
 
 impl Default for SacHyper {
@@ -66,6 +70,7 @@ impl Default for SacHyper {
             actor_average: 0.0,
             pretrain_entropy: false,
             joint_update: false,
+            backup_entropy: true,
         }
     }
 }
@@ -340,7 +345,10 @@ impl<A: SacActor + ?Sized, C: SacCritic + ?Sized> Sac<A, C> {
         let y = tch::no_grad(|| -> Result<Tensor, SacError> {
             let next = self.actor.sample(&b.next_obs)?;
             let (q1t, q2t) = self.target.forward(&b.next_obs, &next.action)?;
-            let v = q1t.minimum(&q2t) - alpha * next.log_prob;
+            let mut v = q1t.minimum(&q2t);
+            if self.hyper.backup_entropy {
+                v -= alpha * next.log_prob;
+            }
             Ok(&b.reward + (1.0 - &b.done) * self.hyper.gamma * v)
         })?;
         let features = self.critic.encode(&b.obs)?;
@@ -814,6 +822,35 @@ mod tests {
         assert!(
             train(true, 0.0, 3) == train(false, 0.0, 3),
             "the orders differ"
+        );
+    }
+
+    /// Without the entropy backup the critic's target does not read α: one update at two
+    /// temperatures trains the critic alike. With it (the reference) they differ.
+    #[test]
+    fn without_the_entropy_backup_the_critic_target_ignores_the_temperature() {
+        let _rng = crate::torch_rng_lock();
+        let critic_after = |backup_entropy: bool, alpha0: f64| {
+            let mut sac = sac_with(SacHyper {
+                backup_entropy,
+                alpha0,
+                ..SacHyper::default()
+            });
+            // Non-terminal transitions: the target reads Q′ and log π′ at s′.
+            let batch = BatchTensors {
+                done: Tensor::zeros([64, 1], (Kind::Float, Device::Cpu)),
+                ..bandit_batch()
+            };
+            let loss = sac.update(&batch).unwrap().stats.critic_loss;
+            (loss, equi::params::to_flat(&sac.critic_vs).unwrap())
+        };
+        assert!(
+            critic_after(false, 0.01) == critic_after(false, 1.0),
+            "the target read α"
+        );
+        assert!(
+            critic_after(true, 0.01) != critic_after(true, 1.0),
+            "the reference's target lost its entropy term"
         );
     }
 

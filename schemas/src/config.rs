@@ -324,6 +324,13 @@ pub struct SacConfig {
     /// delivered 84, 88 and 100 % greedy against the preset's 94, 96 and 98 %, its online
     /// actors 66, 96 and 50 % against 80, 88 and 98 %.
     pub joint_update: bool,
+    /// Whether the critic's target keeps the entropy term, y = r + γ (min Q′ − α log π′)
+    /// (true, the reference), or backs up the return alone, y = r + γ min Q′ (jaxrl's
+    /// `backup_entropy = False`). The actor's loss keeps α log π either way. With a clone's
+    /// near-deterministic policy (entropy −10 to −40 nats) the term is −0.1 to −0.4 a step,
+    /// larger than the task's reward share, so Q measures how peaked the policy is more than
+    /// whether the grasp succeeds.
+    pub backup_entropy: bool,
 }
 
 impl Default for SacConfig {
@@ -346,6 +353,7 @@ impl Default for SacConfig {
             pretrain_entropy: false,
             critic_warmup_steps: 0,
             joint_update: false,
+            backup_entropy: true,
         }
     }
 }
