@@ -329,8 +329,9 @@ pub struct SacConfig {
     /// `backup_entropy = False`). The actor's loss keeps α log π either way. With a clone's
     /// near-deterministic policy (entropy −10 to −40 nats) the term is −0.1 to −0.4 a step,
     /// larger than the task's reward share, so Q measures how peaked the policy is more than
-    /// whether the grasp succeeds. Not in `quick`: on Block Picking seed 6 it delivered 68 %
-    /// against 72 % with the term (2026-12-23).
+    /// whether the grasp succeeds. Not in `quick`: on Block Picking seed 6 (dθ's sign
+    /// representation, demonstration weight 5) it delivered 68 % against 72 % with the term
+    /// (2026-12-23).
     pub backup_entropy: bool,
 }
 
