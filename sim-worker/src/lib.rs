@@ -111,6 +111,14 @@ impl SimConfig {
             workspace: Workspace::default(),
         }
     }
+
+    /// The settings of a run's `[env]`.
+    pub fn for_run(cfg: &schemas::RunConfig) -> Self {
+        SimConfig {
+            side: cfg.env.heightmap_size as usize,
+            ..SimConfig::new(cfg.env.task)
+        }
+    }
 }
 
 /// Why the simulator could not step or observe.

@@ -124,13 +124,6 @@ fn load_config(args: &Args) -> anyhow::Result<schemas::RunConfig> {
     Ok(cfg)
 }
 
-fn sim_config(cfg: &schemas::RunConfig) -> SimConfig {
-    SimConfig {
-        side: cfg.env.heightmap_size as usize,
-        ..SimConfig::new(cfg.env.task)
-    }
-}
-
 /// Acts for the learner of the run over the bus until it finishes.
 fn act(args: &Args) -> anyhow::Result<()> {
     let cfg = load_config(args)?;
@@ -167,7 +160,7 @@ fn act(args: &Args) -> anyhow::Result<()> {
         "sim-worker {} for run '{}': task {}, {} demonstrations",
         args.worker, cfg.run.name, cfg.env.task, worker_cfg.expert_episodes
     );
-    let mut env = SimEnv::new(sim_config(&cfg));
+    let mut env = SimEnv::new(SimConfig::for_run(&cfg));
     let stop = actor::stop_on_signals();
     let summary = actor::worker::run_worker(&mut env, &worker_cfg, stop)
         .with_context(|| format!("sim-worker {}", args.worker))?;
@@ -190,7 +183,7 @@ fn eval(
     policy
         .load_file(weights)
         .with_context(|| format!("loading {}", weights.display()))?;
-    let mut env = SimEnv::new(sim_config(cfg));
+    let mut env = SimEnv::new(SimConfig::for_run(cfg));
     let mut tally = actor::Evaluation::default();
     for e in 0..episodes {
         let mut traced = Traced {

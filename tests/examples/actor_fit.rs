@@ -12,9 +12,16 @@
 //! first-layer fields is dead on every heightmap. `--depth-offset 0.1` (`network.depth_offset`)
 //! revives it (docs/BENCHMARKS.md).
 //!
+//! It also tells whether the actor reads the block's yaw: the expert turns to it on an
+//! episode's first step, so the correlation of the greedy dθ with the expert's there is ~0 for
+//! an actor that does not. `quick`'s actor (`--dtheta-sign --depth-offset 0.1`) reaches 0.5
+//! on the 20 demonstrations in 400 steps and 0.26 on held-out episodes, where (dx, dy) fit
+//! to MSE 0.005 by step 250 (2026-12-23).
+//!
 //! ```text
 //! cargo run --release -p tests --example actor_fit -- --steps 400 --eval 20
 //! cargo run --release -p tests --example actor_fit -- --seed 1 --greedy --xy-only --eval 0
+//! cargo run --release -p tests --example actor_fit -- --dtheta-sign --depth-offset 0.1 --held-out 50 --steps 400 --eval 30
 //! cargo run --release -p tests --example actor_fit -- --from <run>/checkpoint.eqlk
 //! ```
 
@@ -34,10 +41,19 @@ struct Args {
     /// `network.depth_offset`, metres.
     #[arg(long, default_value_t = 0.0)]
     depth_offset: f64,
+    /// `network.dtheta_sign`: reflections negate dθ.
+    #[arg(long)]
+    dtheta_sign: bool,
+    /// C4 (rotations only) instead of D4.
+    #[arg(long)]
+    c4: bool,
     #[arg(long, default_value_t = 600)]
     steps: u32,
     #[arg(long, default_value_t = 20)]
     demos: usize,
+    /// Held-out expert episodes scored alongside the demonstrations.
+    #[arg(long, default_value_t = 10)]
+    held_out: usize,
     #[arg(long, default_value_t = 64)]
     batch: i64,
     #[arg(long, default_value_t = 0)]
@@ -61,30 +77,26 @@ struct Args {
     eval: u64,
 }
 
-/// Expert (observation, action) pairs: depth `[side²]`, holding flag, action.
+/// Expert (observation, action) pairs: depth `[side²]`, holding flag, action, and whether
+/// the pair is an episode's first (where the expert turns to the block's yaw).
+#[derive(Default)]
 struct Demos {
     depth: Vec<Vec<f32>>,
     holding: Vec<bool>,
     action: Vec<[f32; 5]>,
+    first: Vec<bool>,
 }
 
 fn collect(env: &mut SimEnv, episodes: usize, first_seed: u64) -> anyhow::Result<Demos> {
-    let mut d = Demos {
-        depth: Vec::new(),
-        holding: Vec::new(),
-        action: Vec::new(),
-    };
+    let mut d = Demos::default();
     let (mut kept, mut seed) = (0, first_seed);
     while kept < episodes {
         let mut obs = env.reset(seed)?;
         seed += 1;
-        let mut ep = Demos {
-            depth: Vec::new(),
-            holding: Vec::new(),
-            action: Vec::new(),
-        };
+        let mut ep = Demos::default();
         loop {
             let a = env.expert_action().context("the task has no expert")?;
+            ep.first.push(ep.depth.is_empty());
             ep.depth.push(obs.depth().to_vec());
             ep.holding.push(obs.holding);
             ep.action.push(a.to_array());
@@ -97,6 +109,7 @@ fn collect(env: &mut SimEnv, episodes: usize, first_seed: u64) -> anyhow::Result
                     d.depth.append(&mut ep.depth);
                     d.holding.append(&mut ep.holding);
                     d.action.append(&mut ep.action);
+                    d.first.append(&mut ep.first);
                 }
                 break;
             }
@@ -126,8 +139,9 @@ fn batch(d: &Demos, side: usize, idx: &[usize], angles: &[f32]) -> (Tensor, Tens
     )
 }
 
-/// The greedy action's squared error per component [p, dx, dy, dz, dθ], and the rms of the
-/// mean before the tanh per component.
+/// The greedy action's squared error per component [p, dx, dy, dz, dθ], the rms of the mean
+/// before the tanh per component, and the correlation of the greedy dθ with the expert's on
+/// the first steps (0: the actor does not turn with the block's yaw).
 fn greedy_error(actor: &dyn SacActor, d: &Demos, side: usize) -> anyhow::Result<String> {
     let idx: Vec<usize> = (0..d.action.len()).collect();
     let (x, a) = batch(d, side, &idx, &vec![0.0; idx.len()]);
@@ -138,15 +152,28 @@ fn greedy_error(actor: &dyn SacActor, d: &Demos, side: usize) -> anyhow::Result<
         let v = v.iter().map(|x| if root { x.sqrt() } else { *x });
         Ok(v.map(|x| format!("{x:.3}")).collect::<Vec<_>>().join(" "))
     };
+    let first: Vec<i64> = (0..d.first.len() as i64)
+        .filter(|&i| d.first[i as usize])
+        .collect();
+    let first = Tensor::from_slice(&first);
+    let centred = |t: &Tensor| {
+        let t = t.select(1, 4).index_select(0, &first);
+        &t - t.mean(Kind::Float)
+    };
+    let (g, e) = (centred(&mean.tanh()), centred(&a));
+    let corr = (&g * &e).sum(Kind::Float)
+        / ((g.square().sum(Kind::Float) * e.square().sum(Kind::Float)).sqrt() + 1e-12);
     Ok(format!(
-        "mse [{}] rms(pre-tanh) [{}]",
+        "mse [{}] rms(pre-tanh) [{}] first-step dθ corr {:+.2}",
         per((mean.tanh() - a).square(), false)?,
-        per(mean.square(), true)?
+        per(mean.square(), true)?,
+        corr.double_value(&[])
     ))
 }
 
 fn main() -> anyhow::Result<()> {
     let args = Args::parse();
+    anyhow::ensure!(args.held_out > 0, "--held-out must be at least 1");
     tch::manual_seed(args.seed as i64);
     let mut vs = tch::nn::VarStore::new(tch::Device::Cpu);
     let actor = match &args.from {
@@ -161,6 +188,12 @@ fn main() -> anyhow::Result<()> {
             let net = NetConfig {
                 n_hidden: args.n_hidden,
                 depth_offset: args.depth_offset,
+                dtheta_sign: args.dtheta_sign,
+                arch: equi::models::Architecture::Equivariant(if args.c4 {
+                    equi::group::Group::Cyclic(4)
+                } else {
+                    equi::group::Group::Dihedral(4)
+                }),
                 ..NetConfig::default()
             };
             equi::models::actor(&vs.root(), &net)?
@@ -169,7 +202,7 @@ fn main() -> anyhow::Result<()> {
     let mut opt = learner::adam::Adam::new(&vs, 1e-3);
     let mut env = SimEnv::new(SimConfig::new(Task::BlockPicking));
     let train = collect(&mut env, args.demos, 0)?;
-    let held_out = collect(&mut env, 10, 1_000_000)?;
+    let held_out = collect(&mut env, args.held_out, 1_000_000)?;
     let side = (train.depth[0].len() as f64).sqrt() as usize;
     println!(
         "{} demonstration steps from {} episodes; {} held-out steps",

@@ -25,10 +25,7 @@ fn main() -> anyhow::Result<()> {
     let checkpoint::Nets { cfg, actor, critic } = checkpoint::load(std::path::Path::new(&args[0]))?;
     let episode: u64 = args[1].parse().context(USAGE)?;
 
-    let mut env = SimEnv::new(SimConfig {
-        side: cfg.env.heightmap_size as usize,
-        ..SimConfig::new(cfg.env.task)
-    });
+    let mut env = SimEnv::new(SimConfig::for_run(&cfg));
     let mut obs = env.reset(actor::EVAL_SEED + episode)?;
     println!(
         "  t   z cm  hold  Δyaw°  |Δxy| cm   greedy p    dz  |  Q(greedy)  Q(p=-1)  Q(p=+1)  Q(dz=-1)  Q(dz=+1)"
