@@ -152,20 +152,23 @@ fn greedy_error(actor: &dyn SacActor, d: &Demos, side: usize) -> anyhow::Result<
         let v = v.iter().map(|x| if root { x.sqrt() } else { *x });
         Ok(v.map(|x| format!("{x:.3}")).collect::<Vec<_>>().join(" "))
     };
-    let first: Vec<i64> = (0..d.first.len() as i64)
-        .filter(|&i| d.first[i as usize])
+    let greedy = mean.tanh();
+    let first: Vec<i64> = (0..)
+        .zip(&d.first)
+        .filter(|&(_, &f)| f)
+        .map(|(i, _)| i)
         .collect();
     let first = Tensor::from_slice(&first);
     let centred = |t: &Tensor| {
         let t = t.select(1, 4).index_select(0, &first);
         &t - t.mean(Kind::Float)
     };
-    let (g, e) = (centred(&mean.tanh()), centred(&a));
+    let (g, e) = (centred(&greedy), centred(&a));
     let corr = (&g * &e).sum(Kind::Float)
         / ((g.square().sum(Kind::Float) * e.square().sum(Kind::Float)).sqrt() + 1e-12);
     Ok(format!(
         "mse [{}] rms(pre-tanh) [{}] first-step dθ corr {:+.2}",
-        per((mean.tanh() - a).square(), false)?,
+        per((greedy - a).square(), false)?,
         per(mean.square(), true)?,
         corr.double_value(&[])
     ))
