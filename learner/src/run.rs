@@ -754,6 +754,8 @@ fn build_sac(
         gamma: cfg.sac.gamma,
         tau: cfg.sac.tau,
         demo_weight,
+        demo_dtheta_weight: cfg.sac.demo_dtheta_weight,
+        demo_dtheta_rotated: cfg.sac.demo_dtheta_rotated,
         actor_average: cfg.sac.actor_average,
         pretrain_entropy: cfg.sac.pretrain_entropy,
         joint_update: cfg.sac.joint_update,

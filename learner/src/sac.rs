@@ -44,6 +44,11 @@ pub struct SacHyper {
     /// SACfD's demonstration loss weight (0 = plain SAC): the actor's loss gains
     /// `demo_weight · MSE(a ~ π(s), a_expert)` over the batch's expert samples.
     pub demo_weight: f64,
+    /// The weight of dθ's squared error within the demonstration loss (the others' is 1).
+    pub demo_dtheta_weight: f64,
+    /// Whether the demonstration loss's dθ term counts on rotated copies (true) or on the
+    /// stored transitions alone.
+    pub demo_dtheta_rotated: bool,
     /// Decay β of the actor's weight average (0 = none, the reference).
     pub actor_average: f64,
     /// Whether the pre-training's clone loss keeps SAC's entropy term α log π.
@@ -67,6 +72,8 @@ impl Default for SacHyper {
             gamma: 0.99,
             tau: 0.01,
             demo_weight: 0.0,
+            demo_dtheta_weight: 1.0,
+            demo_dtheta_rotated: true,
             actor_average: 0.0,
             pretrain_entropy: false,
             joint_update: false,
@@ -89,9 +96,10 @@ pub struct UpdateStats {
     pub entropy: Option<f64>,
     /// Mean min(Q1, Q2) of the batch's stored (s, a), before the update.
     pub q_mean: f64,
-    /// SACfD's demonstration loss, unweighted: the mean squared distance of the actor's
-    /// sampled actions from the expert's over the batch's expert samples (None without any,
-    /// or on a critic-only update), measured whether or not `demo_weight` trains on it.
+    /// SACfD's demonstration loss before `demo_weight`: the mean squared distance of the
+    /// actor's sampled actions from the expert's over the batch's expert samples (dθ's term
+    /// as `demo_dtheta_*` say; None without any, or on a critic-only update), measured
+    /// whether or not `demo_weight` trains on it.
     pub demo_loss: Option<f64>,
 }
 
@@ -115,7 +123,7 @@ struct CriticPass {
 /// What one behaviour-cloning update measured, before the update.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct CloneStep {
-    /// SACfD's demonstration loss, unweighted.
+    /// SACfD's demonstration loss before `demo_weight`.
     pub demo_loss: f64,
     /// −mean log π of the actor's samples, nats.
     pub entropy: f64,
@@ -134,6 +142,8 @@ pub struct BatchTensors {
     /// How many of `expert` are 1, counted on the host: the demonstration loss needs it, and
     /// reading it back from the device would cost a sync every update.
     pub n_expert: usize,
+    /// `[B, 1]`: 1 for stored transitions, 0 for the buffer's rotated copies.
+    pub original: Tensor,
 }
 
 impl BatchTensors {
@@ -146,21 +156,19 @@ impl BatchTensors {
                 .expand([n, 1, s, s], false);
             Tensor::cat(&[depth, plane], 1).to_device(device)
         };
+        let flags = |f: &[bool]| {
+            let f: Vec<f32> = f.iter().map(|&x| f32::from(u8::from(x))).collect();
+            Tensor::from_slice(&f).view([n, 1]).to_device(device)
+        };
         BatchTensors {
             obs: stack(&b.obs, &b.holding),
             next_obs: stack(&b.next_obs, &b.next_holding),
             action: Tensor::from_slice(&b.action).view([n, 5]).to_device(device),
             reward: Tensor::from_slice(&b.reward).view([n, 1]).to_device(device),
             done: Tensor::from_slice(&b.done).view([n, 1]).to_device(device),
-            expert: Tensor::from_slice(
-                &b.is_expert
-                    .iter()
-                    .map(|&e| f32::from(u8::from(e)))
-                    .collect::<Vec<_>>(),
-            )
-            .view([n, 1])
-            .to_device(device),
+            expert: flags(&b.is_expert),
             n_expert: b.is_expert.iter().filter(|&&e| e).count(),
+            original: flags(&b.angle.iter().map(|&t| t == 0.0).collect::<Vec<_>>()),
         }
     }
 }
@@ -280,7 +288,7 @@ impl<A: SacActor + ?Sized, C: SacCritic + ?Sized> Sac<A, C> {
         let (a, logp) = (sample.action, sample.log_prob);
         let (q1, q2) = self.critic.q(&features, &a)?;
         let mut actor_loss = (&alpha * &logp - q1.minimum(&q2)).mean(Kind::Float);
-        let demo = demo_loss(&a, b);
+        let demo = demo_loss(&a, b, &h);
         if h.demo_weight > 0.0 {
             // SACfD (spec §2.1): pull the sampled action toward the expert's on expert samples.
             actor_loss += &demo * h.demo_weight;
@@ -375,14 +383,14 @@ impl<A: SacActor + ?Sized, C: SacCritic + ?Sized> Sac<A, C> {
     }
 
     /// One behaviour-cloning update of the actor alone on `b`'s expert samples (the
-    /// pre-training before the policy first acts): SACfD's demonstration loss, unweighted,
-    /// and with `pretrain_entropy` SAC's entropy term α log π too — the actor's SAC loss
+    /// pre-training before the policy first acts): SACfD's demonstration loss before
+    /// `demo_weight`, and with `pretrain_entropy` SAC's entropy term α log π too — the actor's SAC loss
     /// without Q. The demonstration loss alone shrinks the spread toward 0 (entropy −50 after
     /// 300 updates on Block Picking) and SAC's first updates then blow it up to the target
     /// entropy; with the term the clone settles where the two balance, as in SAC.
     pub fn clone_step(&mut self, b: &BatchTensors) -> Result<CloneStep, SacError> {
         let sample = self.actor.sample(&b.obs)?;
-        let demo = demo_loss(&sample.action, b);
+        let demo = demo_loss(&sample.action, b, &self.hyper);
         let mut loss = demo.shallow_clone();
         if self.hyper.pretrain_entropy {
             let alpha = self.log_alpha.exp().detach();
@@ -433,9 +441,22 @@ impl<A: SacActor + ?Sized, C: SacCritic + ?Sized> Sac<A, C> {
     }
 }
 
-/// MSE between the actions `a` and the stored ones over `b`'s expert samples (0 without any).
-fn demo_loss(a: &Tensor, b: &BatchTensors) -> Tensor {
-    let sq = (a - &b.action).square() * &b.expert;
+/// MSE between the actions `a` and the stored ones over `b`'s expert samples (0 without any),
+/// dθ's term weighted by `h.demo_dtheta_weight` and, unless `h.demo_dtheta_rotated`, kept on
+/// the originals alone.
+fn demo_loss(a: &Tensor, b: &BatchTensors, h: &SacHyper) -> Tensor {
+    let ones = b.original.ones_like();
+    let kept = if h.demo_dtheta_rotated {
+        &ones
+    } else {
+        &b.original
+    };
+    // Weights multiplied in, not a sum apart: at weight 1 the loss is the reference's exactly.
+    let w = Tensor::cat(
+        &[ones.expand([-1, 4], false), kept * h.demo_dtheta_weight],
+        1,
+    );
+    let sq = (a - &b.action).square() * &b.expert * w;
     sq.sum(Kind::Float) / (b.n_expert.max(1) * a.size()[1] as usize) as f64
 }
 
@@ -520,6 +541,7 @@ mod tests {
             done: Tensor::ones([n, 1], (Kind::Float, Device::Cpu)),
             expert: Tensor::zeros([n, 1], (Kind::Float, Device::Cpu)),
             n_expert: 0,
+            original: Tensor::ones([n, 1], (Kind::Float, Device::Cpu)),
             action,
         }
     }
@@ -597,6 +619,7 @@ mod tests {
             action: expert_action.view([1, 5]).expand([n, 5], false).copy(),
             expert: Tensor::ones([n, 1], (Kind::Float, Device::Cpu)),
             n_expert: n as usize,
+            original: Tensor::ones([n, 1], (Kind::Float, Device::Cpu)),
         };
         // The gap of the greedy mean action, and the reported demonstration loss before the
         // first update and at the last.
@@ -653,6 +676,7 @@ mod tests {
             action: Tensor::from_slice(&actions).view([n, 5]),
             expert: Tensor::from_slice(&flags).view([n, 1]),
             n_expert: flags.iter().filter(|&&f| f > 0.0).count(),
+            original: Tensor::ones([n, 1], (Kind::Float, Device::Cpu)),
         }
     }
 
@@ -691,6 +715,95 @@ mod tests {
         assert_eq!(equi::params::to_flat(&sac.critic_vs).unwrap(), critic);
         assert_eq!(equi::params::to_flat(&sac.target_vs).unwrap(), target);
         assert_eq!(sac.alpha(), alpha);
+    }
+
+    /// dθ's term of the demonstration loss is weighted by `demo_dtheta_weight` and, without
+    /// `demo_dtheta_rotated`, counted on the stored transitions alone (`Batch::angle` 0).
+    #[test]
+    fn the_demonstration_loss_weights_dtheta_and_can_skip_rotated_copies() {
+        // An expert original, an expert rotated copy and an agent's sample, all at action 0.
+        let batch = Batch {
+            side: 1,
+            len: 3,
+            obs: vec![0.0; 3],
+            holding: vec![0.0; 3],
+            action: vec![0.0; 15],
+            reward: vec![0.0; 3],
+            done: vec![1.0; 3],
+            next_obs: vec![0.0; 3],
+            next_holding: vec![0.0; 3],
+            is_expert: vec![true, true, false],
+            angle: vec![0.0, 1.0, 0.0],
+            entry: vec![0, 1, 2],
+        };
+        let b = BatchTensors::from_batch(&batch, Device::Cpu);
+        // Off by 1 in every component but dθ, off by 2 there.
+        let a = Tensor::from_slice(&[1.0f32, 1.0, 1.0, 1.0, 2.0])
+            .view([1, 5])
+            .expand([3, 5], false);
+        let loss = |weight: f64, rotated: bool| {
+            let h = SacHyper {
+                demo_dtheta_weight: weight,
+                demo_dtheta_rotated: rotated,
+                ..SacHyper::default()
+            };
+            demo_loss(&a, &b, &h).double_value(&[])
+        };
+        // Over 2 expert samples × 5 components: each expert sample adds 4 + weight × 4.
+        let close = |got: f64, want: f64| assert!((got - want).abs() < 1e-6, "{got} != {want}");
+        close(loss(1.0, true), 2.0 * 8.0 / 10.0);
+        close(loss(10.0, true), 2.0 * 44.0 / 10.0);
+        close(loss(10.0, false), (44.0 + 4.0) / 10.0);
+        close(loss(1.0, false), (8.0 + 4.0) / 10.0);
+        // The reference's loss is the plain MSE over the expert samples.
+        let mse = (a.narrow(0, 0, 2) - b.action.narrow(0, 0, 2))
+            .square()
+            .mean(Kind::Float);
+        close(loss(1.0, true), mse.double_value(&[]));
+    }
+
+    /// On one state the stored transitions turn by +0.6 and their rotated copies by −0.6:
+    /// a clone fitted on every copy turns by their mean, one fitted on the originals' dθ
+    /// alone turns as they do (its greedy turn beyond theirs: the clone fits sampled actions,
+    /// and tanh flattens the spread's upper half).
+    #[test]
+    fn a_clone_without_rotated_dtheta_turns_as_the_stored_transitions() {
+        let _rng = crate::torch_rng_lock();
+        let n = 64;
+        let actions: Vec<f32> = (0..n)
+            .flat_map(|i| [-0.8, 0.6, -0.5, 0.7, if i % 2 == 0 { 0.6 } else { -0.6 }])
+            .collect();
+        let original: Vec<f32> = (0..n).map(|i| f32::from(u8::from(i % 2 == 0))).collect();
+        let batch = BatchTensors {
+            obs: Tensor::zeros([n, 2, 2, 2], (Kind::Float, Device::Cpu)),
+            next_obs: Tensor::zeros([n, 2, 2, 2], (Kind::Float, Device::Cpu)),
+            reward: Tensor::zeros([n, 1], (Kind::Float, Device::Cpu)),
+            done: Tensor::ones([n, 1], (Kind::Float, Device::Cpu)),
+            action: Tensor::from_slice(&actions).view([n, 5]),
+            expert: Tensor::ones([n, 1], (Kind::Float, Device::Cpu)),
+            n_expert: n as usize,
+            original: Tensor::from_slice(&original).view([n, 1]),
+        };
+        let turn = |rotated: bool| {
+            let mut sac = sac_with(SacHyper {
+                demo_dtheta_rotated: rotated,
+                ..SacHyper::default()
+            });
+            for _ in 0..300 {
+                sac.clone_step(&batch).unwrap();
+            }
+            let a = sac.actor.greedy(&batch.obs).unwrap();
+            a.select(1, 4).mean(Kind::Float).double_value(&[])
+        };
+        let (all, originals) = (turn(true), turn(false));
+        assert!(
+            all.abs() < 0.15,
+            "fitted on every copy, the clone turns by {all}"
+        );
+        assert!(
+            (0.45..0.9).contains(&originals),
+            "fitted on the originals, the clone turns by {originals}"
+        );
     }
 
     /// The demonstration loss alone collapses the clone's spread; with SAC's entropy term the

@@ -293,6 +293,16 @@ pub struct SacConfig {
     /// `sacfd` only: weight of the demonstration loss, the MSE between the actor's sampled
     /// action and the expert's on expert samples (the reference's `demon_w`, 1).
     pub demo_loss_weight: f64,
+    /// The weight of dθ's squared error in the demonstration loss, the other components'
+    /// being 1 (1, the reference).
+    pub demo_dtheta_weight: f64,
+    /// Whether the demonstration loss's dθ term counts on the buffer's rotated copies too
+    /// (true, the reference) or on the stored transitions alone. A copy rotates the drawn
+    /// fingers with the block, a view the arm never gives at an episode's start, where the
+    /// expert turns by the block's yaw: with dθ fitted on every copy, a behaviour clone of
+    /// Block Picking at n_hidden 16 does not learn the turn (first-step correlation with the
+    /// expert's on held-out episodes 0.14-0.26); on the originals alone, weighted 10, 0.72.
+    pub demo_dtheta_rotated: bool,
     /// Decay β in [0, 1) of an exponential moving average of the actor's weights, updated
     /// after every SGD step (0 = off, the reference). When on, the run delivers the average
     /// (`actor.safetensors`, the snapshots, the greedy evaluation) and keeps the actor itself
@@ -350,6 +360,8 @@ impl Default for SacConfig {
             training_offset: 100,
             update_to_data: 1.0,
             demo_loss_weight: 1.0,
+            demo_dtheta_weight: 1.0,
+            demo_dtheta_rotated: true,
             actor_average: 0.0,
             pretrain_steps: 0,
             pretrain_entropy: false,
@@ -619,6 +631,14 @@ impl RunConfig {
         at_least_1("buffer.capacity", self.buffer.capacity)?;
         positive("buffer.per_alpha", self.buffer.per_alpha)?;
         positive("buffer.per_eps", self.buffer.per_eps)?;
+        for (key, w) in [
+            ("sac.demo_loss_weight", self.sac.demo_loss_weight),
+            ("sac.demo_dtheta_weight", self.sac.demo_dtheta_weight),
+        ] {
+            if !(w.is_finite() && w >= 0.0) {
+                return Err((key, format!("must be a weight >= 0, got {w}")));
+            }
+        }
         if !(self.buffer.per_expert_bonus.is_finite() && self.buffer.per_expert_bonus >= 0.0) {
             return Err((
                 "buffer.per_expert_bonus",
@@ -767,6 +787,8 @@ mod tests {
             ("[sac]\ngamma = 1.5", "sac.gamma"),
             ("[sac]\nactor_lr = 0.0", "sac.actor_lr"),
             ("[sac]\nactor_average = 1.0", "sac.actor_average"),
+            ("[sac]\ndemo_loss_weight = -1.0", "sac.demo_loss_weight"),
+            ("[sac]\ndemo_dtheta_weight = -0.5", "sac.demo_dtheta_weight"),
             ("[network]\ndepth_offset = 2.0", "network.depth_offset"),
             (
                 "[network]\nmodel = \"cnn\"\ndepth_offset = 0.1",

@@ -16,12 +16,17 @@
 //! episode's first step, so the correlation of the greedy dθ with the expert's there is ~0 for
 //! an actor that does not. `quick`'s actor (`--dtheta-sign --depth-offset 0.1`) reaches 0.5
 //! on the 20 demonstrations in 400 steps and 0.26 on held-out episodes, where (dx, dy) fit
-//! to MSE 0.005 by step 250 (2026-12-23).
+//! to MSE 0.005 by step 250 (2026-12-23). With 4 fixed copies it is 0.67 and 0.14; fitting
+//! dθ on the unrotated samples alone (`--dtheta-on-originals`, `sac.demo_dtheta_rotated =
+//! false`) 0.71 and 0.30, and weighting it 10 too (`--dtheta-weight 10`,
+//! `sac.demo_dtheta_weight`) 0.97 and 0.74, (dx, dy) unchanged; the clones' greedy success
+//! 24, 21 and 29 of 30 (26 with the weight alone; 2026-12-24).
 //!
 //! ```text
 //! cargo run --release -p tests --example actor_fit -- --steps 400 --eval 20
 //! cargo run --release -p tests --example actor_fit -- --seed 1 --greedy --xy-only --eval 0
 //! cargo run --release -p tests --example actor_fit -- --dtheta-sign --depth-offset 0.1 --held-out 50 --steps 400 --eval 30
+//! cargo run --release -p tests --example actor_fit -- --dtheta-sign --depth-offset 0.1 --held-out 50 --steps 400 --eval 30 --copies 4 --dtheta-on-originals --dtheta-weight 10
 //! cargo run --release -p tests --example actor_fit -- --from <run>/checkpoint.eqlk
 //! ```
 
@@ -72,6 +77,13 @@ struct Args {
     /// other components competing for its features.
     #[arg(long)]
     xy_only: bool,
+    /// Fit dθ on the unrotated samples alone: a rotated copy turns the fingers with the
+    /// block, a view the arm never gives at an episode's start.
+    #[arg(long)]
+    dtheta_on_originals: bool,
+    /// The weight of dθ's squared error in the loss (the others' is 1).
+    #[arg(long, default_value_t = 1.0)]
+    dtheta_weight: f32,
     /// Greedy evaluation episodes of the fitted actor.
     #[arg(long, default_value_t = 20)]
     eval: u64,
@@ -255,7 +267,19 @@ fn main() -> anyhow::Result<()> {
                 .narrow(1, 1, 2)
                 .mse_loss(&a.narrow(1, 1, 2), tch::Reduction::Mean)
         } else {
-            fitted.mse_loss(&a, tch::Reduction::Mean)
+            let w = |t: f32| {
+                let kept = !args.dtheta_on_originals || t == 0.0;
+                [
+                    1.0,
+                    1.0,
+                    1.0,
+                    1.0,
+                    args.dtheta_weight * f32::from(u8::from(kept)),
+                ]
+            };
+            let w: Vec<f32> = angles.iter().flat_map(|&t| w(t)).collect();
+            let w = Tensor::from_slice(&w).view([-1, 5]);
+            ((&fitted - &a).square() * w).mean(Kind::Float)
         };
         opt.zero_grad();
         loss.backward();
