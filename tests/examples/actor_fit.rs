@@ -19,8 +19,8 @@
 //! to MSE 0.005 by step 250 (2026-12-23). With 4 fixed copies it is 0.67 and 0.14; fitting
 //! dθ on the unrotated samples alone (`--dtheta-on-originals`, `sac.demo_dtheta_rotated =
 //! false`) 0.71 and 0.30, and weighting it 10 too (`--dtheta-weight 10`,
-//! `sac.demo_dtheta_weight`) 0.97 and 0.74, (dx, dy) unchanged; the clones' greedy success
-//! 24, 21 and 29 of 30 (26 with the weight alone; 2026-12-24).
+//! `sac.demo_dtheta_weight`) 0.97 and 0.74, (dx, dy) held out at MSE 0.005 against 0.003;
+//! the clones' greedy success 24, 21 and 29 of 30 (26 with the weight alone; 2026-12-24).
 //!
 //! ```text
 //! cargo run --release -p tests --example actor_fit -- --steps 400 --eval 20
