@@ -384,10 +384,10 @@ impl<A: SacActor + ?Sized, C: SacCritic + ?Sized> Sac<A, C> {
 
     /// One behaviour-cloning update of the actor alone on `b`'s expert samples (the
     /// pre-training before the policy first acts): SACfD's demonstration loss before
-    /// `demo_weight`, and with `pretrain_entropy` SAC's entropy term α log π too — the actor's SAC loss
-    /// without Q. The demonstration loss alone shrinks the spread toward 0 (entropy −50 after
-    /// 300 updates on Block Picking) and SAC's first updates then blow it up to the target
-    /// entropy; with the term the clone settles where the two balance, as in SAC.
+    /// `demo_weight`, and with `pretrain_entropy` SAC's entropy term α log π too — the actor's
+    /// SAC loss without Q. The demonstration loss alone shrinks the spread toward 0 (entropy
+    /// −50 after 300 updates on Block Picking) and SAC's first updates then blow it up to the
+    /// target entropy; with the term the clone settles where the two balance, as in SAC.
     pub fn clone_step(&mut self, b: &BatchTensors) -> Result<CloneStep, SacError> {
         let sample = self.actor.sample(&b.obs)?;
         let demo = demo_loss(&sample.action, b, &self.hyper);

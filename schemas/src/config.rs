@@ -301,7 +301,7 @@ pub struct SacConfig {
     /// fingers with the block, a view the arm never gives at an episode's start, where the
     /// expert turns by the block's yaw: with dθ fitted on every copy, a behaviour clone of
     /// Block Picking at n_hidden 16 does not learn the turn (first-step correlation with the
-    /// expert's on held-out episodes 0.14-0.26); on the originals alone, weighted 10, 0.72.
+    /// expert's on held-out episodes 0.14-0.26); on the originals alone, weighted 10, 0.74.
     pub demo_dtheta_rotated: bool,
     /// Decay β in [0, 1) of an exponential moving average of the actor's weights, updated
     /// after every SGD step (0 = off, the reference). When on, the run delivers the average
