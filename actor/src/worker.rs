@@ -742,8 +742,6 @@ pub struct Pace {
     pub update_to_data: f64,
     /// How many workers share the ratio.
     pub workers: u32,
-    /// Env steps a worker may run ahead of its share of the learner's updates.
-    pub max_lead: u64,
     /// The learner's `sac.training_offset`: it updates once it holds this many transitions.
     /// Until its first update each worker may send ⌈offset / workers⌉ (demonstrations
     /// included) without waiting, so that a run with fewer demonstrations than the offset
@@ -758,11 +756,11 @@ impl Pace {
     }
 
     /// How many agent steps the worker may run ahead of its share of the learner's updates:
-    /// `max_lead`, and at a ratio below 1 at least the ⌈1 / ratio⌉ steps that earn the
-    /// learner its next update (with less, the worker would wait for an update that waits
-    /// for its steps).
+    /// one, and at a ratio below 1 the ⌈1 / ratio⌉ steps that earn the learner its next
+    /// update (with less, the worker would wait for an update that waits for its steps). No
+    /// more: a worker further ahead would act with weights that depend on timing.
     pub fn lead(&self) -> u64 {
-        self.max_lead.max((1.0 / self.update_to_data).ceil() as u64)
+        ((1.0 / self.update_to_data).ceil() as u64).max(1)
     }
 
     /// Whether the worker may take another step: with `W` workers, each may have taken
@@ -844,7 +842,6 @@ mod tests {
             pace: Pace {
                 update_to_data: 1.0,
                 workers: 2,
-                max_lead: 1,
                 training_offset: 100,
             },
             weights_every: 1,

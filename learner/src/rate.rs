@@ -36,18 +36,17 @@ mod tests {
     use super::*;
     use actor::worker::Pace;
 
-    fn pace(update_to_data: f64, workers: u32, max_lead: u64) -> Pace {
+    fn pace(update_to_data: f64, workers: u32) -> Pace {
         Pace {
             update_to_data,
             workers,
-            max_lead,
             training_offset: 0,
         }
     }
 
     #[test]
     fn one_to_one_keeps_learner_and_workers_in_lockstep() {
-        let (r, w) = (RateLimiter::default(), pace(1.0, 1, 1));
+        let (r, w) = (RateLimiter::default(), pace(1.0, 1));
         assert!(!r.learner_may_update(0, 0));
         assert!(r.learner_may_update(1, 0));
         assert!(!r.learner_may_update(1, 1));
@@ -64,9 +63,9 @@ mod tests {
     /// earn the learner its next update.
     #[test]
     fn workers_and_learner_never_wait_for_each_other_at_any_ratio() {
-        for (ratio, max_lead) in [(0.25, 1), (0.5, 1), (0.5, 3), (1.0, 1), (2.0, 1)] {
+        for ratio in [0.25, 0.5, 1.0, 2.0] {
             for workers in [1u32, 2, 3] {
-                let (r, w) = (RateLimiter { ratio }, pace(ratio, workers, max_lead));
+                let (r, w) = (RateLimiter { ratio }, pace(ratio, workers));
                 let (mut agent, mut sgd) = (vec![0u64; workers as usize], 0u64);
                 for _ in 0..5_000 {
                     let env: u64 = agent.iter().sum();

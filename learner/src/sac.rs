@@ -288,7 +288,7 @@ impl<A: SacActor + ?Sized, C: SacCritic + ?Sized> Sac<A, C> {
         let (a, logp) = (sample.action, sample.log_prob);
         let (q1, q2) = self.critic.q(&features, &a)?;
         let mut actor_loss = (&alpha * &logp - q1.minimum(&q2)).mean(Kind::Float);
-        let demo = demo_loss(&a, b, &h);
+        let demo = demo_loss(&a, &b.action, &b.expert, b.n_expert, &b.original, &h);
         if h.demo_weight > 0.0 {
             // SACfD (spec §2.1): pull the sampled action toward the expert's on expert samples.
             actor_loss += &demo * h.demo_weight;
@@ -390,7 +390,14 @@ impl<A: SacActor + ?Sized, C: SacCritic + ?Sized> Sac<A, C> {
     /// target entropy; with the term the clone settles where the two balance, as in SAC.
     pub fn clone_step(&mut self, b: &BatchTensors) -> Result<CloneStep, SacError> {
         let sample = self.actor.sample(&b.obs)?;
-        let demo = demo_loss(&sample.action, b, &self.hyper);
+        let demo = demo_loss(
+            &sample.action,
+            &b.action,
+            &b.expert,
+            b.n_expert,
+            &b.original,
+            &self.hyper,
+        );
         let mut loss = demo.shallow_clone();
         if self.hyper.pretrain_entropy {
             let alpha = self.log_alpha.exp().detach();
@@ -441,23 +448,32 @@ impl<A: SacActor + ?Sized, C: SacCritic + ?Sized> Sac<A, C> {
     }
 }
 
-/// MSE between the actions `a` and the stored ones over `b`'s expert samples (0 without any),
-/// dθ's term weighted by `h.demo_dtheta_weight` and, unless `h.demo_dtheta_rotated`, kept on
-/// the originals alone.
-fn demo_loss(a: &Tensor, b: &BatchTensors, h: &SacHyper) -> Tensor {
-    let ones = b.original.ones_like();
+/// SACfD's demonstration loss (before its weight): the MSE between the actions `a` `[B, 5]`
+/// and the expert's `target` over the samples where `expert` `[B, 1]` is 1 (`n_expert` of
+/// them; 0 without any), dθ's term weighted by `h.demo_dtheta_weight` and, unless
+/// `h.demo_dtheta_rotated`, kept where `original` `[B, 1]` is 1 (the unrotated samples).
+/// Public so that behaviour cloning (`actor_fit`) fits the learner's loss itself.
+pub fn demo_loss(
+    a: &Tensor,
+    target: &Tensor,
+    expert: &Tensor,
+    n_expert: usize,
+    original: &Tensor,
+    h: &SacHyper,
+) -> Tensor {
+    let ones = original.ones_like();
     let kept = if h.demo_dtheta_rotated {
         &ones
     } else {
-        &b.original
+        original
     };
     // Weights multiplied in, not a sum apart: at weight 1 the loss is the reference's exactly.
     let w = Tensor::cat(
         &[ones.expand([-1, 4], false), kept * h.demo_dtheta_weight],
         1,
     );
-    let sq = (a - &b.action).square() * &b.expert * w;
-    sq.sum(Kind::Float) / (b.n_expert.max(1) * a.size()[1] as usize) as f64
+    let sq = (a - target).square() * expert * w;
+    sq.sum(Kind::Float) / (n_expert.max(1) * a.size()[1] as usize) as f64
 }
 
 #[cfg(test)]
@@ -747,7 +763,7 @@ mod tests {
                 demo_dtheta_rotated: rotated,
                 ..SacHyper::default()
             };
-            demo_loss(&a, &b, &h).double_value(&[])
+            demo_loss(&a, &b.action, &b.expert, b.n_expert, &b.original, &h).double_value(&[])
         };
         // Over 2 expert samples × 5 components: each expert sample adds 4 + weight × 4.
         let close = |got: f64, want: f64| assert!((got - want).abs() < 1e-6, "{got} != {want}");

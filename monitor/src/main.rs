@@ -108,21 +108,30 @@ fn main() -> Result<()> {
                 .map(|r| monitor::evals::read_run(r))
                 .collect::<Result<Vec<_>, _>>()
                 .context("read the snapshot evaluations")?;
-            let env_steps = match x {
-                XAxis::Sgd => None,
-                XAxis::Env => Some(
-                    runs.iter()
-                        .zip(&points)
-                        .map(|(r, p)| {
-                            let steps: Vec<u64> = p.iter().map(|(s, _)| *s).collect();
-                            monitor::evals::env_steps_at(r, &steps)
+            let snapshots = runs
+                .iter()
+                .zip(points)
+                .map(|(r, p)| {
+                    let steps: Vec<u64> = p.iter().map(|(s, _)| *s).collect();
+                    let env_steps = match x {
+                        XAxis::Sgd => vec![None; p.len()],
+                        XAxis::Env => monitor::evals::env_steps_at(r, &steps)?
+                            .into_iter()
+                            .map(Some)
+                            .collect(),
+                    };
+                    Ok(p.into_iter()
+                        .zip(env_steps)
+                        .map(|((sgd_step, success), env_step)| plot::Snapshot {
+                            sgd_step,
+                            success,
+                            env_step,
                         })
-                        .collect::<Result<Vec<_>, _>>()
-                        .context("read the env steps at the snapshots (or plot with --x sgd)")?,
-                ),
-            };
-            plot::eval_curve(&points, env_steps.as_deref(), &out)
-                .context("render the evaluation curve")?;
+                        .collect())
+                })
+                .collect::<Result<Vec<Vec<_>>, monitor::evals::EvalsError>>()
+                .context("read the env steps at the snapshots (or plot with --x sgd)")?;
+            plot::eval_curve(&snapshots, &out).context("render the evaluation curve")?;
             println!("wrote {}", out.display());
         }
         Some(Cmd::Summary { runs, target }) => {

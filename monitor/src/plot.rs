@@ -138,17 +138,28 @@ pub fn at_points(runs: &[Vec<(u64, f64)>]) -> Curve {
     c
 }
 
-/// The greedy-success curve of one or more runs' evaluated snapshots (see
-/// [`crate::evals`]) into the PNG `path`, against env steps when they are given (see
+/// One evaluated actor snapshot (see [`crate::evals`]): its SGD step, its greedy success
+/// rate and, when known, the env steps its run had taken by then, demonstrations excluded.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Snapshot {
+    pub sgd_step: u64,
+    pub success: f64,
+    pub env_step: Option<u64>,
+}
+
+/// Whether a snapshot curve is drawn against env steps: when every snapshot has them.
+fn against_env_steps(runs: &[Vec<Snapshot>]) -> bool {
+    runs.iter().flatten().all(|s| s.env_step.is_some())
+}
+
+/// The greedy-success curve of one or more runs' evaluated snapshots into the PNG `path`,
+/// against env steps when every snapshot has them, else against SGD steps (see
 /// [`snapshot_curve`]).
-pub fn eval_curve(
-    runs: &[Vec<(u64, f64)>],
-    env_steps: Option<&[Vec<u64>]>,
-    path: &Path,
-) -> Result<(), PlotError> {
-    let x_label = match env_steps {
-        Some(_) => "env steps (demonstrations not counted)",
-        None => "SGD steps",
+pub fn eval_curve(runs: &[Vec<Snapshot>], path: &Path) -> Result<(), PlotError> {
+    let x_label = if against_env_steps(runs) {
+        "env steps (demonstrations not counted)"
+    } else {
+        "SGD steps"
     };
     plot_curve(
         path,
@@ -156,21 +167,27 @@ pub fn eval_curve(
         "success rate",
         x_label,
         (0.0, 1.05),
-        &snapshot_curve(runs, env_steps),
+        &snapshot_curve(runs),
     )
 }
 
-/// Mean ± s.e. over the runs' snapshots at each SGD step, placed at that step or, given
-/// `env_steps` (`env_steps[r][i]` for `runs[r][i]`), at the runs' mean env steps there: so
-/// that curves at different update-to-data ratios compare.
-pub fn snapshot_curve(runs: &[Vec<(u64, f64)>], env_steps: Option<&[Vec<u64>]>) -> Curve {
-    let mut c = at_points(runs);
-    let Some(env) = env_steps else { return c };
+/// Mean ± s.e. over the runs' snapshots at each SGD step, placed at that step or, when
+/// every snapshot has its env steps, at the runs' mean env steps there: so that curves at
+/// different update-to-data ratios compare.
+pub fn snapshot_curve(runs: &[Vec<Snapshot>]) -> Curve {
+    let points: Vec<Vec<(u64, f64)>> = runs
+        .iter()
+        .map(|r| r.iter().map(|s| (s.sgd_step, s.success)).collect())
+        .collect();
+    let mut c = at_points(&points);
+    if !against_env_steps(runs) {
+        return c;
+    }
     // Keyed like `at_points`: every SGD step any run has, in ascending order.
     let mut env_at: BTreeMap<u64, Vec<f64>> = BTreeMap::new();
-    for (run, env) in runs.iter().zip(env) {
-        for ((step, _), e) in run.iter().zip(env) {
-            env_at.entry(*step).or_default().push(*e as f64);
+    for s in runs.iter().flatten() {
+        if let Some(e) = s.env_step {
+            env_at.entry(s.sgd_step).or_default().push(e as f64);
         }
     }
     c.x = env_at
@@ -180,23 +197,19 @@ pub fn snapshot_curve(runs: &[Vec<(u64, f64)>], env_steps: Option<&[Vec<u64>]>) 
     c
 }
 
-/// The (env step, value) pairs of `metric` in one run's records: the agent's episodes, at the
-/// env steps after the demonstrations (the paper's axis), or, while the run has only
-/// demonstrations, theirs.
-pub fn series(records: &[Record], metric: &str) -> Vec<(u64, f64)> {
-    let demonstrations = metrics::demonstration_steps(records);
-    let learned: Vec<(u64, f64)> = records
-        .iter()
-        .filter(|r| r.name == metric && !r.expert)
-        .map(|r| (r.env_step.saturating_sub(demonstrations), r.value))
-        .collect();
-    if !learned.is_empty() {
-        return learned;
-    }
+/// The (env step, value) pairs of `metric` in one run's records: with `agent`, the agent's
+/// episodes at the env steps after the demonstrations (the paper's axis); without, the
+/// demonstrations' at theirs.
+pub fn series(records: &[Record], metric: &str, agent: bool) -> Vec<(u64, f64)> {
+    let demonstrations = if agent {
+        metrics::demonstration_steps(records)
+    } else {
+        0
+    };
     records
         .iter()
-        .filter(|r| r.name == metric)
-        .map(|r| (r.env_step, r.value))
+        .filter(|r| r.name == metric && r.expert != agent)
+        .map(|r| (r.env_step.saturating_sub(demonstrations), r.value))
         .collect()
 }
 
@@ -298,12 +311,13 @@ pub fn learning_curves(
             "success rate",
         ),
     ] {
-        let per_run: Vec<Vec<(u64, f64)>> = runs.iter().map(|r| series(r, metric)).collect();
+        // The agent's episodes once any run has them, until then the demonstrations'.
+        let agent = runs.iter().flatten().any(|r| r.name == metric && !r.expert);
+        let per_run: Vec<Vec<(u64, f64)>> = runs.iter().map(|r| series(r, metric, agent)).collect();
         // A metric no run recorded (e.g. an evaluation-only file) has no curve to draw.
         if per_run.iter().all(Vec::is_empty) {
             continue;
         }
-        let agent = runs.iter().flatten().any(|r| r.name == metric && !r.expert);
         let x_label = if agent {
             "env steps (demonstrations not counted)"
         } else {
@@ -434,19 +448,30 @@ mod tests {
         assert_eq!((c.mean[2], c.se[2]), (1.0, None), "one run only at 300");
         let dir = tempfile::tempdir().unwrap();
         let png = dir.path().join("eval_success.png");
-        eval_curve(&[vec![(100, 0.5), (200, 0.75)]], None, &png).unwrap();
+        let snap = |sgd_step, success, env_step| Snapshot {
+            sgd_step,
+            success,
+            env_step,
+        };
+        eval_curve(&[vec![snap(100, 0.5, None), snap(200, 0.75, None)]], &png).unwrap();
         assert_eq!(&std::fs::read(&png).unwrap()[1..4], b"PNG");
         // Against env steps: grouped by SGD step, placed at the runs' mean env steps.
-        let runs = [
-            vec![(0, 0.5), (50, 0.75)],
-            vec![(0, 0.5), (50, 1.0), (60, 1.0)],
+        let mut runs = vec![
+            vec![snap(0, 0.5, Some(0)), snap(50, 0.75, Some(100))],
+            vec![
+                snap(0, 0.5, Some(1)),
+                snap(50, 1.0, Some(102)),
+                snap(60, 1.0, Some(122)),
+            ],
         ];
-        let env = [vec![0, 100], vec![1, 102, 122]];
-        let c = snapshot_curve(&runs, Some(&env));
+        let c = snapshot_curve(&runs);
         assert_eq!(c.x, vec![0.5, 101.0, 122.0]);
         assert!((c.mean[1] - 0.875).abs() < 1e-12);
-        eval_curve(&runs, Some(&env), &png).unwrap();
+        eval_curve(&runs, &png).unwrap();
         assert_eq!(&std::fs::read(&png).unwrap()[1..4], b"PNG");
+        // One snapshot without its env steps: every point at its SGD step.
+        runs[1][2].env_step = None;
+        assert_eq!(snapshot_curve(&runs).x, vec![0.0, 50.0, 60.0]);
     }
 
     #[test]
@@ -467,15 +492,19 @@ mod tests {
             rec(metrics::SUCCESS, 1.0, 10, true),
         ];
         assert_eq!(
-            series(&demos, metrics::SUCCESS),
+            series(&demos, metrics::SUCCESS, false),
             vec![(6, 1.0), (10, 1.0)],
             "before the agent acts, the demonstrations' own steps"
         );
+        assert_eq!(series(&demos, metrics::SUCCESS, true), vec![]);
         let mut run = demos.to_vec();
         run.push(rec(metrics::EPISODE_LENGTH, 50.0, 60, false));
         run.push(rec(metrics::SUCCESS, 0.0, 60, false));
         run.push(rec(metrics::SUCCESS, 1.0, 67, false));
-        assert_eq!(series(&run, metrics::SUCCESS), vec![(50, 0.0), (57, 1.0)]);
+        assert_eq!(
+            series(&run, metrics::SUCCESS, true),
+            vec![(50, 0.0), (57, 1.0)]
+        );
     }
 
     #[test]

@@ -145,7 +145,6 @@ fn act(args: &Args) -> anyhow::Result<()> {
         pace: actor::worker::Pace {
             update_to_data: 0.0,
             workers: 1,
-            max_lead: 1,
             training_offset: cfg.sac.training_offset,
         },
         weights_every: cfg.run.weights_every,

@@ -148,7 +148,6 @@ fn act(args: &Args) -> anyhow::Result<()> {
         pace: actor::worker::Pace {
             update_to_data: cfg.sac.update_to_data,
             workers,
-            max_lead: 1,
             training_offset: cfg.sac.training_offset,
         },
         weights_every: cfg.run.weights_every,

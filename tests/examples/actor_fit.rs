@@ -64,7 +64,7 @@ struct Args {
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// Start from this learner checkpoint's actor (and its network) instead of a fresh one.
-    #[arg(long)]
+    #[arg(long, conflicts_with_all = ["n_hidden", "depth_offset", "dtheta_sign", "c4"])]
     from: Option<std::path::PathBuf>,
     /// Draw each sample's angle from this many fixed random ones per demonstration step
     /// (and 0), as the replay buffer stores them, instead of a fresh angle every time.
@@ -83,7 +83,7 @@ struct Args {
     dtheta_on_originals: bool,
     /// The weight of dθ's squared error in the loss (the others' is 1).
     #[arg(long, default_value_t = 1.0)]
-    dtheta_weight: f32,
+    dtheta_weight: f64,
     /// Greedy evaluation episodes of the fitted actor.
     #[arg(long, default_value_t = 20)]
     eval: u64,
@@ -215,6 +215,12 @@ fn main() -> anyhow::Result<()> {
         }
     };
     let mut opt = learner::adam::Adam::new(&vs, 1e-3);
+    // The learner's demonstration loss, every sample an expert's.
+    let hyper = learner::sac::SacHyper {
+        demo_dtheta_weight: args.dtheta_weight,
+        demo_dtheta_rotated: !args.dtheta_on_originals,
+        ..Default::default()
+    };
     let mut env = SimEnv::new(SimConfig::new(Task::BlockPicking));
     let train = collect(&mut env, args.demos, 0)?;
     let held_out = collect(&mut env, args.held_out, 1_000_000)?;
@@ -267,19 +273,16 @@ fn main() -> anyhow::Result<()> {
                 .narrow(1, 1, 2)
                 .mse_loss(&a.narrow(1, 1, 2), tch::Reduction::Mean)
         } else {
-            let w = |t: f32| {
-                let kept = !args.dtheta_on_originals || t == 0.0;
-                [
-                    1.0,
-                    1.0,
-                    1.0,
-                    1.0,
-                    args.dtheta_weight * f32::from(u8::from(kept)),
-                ]
-            };
-            let w: Vec<f32> = angles.iter().flat_map(|&t| w(t)).collect();
-            let w = Tensor::from_slice(&w).view([-1, 5]);
-            ((&fitted - &a).square() * w).mean(Kind::Float)
+            let original: Vec<f32> = angles.iter().map(|&t| f32::from(t == 0.0)).collect();
+            let original = Tensor::from_slice(&original).view([-1, 1]);
+            learner::sac::demo_loss(
+                &fitted,
+                &a,
+                &original.ones_like(),
+                idx.len(),
+                &original,
+                &hyper,
+            )
         };
         opt.zero_grad();
         loss.backward();

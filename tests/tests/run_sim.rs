@@ -171,9 +171,10 @@ fn a_bad_episode_count_is_refused_before_the_run() {
 
 /// Same seed, same run: the worker acts only with the newest published weights, so neither
 /// the actions nor the learner's batches depend on timing, and two runs end with the same
-/// actor bit for bit — the pre-trained actor, and both the delivered average and the online
-/// actor (`quick` sets `sac.pretrain_steps` and `sac.actor_average`). The first run evaluates
-/// both; the second skips the evaluation (`--eval 0`).
+/// actor bit for bit — the pre-trained actor (`quick` sets `sac.pretrain_steps`), and both
+/// the delivered average and the online actor (`sac.actor_average`, set here: quick delivers
+/// the online actor). The first run evaluates both; the second skips the evaluation
+/// (`--eval 0`).
 #[test]
 fn two_runs_with_one_seed_train_the_same_actor() {
     let bin_dir = tests::binary("learner").parent().unwrap().to_owned();
@@ -184,6 +185,7 @@ fn two_runs_with_one_seed_train_the_same_actor() {
                 .map(String::from)
                 .collect();
         args.extend(tests::short_run_sets(2));
+        args.extend(["--set".into(), "sac.actor_average=0.995".into()]);
         args.extend(["--bin-dir".into(), bin_dir.display().to_string()]);
         args.extend(["--runs-dir".into(), runs.display().to_string()]);
         let (status, out) = tests::run_script("deploy/run-sim.sh", &args, 240);
