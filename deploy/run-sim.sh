@@ -13,8 +13,8 @@
 #   --runs-dir where run folders go (default runs/)
 # Writes runs/<task>__<algo>-<model>-<group>__<seed>__<time>/: config.toml, metrics.jsonl,
 # PNG curves, actor.safetensors, eval.json, snapshots/ and every process's log (with
-# sac.actor_average > 0, as in quick, also actor_online.safetensors and eval_online.json: the
-# actor the workers acted with, beside the average that the run delivers). Ctrl-C stops
+# sac.actor_average > 0 also actor_online.safetensors and eval_online.json: the actor the
+# workers acted with, beside the average that the run delivers). Ctrl-C stops
 # every process cleanly.
 set -euo pipefail
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)

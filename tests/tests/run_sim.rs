@@ -6,13 +6,12 @@
 
 use tests::number_before;
 
-/// `--set`s for plain SAC over uniform replay, without pre-training or the averaged actor.
+/// `--set`s for plain SAC over uniform replay, without pre-training.
 fn plain_sac_sets() -> Vec<String> {
     [
         "sac.algorithm=\"sac\"",
         "buffer.sampling=\"uniform\"",
         "sac.pretrain_steps=0",
-        "sac.actor_average=0",
     ]
     .into_iter()
     .flat_map(|set| ["--set".to_owned(), set.to_owned()])
@@ -34,8 +33,8 @@ fn run_sim_trains_over_the_bus_with_two_workers_and_evaluates() {
             .collect();
     args.extend(tests::short_run_sets(2));
     // Plain SAC (the paper's method, at quick's update-to-data ratio 0.5), so the system tests
-    // cover it too (run_robot and the test below run the quick preset's SACfD over
-    // prioritized replay, pre-trained and averaged).
+    // cover it too (run_robot and `two_runs_with_one_seed_train_the_same_actor` run the quick
+    // preset's SACfD over prioritized replay, pre-trained, the latter averaged too).
     args.extend(plain_sac_sets());
     args.extend(["--bin-dir".into(), bin_dir.display().to_string()]);
     args.extend(["--runs-dir".into(), runs.path().display().to_string()]);
