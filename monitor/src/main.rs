@@ -112,13 +112,15 @@ fn main() -> Result<()> {
                 .iter()
                 .zip(points)
                 .map(|(r, p)| {
-                    let steps: Vec<u64> = p.iter().map(|(s, _)| *s).collect();
                     let env_steps = match x {
                         XAxis::Sgd => vec![None; p.len()],
-                        XAxis::Env => monitor::evals::env_steps_at(r, &steps)?
-                            .into_iter()
-                            .map(Some)
-                            .collect(),
+                        XAxis::Env => {
+                            let steps: Vec<u64> = p.iter().map(|(s, _)| *s).collect();
+                            monitor::evals::env_steps_at(r, &steps)?
+                                .into_iter()
+                                .map(Some)
+                                .collect()
+                        }
                     };
                     Ok(p.into_iter()
                         .zip(env_steps)
