@@ -1,8 +1,8 @@
 //! # actor
 //!
 //! Owns what every worker shares: the [`Env`] and [`Policy`] traits, the rollout loop and
-//! episode bookkeeping, and the worker loop over the bus with its expert phase and weight
-//! hot-swap ([`worker`]). (The outbox of unacknowledged transitions comes with issue 7.)
+//! episode bookkeeping, and the worker loop over the bus with its expert phase, weight
+//! hot-swap and the outbox of unacknowledged transitions ([`worker`]).
 //!
 //! Must not know: physics, robot protocols, the learner's internals.
 

@@ -14,7 +14,9 @@
 //!   until the learner's acknowledgement says a checkpoint holds it. When the learner's
 //!   counter goes stale the worker holds still; when a restarted learner appears (a new
 //!   incarnation) it waits for its weights, re-sends what the learner lacks, then goes on.
-//!   The last transition of each episode is flagged, so the learner stores episodes whole.
+//!   The last transition of each episode is flagged (the learner counts complete
+//!   demonstrations by it). The heartbeat says what the worker waits for and how full its
+//!   outbox is, for the learner's stall report.
 //!   A restarted worker continues at the sequence number the learner expects.
 
 use std::collections::VecDeque;
@@ -24,8 +26,8 @@ use std::time::{Duration, Instant};
 use bus::{Bus, BusError, Role};
 use equi::models::{NetConfig, SacActor};
 use schemas::{
-    Ack, Action, EpisodeStats, Observation, RunId, TransitionFlags, TransitionHeader, WorkerKind,
-    WorkerState, WorkerStatus,
+    Ack, Action, EpisodeStats, Observation, RunId, TransitionFlags, TransitionHeader, Waiting,
+    WorkerKind, WorkerState, WorkerStatus,
 };
 use tch::nn::VarStore;
 use tch::{Kind, Tensor};
@@ -243,6 +245,8 @@ struct Streamer {
     outbox_capacity: usize,
     /// The newest acknowledgement.
     ack: Option<Ack>,
+    /// What the worker waits for (shown to the learner's stall report and the monitor).
+    waiting: Waiting,
     learner_timeout: Duration,
     run: String,
 }
@@ -268,6 +272,8 @@ impl Streamer {
             next_seq: self.seq,
             unacked: self.outbox.len() as u64,
             weights_version: self.weights_version,
+            outbox_capacity: self.outbox_capacity as u64,
+            waiting: self.waiting as u32,
             ..Default::default()
         })?;
         self.last_status = Some(Instant::now());
@@ -302,6 +308,7 @@ impl Streamer {
     fn wait_for_room(&mut self, stop: &AtomicBool) -> Result<(), WorkerError> {
         let start = Instant::now();
         while self.outbox.len() >= self.outbox_capacity {
+            self.waiting = Waiting::Ack;
             self.sync_acks()?;
             self.heartbeat(WorkerState::Paused, false)?;
             if stop.load(Ordering::Relaxed) {
@@ -316,6 +323,7 @@ impl Streamer {
             }
             std::thread::sleep(Duration::from_millis(5));
         }
+        self.waiting = Waiting::Nothing;
         Ok(())
     }
 
@@ -554,6 +562,7 @@ pub fn run_worker<E: Env>(
         outbox: VecDeque::new(),
         outbox_capacity: cfg.outbox_capacity.max(1),
         ack: None,
+        waiting: Waiting::Learner,
         learner_timeout: cfg.learner_timeout,
         run: cfg.run.clone(),
     };
@@ -578,6 +587,7 @@ pub fn run_worker<E: Env>(
         }
         std::thread::sleep(Duration::from_millis(20));
     }
+    streamer.waiting = Waiting::Nothing;
     let restarted_at = streamer.ack.map_or(0, |a| {
         a.next_seq[cfg.worker_id as usize % schemas::MAX_WORKERS]
     });
@@ -660,6 +670,7 @@ pub fn run_worker<E: Env>(
                     break 'episodes;
                 }
                 f.poll(&mut streamer, &mut summary)?;
+                streamer.waiting = what_blocks(cfg, &f, &streamer);
                 let state = if f.paused() {
                     WorkerState::Paused
                 } else {
@@ -669,14 +680,7 @@ pub fn run_worker<E: Env>(
                 if f.sgd_steps >= cfg.max_train_steps {
                     break 'episodes;
                 }
-                if !f.paused()
-                    && f.policy.version() > 0
-                    && streamer.outbox.len() < streamer.outbox_capacity
-                    && cfg
-                        .pace
-                        .may_step(streamer.seq, streamer.agent_steps, f.sgd_steps)
-                    && newest_weights(cfg, f.policy_sgd_step, f.sgd_steps)
-                {
+                if streamer.waiting == Waiting::Nothing {
                     break;
                 }
                 if let Some(e) = f.silent_for(cfg) {
@@ -732,6 +736,24 @@ pub fn run_worker<E: Env>(
     summary.transitions_sent = streamer.seq - restarted_at;
     summary.last_weights_version = f.policy.version();
     Ok(summary)
+}
+
+/// What keeps an acting worker from its next step, or [`Waiting::Nothing`].
+fn what_blocks(cfg: &WorkerConfig, f: &Follower, streamer: &Streamer) -> Waiting {
+    if f.paused() {
+        Waiting::Learner
+    } else if f.policy.version() == 0 || !newest_weights(cfg, f.policy_sgd_step, f.sgd_steps) {
+        Waiting::Weights
+    } else if streamer.outbox.len() >= streamer.outbox_capacity {
+        Waiting::Ack
+    } else if !cfg
+        .pace
+        .may_step(streamer.seq, streamer.agent_steps, f.sgd_steps)
+    {
+        Waiting::Updates
+    } else {
+        Waiting::Nothing
+    }
 }
 
 /// How a worker keeps pace with the learner's updates (DESIGN §7). The learner's side of the

@@ -7,18 +7,21 @@
 //!
 //! Parts: a checkpointable Adam ([`adam`]), the replay buffer with its SO(2) augmentation and
 //! optional prioritized sampling ([`buffer`], [`augment`], [`priority`]), the rate
-//! limiter ([`rate`]), the SAC update ([`sac`]), the process loop over the bus ([`run`]) and
-//! checksummed run files ([`checkpoint`]).
+//! limiter ([`rate`]), the SAC update ([`sac`]), the process loop over the bus ([`run`]),
+//! checksummed run files ([`checkpoint`]), when to write them ([`durability`]) and noticing
+//! a run that stopped moving ([`stall`]).
 
 pub mod adam;
 pub mod augment;
 pub mod buffer;
 pub mod checkpoint;
+pub mod durability;
 pub mod intake;
 pub mod priority;
 pub mod rate;
 pub mod run;
 pub mod sac;
+pub mod stall;
 pub mod state;
 
 use equi::device::{Device, DeviceError, DeviceRequest};

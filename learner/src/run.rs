@@ -15,14 +15,17 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use schemas::{
     Ack, Algorithm, BufferAugmentation, LearnerStats, MAX_WORKERS, RateCounter, RunConfig,
-    SampleAugmentation, Sampling, TransitionFlags, WeightsHeader, WorkerState, WorkerStatus,
+    SampleAugmentation, Sampling, TransitionFlags, Waiting, WeightsHeader, WorkerState,
+    WorkerStatus,
 };
 
 use crate::buffer::{Batch, ReplayBuffer, TransitionIn};
+use crate::durability::CheckpointPolicy;
 use crate::intake::{Incoming, Intake, Offer};
 use crate::priority::PerParams;
 use crate::rate::RateLimiter;
 use crate::sac::{BatchTensors, Sac, SacError, SacHyper, UpdateStats};
+use crate::stall::StallWatch;
 use crate::state::{
     CHECKPOINT_FILE, LearnerState, RngState, STATE_FORMAT, Sequencing, StateError, Tally,
 };
@@ -43,6 +46,11 @@ pub enum LearnerError {
     State(#[from] StateError),
     #[error("the SGD thread stopped unexpectedly")]
     SgdThread,
+    /// Nothing could move again: the learner waited for data and every worker for it.
+    #[error(
+        "the run stalled and cannot go on (everything stored is checkpointed; `learner --resume` continues it once fixed): {report}"
+    )]
+    Stalled { report: String },
     #[error("writing {path}: {detail}")]
     Output { path: PathBuf, detail: String },
     /// A configured option this build does not implement.
@@ -70,6 +78,9 @@ pub struct LearnerSummary {
     pub steps_this_process: u64,
 }
 
+/// Weights to publish: (version, flat parameters).
+type Published = (u64, Vec<f32>);
+
 /// What the SGD thread reports after each update (or after storing, while idle).
 struct Progress {
     tally: Tally,
@@ -77,9 +88,11 @@ struct Progress {
     received_next: [u64; MAX_WORKERS],
     /// Next sequence number after what is durable, per worker.
     durable_next: [u64; MAX_WORKERS],
+    /// What keeps the SGD thread from its next update.
+    waiting: Waiting,
     stats: Option<UpdateStats>,
-    /// New weights to publish (version, flat parameters).
-    weights: Option<(u64, Vec<f32>)>,
+    /// New weights to publish.
+    weights: Option<Published>,
     /// Training is over; the thread only stores what is still arriving.
     done: bool,
 }
@@ -91,6 +104,45 @@ struct SeenWorker {
     pid: u32,
     /// The next sequence number it will send: all below were sent.
     next_seq: u64,
+    waiting: Waiting,
+    unacked: u64,
+    outbox_capacity: u64,
+    heard: Instant,
+}
+
+/// How long a worker counts as alive after its last heartbeat (sent every 500 ms).
+const WORKER_SILENT: Duration = Duration::from_secs(5);
+
+/// The live workers as the stall report shows them.
+fn live_workers(seen: &[Option<SeenWorker>; MAX_WORKERS], ack: &Ack) -> Vec<schemas::WorkerView> {
+    seen.iter()
+        .enumerate()
+        .filter_map(|(w, s)| s.map(|s| (w, s)))
+        .filter(|(_, s)| {
+            !matches!(s.state, WorkerState::Dead | WorkerState::Stopped)
+                && s.heard.elapsed() < WORKER_SILENT
+        })
+        .map(|(w, s)| schemas::WorkerView {
+            worker_id: w as u32,
+            waiting: s.waiting,
+            unacked: s.unacked,
+            outbox_capacity: s.outbox_capacity,
+            acked: ack.for_worker(w as u32),
+        })
+        .collect()
+}
+
+/// Obeys a `Control` command meant for the learner.
+fn apply_control(controls: &Controls, command: Option<schemas::Command>) {
+    use schemas::Command;
+    let Some(command) = command else { return };
+    tracing::info!(?command, "control command");
+    match command {
+        Command::Pause => controls.paused.store(true, Ordering::Relaxed),
+        Command::Resume => controls.paused.store(false, Ordering::Relaxed),
+        Command::Checkpoint => controls.checkpoint.store(true, Ordering::Relaxed),
+        Command::Stop => controls.stop.store(true, Ordering::Relaxed),
+    }
 }
 
 /// A random identity for this learner process (never 0): workers notice a restart by it.
@@ -119,12 +171,13 @@ pub fn run(
     let mut acks = bus.publisher::<Ack>()?;
     let mut stats_pub = bus.publisher::<LearnerStats>()?;
     let mut statuses = bus.subscriber::<WorkerStatus>()?;
+    let mut commands = bus.subscriber::<schemas::Control>()?;
 
     let (to_sgd, from_bus) = channel::unbounded::<Incoming>();
     let mut to_sgd = Some(to_sgd);
     let (to_bus, from_sgd) = channel::unbounded::<Progress>();
     let (param_tx, param_rx) = channel::bounded::<Result<usize, String>>(1);
-    let sgd_stop = AtomicBool::new(false);
+    let controls = Controls::default();
 
     std::thread::scope(|scope| -> Result<LearnerSummary, LearnerError> {
         let sgd = scope.spawn(|| {
@@ -134,7 +187,7 @@ pub fn run(
                 device,
                 run_dir,
                 resume,
-                stop: &sgd_stop,
+                controls: &controls,
             };
             let r = sgd_thread(&ctx, from_bus, to_bus, &param_tx);
             if let Err(e) = &r {
@@ -168,6 +221,11 @@ pub fn run(
         let mut last_arrival = Instant::now();
         let mut workers_seen: [Option<SeenWorker>; MAX_WORKERS] = [None; MAX_WORKERS];
         let mut first_update: Option<(Instant, u64)> = None;
+        let mut learner_waiting = Waiting::Nothing;
+        let stall_timeout = Duration::from_secs_f64(cfg.run.stall_timeout_s);
+        let mut stall_watch = StallWatch::new(stall_timeout, Instant::now());
+        let mut last_stall_log = None::<Instant>;
+        let mut cannot_go_on: Option<String> = None;
         let run_id = bus.run_id();
         // Stamped here: workers judge the learner's liveness by the counter's age.
         let rate_counter = |s: &LearnerSummary| RateCounter {
@@ -213,7 +271,16 @@ pub fn run(
                         state,
                         pid: status.pid,
                         next_seq: status.next_seq,
+                        waiting: status.waiting(),
+                        unacked: status.unacked,
+                        outbox_capacity: status.outbox_capacity,
+                        heard: Instant::now(),
                     });
+                }
+            }
+            while let Some(c) = commands.try_recv()? {
+                if c.applies_to(schemas::TARGET_LEARNER) {
+                    apply_control(&controls, c.command());
                 }
             }
             // 2. Progress from the SGD thread.
@@ -232,6 +299,7 @@ pub fn run(
                         summary.rejected = p.tally.rejected;
                         summary.duplicates = p.tally.duplicates;
                         buffer_len = p.buffer_len;
+                        learner_waiting = p.waiting;
                         for w in 0..MAX_WORKERS {
                             ack.next_seq[w] = p.received_next[w];
                             ack.highest_stored_seq[w] =
@@ -281,6 +349,26 @@ pub fn run(
             weights.tick()?;
             acks.tick()?;
             if last_report.elapsed() >= Duration::from_millis(500) {
+                let live = live_workers(&workers_seen, &ack);
+                let stall = (!training_done)
+                    .then(|| {
+                        let (sgd, stored) = (summary.sgd_steps, summary.stored);
+                        stall_watch.observe(Instant::now(), sgd, stored, learner_waiting, live)
+                    })
+                    .flatten();
+                let stalled_s = stall.as_ref().map_or(0.0, |s| s.secs as f32);
+                if let Some(stall) = &stall
+                    && last_stall_log.is_none_or(|t| t.elapsed() >= stall_timeout)
+                {
+                    let report = schemas::stall::explain(stall);
+                    tracing::warn!("run stalled: {report}");
+                    last_stall_log = Some(Instant::now());
+                    if stall.cannot_go_on() && cannot_go_on.is_none() {
+                        tracing::error!("the run cannot go on: stopping with a final checkpoint");
+                        cannot_go_on = Some(report);
+                        controls.stop.store(true, Ordering::Relaxed);
+                    }
+                }
                 let dt = last_steps.1.elapsed().as_secs_f32();
                 if dt >= 5.0 {
                     sgd_rate = (summary.sgd_steps - last_steps.0) as f32 / dt;
@@ -300,6 +388,7 @@ pub fn run(
                 let or_nan = |v: Option<f64>| v.map_or(f32::NAN, |v| v as f32);
                 stats_pub.send(LearnerStats {
                     sgd_steps: summary.sgd_steps,
+                    max_train_steps: cfg.run.max_train_steps,
                     env_steps_stored: summary.stored,
                     buffer_len,
                     weights_version: summary.weights_version,
@@ -312,6 +401,8 @@ pub fn run(
                     entropy: or_nan(s.entropy),
                     q_mean: s.q_mean as f32,
                     demo_loss: or_nan(s.demo_loss),
+                    waiting: learner_waiting as u32,
+                    stalled_s,
                     ..Default::default()
                 })?;
                 stats_pub.tick()?;
@@ -335,23 +426,26 @@ pub fn run(
                 Some(_) => false,
             });
             let quiet = last_arrival.elapsed();
+            // A run that cannot go on has nothing more coming to wait for.
             if training_done
                 && ((caught_up && quiet > Duration::from_millis(500))
-                    || quiet > Duration::from_secs(30))
+                    || quiet > Duration::from_secs(30)
+                    || cannot_go_on.is_some())
             {
                 to_sgd = None;
             }
             if finished {
                 counter.set(rate_counter(&summary))?;
                 acks.send(ack)?;
-                return match sgd.join() {
-                    Ok(Ok(())) => Ok(summary),
-                    Ok(Err(e)) => Err(e),
-                    Err(_) => Err(LearnerError::SgdThread),
+                return match (sgd.join(), cannot_go_on) {
+                    (Ok(Ok(())), Some(report)) => Err(LearnerError::Stalled { report }),
+                    (Ok(Ok(())), None) => Ok(summary),
+                    (Ok(Err(e)), _) => Err(e),
+                    (Err(_), _) => Err(LearnerError::SgdThread),
                 };
             }
             if stop.load(Ordering::Relaxed) {
-                sgd_stop.store(true, Ordering::Relaxed);
+                controls.stop.store(true, Ordering::Relaxed);
             }
             if n == 0 {
                 std::thread::sleep(Duration::from_micros(500));
@@ -366,7 +460,18 @@ struct SgdContext<'a> {
     device: tch::Device,
     run_dir: &'a Path,
     resume: bool,
-    stop: &'a AtomicBool,
+    controls: &'a Controls,
+}
+
+/// What the bus thread asks of the SGD thread, from signals and `Control` commands.
+#[derive(Default)]
+struct Controls {
+    /// Finish: the final checkpoint, then exit.
+    stop: AtomicBool,
+    /// No SGD step until cleared; transitions are still stored and made durable.
+    paused: AtomicBool,
+    /// Checkpoint at the next chance.
+    checkpoint: AtomicBool,
 }
 
 /// The SGD thread's state between updates.
@@ -377,8 +482,9 @@ struct Learning {
     tally: Tally,
     intake: Intake,
     durable_next: [u64; MAX_WORKERS],
-    /// Complete expert episodes stored since this learner started.
-    demos_in: u64,
+    policy: CheckpointPolicy,
+    /// What keeps the SGD thread from updating (reported to the bus thread).
+    waiting: Waiting,
 }
 
 impl Learning {
@@ -429,7 +535,8 @@ impl Learning {
             tally: Tally::default(),
             intake: Intake::new(&sequencing),
             durable_next: [0; MAX_WORKERS],
-            demos_in: 0,
+            policy: CheckpointPolicy::of(cfg),
+            waiting: Waiting::Nothing,
         })
     }
 
@@ -478,7 +585,8 @@ impl Learning {
             tally: state.tally,
             buffer: state.buffer,
             durable_next,
-            demos_in: 0,
+            policy: CheckpointPolicy::of(ctx.cfg),
+            waiting: Waiting::Nothing,
         })
     }
 
@@ -537,12 +645,11 @@ impl Learning {
             rng,
             tally,
             intake,
-            demos_in,
             ..
         } = self;
         let demo_end = t.expert() && t.flags.contains(TransitionFlags::LAST);
         if intake.offer(t, tally, |t| store(buffer, t, rng)) == Offer::Stored && demo_end {
-            *demos_in += 1;
+            tally.demos += 1;
         }
     }
 
@@ -609,10 +716,90 @@ impl Learning {
         Ok(Some(loss))
     }
 
+    /// What keeps the learner from its next update, or [`Waiting::Nothing`].
+    fn what_blocks(&self, cfg: &RunConfig, limiter: &RateLimiter, controls: &Controls) -> Waiting {
+        if controls.paused.load(Ordering::Relaxed) {
+            Waiting::Paused
+        } else if (self.buffer.len() as u64) < cfg.sac.training_offset.max(1) {
+            Waiting::TrainingOffset
+        } else if !limiter.learner_may_update(self.tally.agent_steps, self.tally.sgd_steps) {
+            Waiting::AgentSteps
+        } else {
+            Waiting::Nothing
+        }
+    }
+
+    /// One SGD step with what follows it: the weights to publish (`run.weights_every`), the
+    /// checkpoint when due, the actor snapshot (`run.snapshot_every`).
+    fn update(
+        &mut self,
+        ctx: &SgdContext<'_>,
+        batch: &mut Batch,
+        version: &mut u64,
+    ) -> Result<(UpdateStats, Option<Published>), LearnerError> {
+        let cfg = ctx.cfg;
+        let stats = self.sgd_step(cfg, ctx.device, batch)?;
+        let step = self.tally.sgd_steps;
+        let publish =
+            step.is_multiple_of(cfg.run.weights_every.max(1)) || step == cfg.run.max_train_steps;
+        let from = WeightsFrom::Update {
+            step,
+            critic_loss: stats.critic_loss,
+        };
+        let weights = if publish {
+            let flat = publishable(equi::params::to_flat(&self.sac.actor_vs)?, from)?;
+            *version += 1;
+            self.tally.weights_version = *version;
+            Some((*version, flat))
+        } else {
+            None
+        };
+        let ckpt_path = ctx.run_dir.join(CHECKPOINT_FILE);
+        let interval = self.policy.interval_due(step);
+        self.checkpoint_if_due(cfg, &ckpt_path, ctx.controls, interval, from)?;
+        if cfg.run.snapshot_every > 0 && step.is_multiple_of(cfg.run.snapshot_every) {
+            self.save_actors(
+                &snapshot(ctx.run_dir, "actor", step),
+                &snapshot(ctx.run_dir, "online", step),
+            )?;
+        }
+        Ok((stats, weights))
+    }
+
+    /// Checkpoints when `interval` says so, when a worker's outbox passes the fill mark
+    /// ([`CheckpointPolicy`]) or when a `Checkpoint` command asked; returns whether it did.
+    /// The actor is checked first (`from` made it), so that no checkpoint holds a diverged one.
+    fn checkpoint_if_due(
+        &mut self,
+        cfg: &RunConfig,
+        path: &Path,
+        controls: &Controls,
+        interval: bool,
+        from: WeightsFrom,
+    ) -> Result<bool, LearnerError> {
+        let outbox = self
+            .policy
+            .outbox_due(&self.intake.next_seq(), &self.durable_next);
+        let asked = controls.checkpoint.swap(false, Ordering::Relaxed);
+        if !(interval || asked || outbox.is_some()) {
+            return Ok(false);
+        }
+        publishable(equi::params::to_flat(&self.sac.actor_vs)?, from)?;
+        if let Some(worker) = outbox {
+            tracing::debug!(
+                worker,
+                mark = self.policy.fill_mark(),
+                "outbox half full: checkpoint"
+            );
+        }
+        self.checkpoint(cfg, path)?;
+        Ok(true)
+    }
+
     fn progress(
         &self,
         stats: Option<UpdateStats>,
-        weights: Option<(u64, Vec<f32>)>,
+        weights: Option<Published>,
         done: bool,
     ) -> Progress {
         Progress {
@@ -620,6 +807,7 @@ impl Learning {
             buffer_len: self.buffer.entries() as u64,
             received_next: self.intake.next_seq(),
             durable_next: self.durable_next,
+            waiting: self.waiting,
             stats,
             weights,
             done,
@@ -844,44 +1032,29 @@ fn sgd_thread(
     if let Some(flat) = initial {
         send(l.progress(None, Some((version, flat)), false))?;
     }
-    while l.tally.sgd_steps < cfg.run.max_train_steps && !ctx.stop.load(Ordering::Relaxed) {
+    // What made the actor a checkpoint between updates holds.
+    let mut last = if ctx.resume {
+        WeightsFrom::Checkpoint
+    } else {
+        WeightsFrom::Init
+    };
+    while l.tally.sgd_steps < cfg.run.max_train_steps && !ctx.controls.stop.load(Ordering::Relaxed)
+    {
         let got = l.take_all(&incoming);
-        let ready = l.buffer.len() as u64 >= cfg.sac.training_offset.max(1);
-        if ready && limiter.learner_may_update(l.tally.agent_steps, l.tally.sgd_steps) {
-            let stats = l.sgd_step(cfg, ctx.device, &mut batch)?;
-            let step = l.tally.sgd_steps;
-            let publish =
-                step % cfg.run.weights_every.max(1) == 0 || step == cfg.run.max_train_steps;
-            let checkpoint = step % cfg.run.checkpoint_every == 0;
-            // Checked before a checkpoint too, so that no checkpoint holds a diverged actor.
-            let flat = if publish || checkpoint {
-                let from = WeightsFrom::Update {
-                    step,
-                    critic_loss: stats.critic_loss,
-                };
-                Some(publishable(equi::params::to_flat(&l.sac.actor_vs)?, from)?)
-            } else {
-                None
+        let waiting = l.what_blocks(cfg, &limiter, ctx.controls);
+        let changed = waiting != l.waiting;
+        l.waiting = waiting;
+        if waiting == Waiting::Nothing {
+            let (stats, weights) = l.update(ctx, &mut batch, &mut version)?;
+            last = WeightsFrom::Update {
+                step: l.tally.sgd_steps,
+                critic_loss: stats.critic_loss,
             };
-            let weights = match flat {
-                Some(flat) if publish => {
-                    version += 1;
-                    l.tally.weights_version = version;
-                    Some((version, flat))
-                }
-                _ => None,
-            };
-            if checkpoint {
-                l.checkpoint(cfg, &ckpt_path)?;
-            }
-            if cfg.run.snapshot_every > 0 && step % cfg.run.snapshot_every == 0 {
-                l.save_actors(
-                    &snapshot(ctx.run_dir, "actor", step),
-                    &snapshot(ctx.run_dir, "online", step),
-                )?;
-            }
             send(l.progress(Some(stats), weights, false))?;
-        } else if got > 0 {
+        } else if l.checkpoint_if_due(cfg, &ckpt_path, ctx.controls, false, last)?
+            || got > 0
+            || changed
+        {
             send(l.progress(None, None, false))?;
         } else {
             std::thread::sleep(Duration::from_millis(1));
@@ -915,12 +1088,13 @@ fn pretrained(
     batch: &mut Batch,
 ) -> Result<Option<Vec<f32>>, LearnerError> {
     let cfg = ctx.cfg;
-    if l.buffer.is_empty() {
-        wait_for_demos(l, cfg, incoming, ctx.stop, send)?;
-    }
-    let Some(loss) = l.pretrain(cfg, ctx.device, batch, ctx.stop)? else {
+    wait_for_demos(l, ctx, incoming, send)?;
+    l.waiting = Waiting::Pretraining;
+    send(l.progress(None, None, false))?;
+    let Some(loss) = l.pretrain(cfg, ctx.device, batch, &ctx.controls.stop)? else {
         return Ok(None);
     };
+    l.waiting = Waiting::Nothing;
     let flat = publishable(
         equi::params::to_flat(&l.sac.actor_vs)?,
         WeightsFrom::Pretraining { loss },
@@ -947,23 +1121,29 @@ fn snapshot(run_dir: &Path, kind: &str, step: u64) -> PathBuf {
 const DEMO_STALL: Duration = Duration::from_secs(120);
 
 /// Takes transitions until all `env.expert_episodes` demonstrations are stored (or the run
-/// stops), keeping the bus thread informed so the workers' outboxes drain.
+/// stops), checkpointing when an outbox passes its fill mark and keeping the bus thread
+/// informed, so the workers' outboxes drain.
 fn wait_for_demos(
     l: &mut Learning,
-    cfg: &RunConfig,
+    ctx: &SgdContext<'_>,
     incoming: &Receiver<Incoming>,
-    stop: &AtomicBool,
     send: &impl Fn(Progress) -> Result<(), LearnerError>,
 ) -> Result<(), LearnerError> {
+    let (cfg, controls) = (ctx.cfg, ctx.controls);
+    let path = ctx.run_dir.join(CHECKPOINT_FILE);
     let want = u64::from(cfg.env.expert_episodes);
     let mut heard = Instant::now();
-    while l.demos_in < want && !stop.load(Ordering::Relaxed) {
-        if l.take_all(incoming) > 0 {
+    l.waiting = Waiting::Demonstrations;
+    while l.tally.demos < want && !controls.stop.load(Ordering::Relaxed) {
+        let got = l.take_all(incoming);
+        if got > 0 {
             heard = Instant::now();
+        }
+        if l.checkpoint_if_due(cfg, &path, controls, false, WeightsFrom::Init)? || got > 0 {
             send(l.progress(None, None, false))?;
-        } else if l.demos_in > 0 && heard.elapsed() > DEMO_STALL {
+        } else if l.tally.demos > 0 && heard.elapsed() > DEMO_STALL {
             tracing::warn!(
-                have = l.demos_in,
+                have = l.tally.demos,
                 want,
                 secs = DEMO_STALL.as_secs(),
                 "no transition for a while with the expert phase unfinished (a worker restarted \
@@ -975,7 +1155,7 @@ fn wait_for_demos(
         }
     }
     tracing::info!(
-        demonstrations = l.demos_in,
+        demonstrations = l.tally.demos,
         transitions = l.buffer.len(),
         "demonstrations in"
     );
@@ -1013,7 +1193,7 @@ mod tests {
         cfg: &'a RunConfig,
         run_dir: &'a Path,
         resume: bool,
-        stop: &'a AtomicBool,
+        controls: &'a Controls,
     ) -> SgdContext<'a> {
         SgdContext {
             cfg,
@@ -1021,7 +1201,7 @@ mod tests {
             device: tch::Device::Cpu,
             run_dir,
             resume,
-            stop,
+            controls,
         }
     }
 
@@ -1063,9 +1243,9 @@ mod tests {
     fn options_this_learner_does_not_implement_are_refused_by_name() {
         let _rng = crate::torch_rng_lock();
         let dir = tempfile::tempdir().unwrap();
-        let stop = AtomicBool::new(false);
+        let controls = Controls::default();
         let refused = |cfg: RunConfig| {
-            build_sac(&context(&cfg, dir.path(), false, &stop))
+            build_sac(&context(&cfg, dir.path(), false, &controls))
                 .err()
                 .map(|e| e.to_string())
         };
@@ -1090,8 +1270,8 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let mut cfg = config();
         cfg.sac.critic_warmup_steps = 2;
-        let stop = AtomicBool::new(false);
-        let ctx = context(&cfg, dir.path(), false, &stop);
+        let controls = Controls::default();
+        let ctx = context(&cfg, dir.path(), false, &controls);
         let mut l = Learning::fresh(&ctx).unwrap();
         for seq in 0..6 {
             l.take(transition(0, seq, seq == 5));
@@ -1136,8 +1316,8 @@ mod tests {
         // With priorities and an averaged actor, so that they round-trip too.
         cfg.buffer.sampling = Sampling::Prioritized;
         cfg.sac.actor_average = 0.9;
-        let stop = AtomicBool::new(false);
-        let mut ctx = context(&cfg, dir.path(), false, &stop);
+        let controls = Controls::default();
+        let mut ctx = context(&cfg, dir.path(), false, &controls);
         let mut a = Learning::fresh(&ctx).unwrap();
         for seq in 0..6 {
             a.take(transition(0, seq, seq == 5));
@@ -1270,8 +1450,8 @@ mod tests {
         let mut cfg = config();
         cfg.sac.actor_average = 0.9;
         cfg.sac.pretrain_steps = 3;
-        let stop = AtomicBool::new(false);
-        let ctx = context(&cfg, dir.path(), false, &stop);
+        let controls = Controls::default();
+        let ctx = context(&cfg, dir.path(), false, &controls);
         let mut l = Learning::fresh(&ctx).unwrap();
         for t in demonstration() {
             l.take(t);
@@ -1280,7 +1460,12 @@ mod tests {
         let before = flat(&l.sac.actor_vs);
         assert_eq!(flat(l.sac.delivered_actor()), before);
         let loss = l
-            .pretrain(&cfg, tch::Device::Cpu, &mut Batch::default(), &stop)
+            .pretrain(
+                &cfg,
+                tch::Device::Cpu,
+                &mut Batch::default(),
+                &controls.stop,
+            )
             .unwrap()
             .expect("pre-training stopped without a stop");
         assert!(loss.is_finite() && loss > 0.0, "clone loss {loss}");
@@ -1305,8 +1490,9 @@ mod tests {
         // Runs the SGD thread on `sent` (then a closed channel); returns the weights it
         // published.
         let run = |resume: bool, stopped: bool, sent: Vec<Incoming>| -> Vec<Vec<f32>> {
-            let stop = AtomicBool::new(stopped);
-            let ctx = context(&cfg, dir.path(), resume, &stop);
+            let controls = Controls::default();
+            controls.stop.store(stopped, Ordering::Relaxed);
+            let ctx = context(&cfg, dir.path(), resume, &controls);
             let (tx, incoming) = channel::unbounded();
             for t in sent {
                 tx.send(t).unwrap();
@@ -1327,8 +1513,8 @@ mod tests {
             "published before pre-training"
         );
         let path = dir.path().join(CHECKPOINT_FILE);
-        let stop = AtomicBool::new(false);
-        let stored = Learning::resumed(&context(&cfg, dir.path(), true, &stop), &path).unwrap();
+        let controls = Controls::default();
+        let stored = Learning::resumed(&context(&cfg, dir.path(), true, &controls), &path).unwrap();
         assert_eq!(
             stored.buffer.len(),
             6,
@@ -1353,9 +1539,10 @@ mod tests {
         long.sac.pretrain_steps = 1_000_000;
         let mut short = long.clone();
         short.sac.pretrain_steps = 3;
-        let stop = AtomicBool::new(false);
+        let controls = Controls::default();
+        let stop = &controls.stop;
         let demonstrated = || {
-            let mut l = Learning::fresh(&context(&short, dir.path(), false, &stop)).unwrap();
+            let mut l = Learning::fresh(&context(&short, dir.path(), false, &controls)).unwrap();
             for t in demonstration() {
                 l.take(t);
             }
@@ -1376,7 +1563,12 @@ mod tests {
                 stop.store(true, Ordering::Relaxed);
             });
             stopped
-                .pretrain(&long, tch::Device::Cpu, &mut Batch::default(), &stop)
+                .pretrain(
+                    &long,
+                    tch::Device::Cpu,
+                    &mut Batch::default(),
+                    &controls.stop,
+                )
                 .unwrap()
         });
         assert_eq!(loss, None, "pre-training ran on after a stop");
@@ -1388,9 +1580,14 @@ mod tests {
         stop.store(false, Ordering::Relaxed);
         let mut never_stopped = demonstrated();
         for l in [&mut stopped, &mut never_stopped] {
-            l.pretrain(&short, tch::Device::Cpu, &mut Batch::default(), &stop)
-                .unwrap()
-                .expect("pre-training stopped without a stop");
+            l.pretrain(
+                &short,
+                tch::Device::Cpu,
+                &mut Batch::default(),
+                &controls.stop,
+            )
+            .unwrap()
+            .expect("pre-training stopped without a stop");
         }
         assert_ne!(
             flat(&never_stopped),
@@ -1405,8 +1602,8 @@ mod tests {
         let _rng = crate::torch_rng_lock();
         let dir = tempfile::tempdir().unwrap();
         let cfg = config();
-        let stop = AtomicBool::new(false);
-        let ctx = context(&cfg, dir.path(), true, &stop);
+        let controls = Controls::default();
+        let ctx = context(&cfg, dir.path(), true, &controls);
         let path = dir.path().join(CHECKPOINT_FILE);
         let mut l = Learning::fresh(&ctx).unwrap();
         l.checkpoint(&cfg, &path).unwrap();

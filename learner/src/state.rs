@@ -24,7 +24,7 @@ pub const CHECKPOINT_FILE: &str = "checkpoint.eqlk";
 /// Bumped whenever [`LearnerState`]'s layout changes, or what its network parameters mean (4:
 /// the kernel basis became e2cnn's per-irrep elements, `equi::basis::BASIS_VERSION` 2; 5: the
 /// averaged actor).
-pub const STATE_FORMAT: u32 = 5;
+pub const STATE_FORMAT: u32 = 6;
 
 /// Per-worker intake bookkeeping that must survive a restart.
 #[derive(
@@ -68,6 +68,9 @@ pub struct Tally {
     pub out_of_order: u64,
     /// Newest weights version published.
     pub weights_version: u64,
+    /// Complete expert episodes stored: a learner resumed in the expert phase waits for the
+    /// rest before it pre-trains.
+    pub demos: u64,
 }
 
 /// ChaCha8's position, enough to continue its stream exactly.

@@ -6,10 +6,12 @@
 //! figures offline, with mean ± standard error over runs when given several files;
 //! `monitor eval-curve <run>...` draws greedy success against env steps from the evaluated
 //! actor snapshots ([`evals`]); `monitor summary <run>...` prints finished runs' results as
-//! a Markdown table ([`summary`]).
+//! a Markdown table ([`summary`]); `monitor --run R control <command>` sends the run a
+//! command ([`control`]).
 //!
 //! It never slows the run: it only subscribes, every service it reads overwrites (or, for
-//! transitions, skips it) when it lags, and it publishes nothing.
+//! transitions, skips it) when it lags, and it publishes nothing but the commands it is told
+//! to send.
 //!
 //! Must not know: anything it does not read from the bus or from metrics files.
 //!
@@ -21,6 +23,7 @@
 //! assert_eq!(c.se[0], Some(0.5));
 //! ```
 
+pub mod control;
 pub mod evals;
 pub mod live;
 pub mod metrics;

@@ -39,6 +39,11 @@ pub enum MonitorError {
     /// A figure cannot be written.
     #[error(transparent)]
     Plot(#[from] plot::PlotError),
+    /// A control command reached no process of the run.
+    #[error(
+        "no process of run '{run}' listens for control commands (waited {secs} s): is the run's learner running under that name?"
+    )]
+    NoReceiver { run: String, secs: u64 },
 }
 
 /// What an attach session saw, returned when it detaches.

@@ -80,6 +80,35 @@ enum Cmd {
         #[arg(long, default_value_t = 0.9)]
         target: f64,
     },
+    /// Send a command to the run named by --run: the learner pauses its SGD steps (it still
+    /// stores and checkpoints what arrives), resumes, checkpoints now, or stops cleanly.
+    Control {
+        #[arg(value_enum)]
+        command: ControlCommand,
+        /// A worker id to address instead of the learner.
+        #[arg(long)]
+        worker: Option<u32>,
+    },
+}
+
+/// A [`schemas::Command`] on the command line.
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+enum ControlCommand {
+    Pause,
+    Resume,
+    Checkpoint,
+    Stop,
+}
+
+impl From<ControlCommand> for schemas::Command {
+    fn from(c: ControlCommand) -> Self {
+        match c {
+            ControlCommand::Pause => schemas::Command::Pause,
+            ControlCommand::Resume => schemas::Command::Resume,
+            ControlCommand::Checkpoint => schemas::Command::Checkpoint,
+            ControlCommand::Stop => schemas::Command::Stop,
+        }
+    }
 }
 
 fn main() -> Result<()> {
@@ -89,6 +118,8 @@ fn main() -> Result<()> {
                 .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn")),
         )
         .with_writer(std::io::stderr)
+        // Colours only on a terminal: log files stay plain text.
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .init();
     let args = Args::parse();
     match args.cmd {
@@ -143,6 +174,15 @@ fn main() -> Result<()> {
                 .collect::<Result<Vec<_>, _>>()
                 .context("summarise the runs")?;
             print!("{}", monitor::summary::markdown(&rows, target));
+        }
+        Some(Cmd::Control { command, worker }) => {
+            let run = args
+                .run
+                .context("--run names the run to send the command to")?;
+            let target = worker.unwrap_or(schemas::TARGET_LEARNER);
+            let reached = monitor::control::send(&run, command.into(), target)
+                .with_context(|| format!("send {command:?} to run '{run}'"))?;
+            println!("sent {command:?} to run '{run}' ({reached} receivers)");
         }
         None => {
             let run = args.run.context("--run is required to attach")?;

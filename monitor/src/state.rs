@@ -16,6 +16,8 @@ pub struct RunState {
     worker_steps: BTreeMap<u32, u64>,
     /// Latest state per worker id.
     worker_states: BTreeMap<u32, WorkerState>,
+    /// Latest heartbeat per worker id (what it waits for, its outbox).
+    worker_status: BTreeMap<u32, WorkerStatus>,
     /// Workers whose processes are on the bus now (from the node list).
     pub workers_alive: usize,
     pub episodes: u64,
@@ -113,6 +115,33 @@ impl RunState {
         if let Some(s) = w.state() {
             self.worker_states.insert(w.worker_id, s);
         }
+        self.worker_status.insert(w.worker_id, *w);
+    }
+
+    /// The learner's stall report, rebuilt from the same messages the learner reads, while
+    /// it reports one.
+    pub fn stall(&self) -> Option<schemas::Stall> {
+        let l = self.learner.filter(|l| l.stalled_s > 0.0)?;
+        let workers = self
+            .worker_status
+            .values()
+            .filter(|w| !matches!(w.state(), Some(WorkerState::Dead | WorkerState::Stopped)))
+            .map(|w| schemas::WorkerView {
+                worker_id: w.worker_id,
+                waiting: w.waiting(),
+                unacked: w.unacked,
+                outbox_capacity: w.outbox_capacity,
+                // The outbox holds every number from the one after the last ack on.
+                acked: w.next_seq.checked_sub(w.unacked + 1),
+            })
+            .collect();
+        Some(schemas::Stall {
+            secs: f64::from(l.stalled_s),
+            sgd_steps: l.sgd_steps,
+            stored: l.env_steps_stored,
+            learner: schemas::Waiting::from_code(l.waiting),
+            workers,
+        })
     }
 
     /// Workers last reported dead.
@@ -142,8 +171,8 @@ impl RunState {
                 l.buffer_len
             )),
             Some(l) => line.push_str(&format!(
-                " | sgd {} ({:.2}/s) | utd {:.2} | buffer {} | critic {:.4} actor {:.4} | alpha {:.4}",
-                l.sgd_steps, l.sgd_steps_per_s, l.update_to_data, l.buffer_len, l.critic_loss, l.actor_loss, l.alpha
+                " | sgd {}/{} ({:.2}/s{}) | utd {:.2} | buffer {} | critic {:.4} actor {:.4} | alpha {:.4}",
+                l.sgd_steps, l.max_train_steps, l.sgd_steps_per_s, eta(l), l.update_to_data, l.buffer_len, l.critic_loss, l.actor_loss, l.alpha
             )),
             None => line.push_str(" | learner: no report yet"),
         }
@@ -151,7 +180,27 @@ impl RunState {
         if !dead.is_empty() {
             line.push_str(&format!(" | dead workers {dead:?}"));
         }
+        if let Some(stall) = self.stall() {
+            line.push_str(&format!(" | STALLED: {}", schemas::stall::explain(&stall)));
+        }
         line
+    }
+}
+
+/// ", ETA 12 min" from the learner's rate and the SGD steps left; empty while it has none.
+fn eta(l: &LearnerStats) -> String {
+    let left = l.max_train_steps.saturating_sub(l.sgd_steps) as f64;
+    let rate = f64::from(l.sgd_steps_per_s);
+    if left == 0.0 || rate.is_nan() || rate <= 0.0 {
+        return String::new();
+    }
+    let secs = left / rate;
+    if secs < 90.0 {
+        format!(", ETA {secs:.0} s")
+    } else if secs < 5400.0 {
+        format!(", ETA {:.0} min", secs / 60.0)
+    } else {
+        format!(", ETA {:.1} h", secs / 3600.0)
     }
 }
 
@@ -206,6 +255,8 @@ mod tests {
         s.on_learner(
             &LearnerStats {
                 sgd_steps: 7,
+                max_train_steps: 907,
+                sgd_steps_per_s: 0.5,
                 alpha: 0.01,
                 ..Default::default()
             },
@@ -214,9 +265,46 @@ mod tests {
         s.on_worker(&WorkerStatus::dead(schemas::RunId(1), 3, 99));
         let line = s.status_line();
         assert!(
-            line.contains("sgd 7")
+            line.contains("sgd 7/907 (0.50/s, ETA 30 min)")
                 && line.contains("alpha 0.0100")
                 && line.contains("dead workers [3]"),
+            "{line}"
+        );
+    }
+
+    #[test]
+    fn a_stalled_learner_puts_its_report_with_the_workers_outboxes_on_the_status_line() {
+        let mut s = RunState::default();
+        let worker = WorkerStatus {
+            worker_id: 0,
+            state: WorkerState::Paused as u32,
+            next_seq: 2048,
+            unacked: 2048,
+            outbox_capacity: 2048,
+            waiting: schemas::Waiting::Ack as u32,
+            ..Default::default()
+        };
+        s.on_worker(&worker);
+        let stats = LearnerStats {
+            sgd_steps: 955,
+            env_steps_stored: 2048,
+            waiting: schemas::Waiting::AgentSteps as u32,
+            ..Default::default()
+        };
+        s.on_learner(&stats, 1.0);
+        assert!(!s.status_line().contains("STALLED"), "not stalled yet");
+        s.on_learner(
+            &LearnerStats {
+                stalled_s: 61.0,
+                ..stats
+            },
+            62.0,
+        );
+        let line = s.status_line();
+        assert!(
+            line.contains("STALLED: no SGD step and no stored transition for 61 s")
+                && line.contains("worker 0 waits for an acknowledgement")
+                && line.contains("outbox 2048/2048, last ack none"),
             "{line}"
         );
     }

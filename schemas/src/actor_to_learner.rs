@@ -277,6 +277,12 @@ pub struct WorkerStatus {
     pub unacked: u64,
     /// Weights version in use; 0 = none yet.
     pub weights_version: u64,
+    /// Transitions the outbox keeps at most (`[run] outbox_capacity` as the worker read it).
+    pub outbox_capacity: u64,
+    /// What the worker waits for: a [`crate::stall::Waiting`] code.
+    pub waiting: u32,
+    /// Reserved, always 0 (keeps the size a multiple of 8 without implicit padding).
+    pub reserved: u32,
 }
 
 impl WorkerStatus {
@@ -293,6 +299,10 @@ impl WorkerStatus {
 
     pub fn state(&self) -> Option<WorkerState> {
         WorkerState::from_code(self.state)
+    }
+
+    pub fn waiting(&self) -> crate::stall::Waiting {
+        crate::stall::Waiting::from_code(self.waiting)
     }
 }
 

@@ -163,12 +163,17 @@ pub struct RunSection {
     /// The learner publishes actor weights every this many SGD updates.
     pub weights_every: u64,
     /// The learner checkpoints every this many SGD updates (and on a clean stop); a
-    /// transition is acknowledged once a checkpoint holds it.
+    /// transition is acknowledged once a checkpoint holds it. It also checkpoints whenever
+    /// half of a worker's outbox awaits acknowledgement, so no interval can stall a run.
     pub checkpoint_every: u64,
     /// Transitions each worker keeps until acknowledged, to re-send after a learner restart
-    /// (~128 KB each): at least `checkpoint_every` / `workers`, with a margin; on the robot
-    /// an hour of steps.
+    /// (~128 KB each). Any size runs; a small one makes the learner checkpoint often (every
+    /// half outbox of transitions).
     pub outbox_capacity: u64,
+    /// Seconds without an SGD step or a stored transition, while a worker is alive, after
+    /// which the learner reports a stall: what each side waits for and what to change. A
+    /// stall in which the learner and every worker wait for each other ends the run.
+    pub stall_timeout_s: f64,
     /// The learner also saves the actor every this many SGD updates, as
     /// `snapshots/actor_<step>.safetensors`, for a greedy-success learning curve (0: never).
     pub snapshot_every: u64,
@@ -184,6 +189,7 @@ impl Default for RunSection {
             weights_every: 1,
             checkpoint_every: 1_000,
             outbox_capacity: 2_048,
+            stall_timeout_s: 60.0,
             snapshot_every: 0,
         }
     }
@@ -559,6 +565,7 @@ impl RunConfig {
         at_least_1("run.weights_every", self.run.weights_every)?;
         at_least_1("run.checkpoint_every", self.run.checkpoint_every)?;
         at_least_1("run.outbox_capacity", self.run.outbox_capacity)?;
+        positive("run.stall_timeout_s", self.run.stall_timeout_s)?;
         at_least_1("env.max_episode_steps", self.env.max_episode_steps.into())?;
         positive("env.dpos_m", self.env.dpos_m.into())?;
         positive("env.drot_rad", self.env.drot_rad.into())?;

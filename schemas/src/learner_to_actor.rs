@@ -172,6 +172,8 @@ pub struct LearnerStats {
     pub stamp: Stamp,
     /// SGD updates done so far in the run.
     pub sgd_steps: u64,
+    /// SGD updates at which the run ends (`run.max_train_steps`).
+    pub max_train_steps: u64,
     /// Env-step transitions received and stored so far (without augmented copies).
     pub env_steps_stored: u64,
     /// Entries in the replay buffer, augmented copies included.
@@ -197,6 +199,13 @@ pub struct LearnerStats {
     /// SACfD's demonstration loss (unweighted MSE of the sampled actions from the expert's on
     /// the batch's expert samples) of the last update; NaN when the batch had none.
     pub demo_loss: f32,
+    /// What the learner waits for: a [`crate::stall::Waiting`] code.
+    pub waiting: u32,
+    /// Seconds since the last SGD step or stored transition, once the run counts as stalled
+    /// (`[run] stall_timeout_s`); 0 while it moves.
+    pub stalled_s: f32,
+    /// Reserved, always 0 (keeps the size a multiple of 8 without implicit padding).
+    pub reserved: u32,
 }
 
 #[cfg(test)]

@@ -20,6 +20,8 @@
 //! - [`learner_to_actor`]: the [`WeightsHeader`] (+ the parameter slice), [`Ack`],
 //!   [`RateCounter`], [`LearnerStats`];
 //! - [`control`]: commands, [`Control`];
+//! - [`stall`]: what each process waits for ([`Waiting`]) and the report of a run that stopped
+//!   moving;
 //! - [`camera`]: the camera bridge's depth frames, [`camera::DepthFrameHeader`] (+ the depth slice).
 //!
 //! Run files that one process writes and another reads: [`EvalResult`] (`eval.json`).
@@ -44,6 +46,7 @@ pub mod env;
 pub mod eval;
 pub mod files;
 pub mod learner_to_actor;
+pub mod stall;
 pub mod stamp;
 
 pub use actor_to_learner::{
@@ -60,8 +63,9 @@ pub use eval::{EvalFileError, EvalResult};
 pub use learner_to_actor::{
     Ack, LearnerStats, NO_SEQ, RateCounter, WeightsError, WeightsHeader, params_checksum,
 };
+pub use stall::{Stall, Waiting, WorkerView};
 pub use stamp::{RunId, Stamp, StampError, is_valid_run_name, unix_ns_now};
 
 /// Version of every wire type in this crate. Bump it whenever a message layout changes, so
 /// that a process built from older code refuses to talk instead of misreading bytes.
-pub const SCHEMA_VERSION: u32 = 3;
+pub const SCHEMA_VERSION: u32 = 4;
