@@ -4,7 +4,8 @@
 #                          [--seed S] [--eval E] [--curve C] [--set section.key=value]...
 #   N         sim workers (default 1)            --task     block_picking (default), ...
 #   --group   d4 (default), c4, c8, d8, so2, o2  --steps    SGD steps (preset's default)
-#   --preset  paper (default; needs a GPU for real time) or quick (a narrow net for CPUs)
+#   --preset  paper (the paper's network; the default where an NVIDIA GPU is found) or quick
+#             (a narrow net for CPUs; the default elsewhere)
 #   --config  a TOML file instead of the preset  --eval     greedy evaluation episodes (50;
 #                                                           0 skips it)
 #   --curve   episodes per actor snapshot (run.snapshot_every) for the greedy learning
@@ -20,7 +21,7 @@ set -euo pipefail
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 cd "$root"
 
-workers=1 preset=paper config="" eval_episodes=50 curve_episodes=20 seed=0 bin="" runs=runs
+workers=1 preset="" config="" eval_episodes=50 curve_episodes=20 seed=0 bin="" runs=runs
 sets=()
 while [ $# -gt 0 ]; do
   case "$1" in
@@ -47,16 +48,30 @@ for flag in "--eval $eval_episodes" "--curve $curve_episodes"; do
     ''|*[!0-9]*) echo "run-sim.sh: ${flag%% *} needs a number of episodes (0 skips it), got '${flag#* }'" >&2; exit 2 ;;
   esac
 done
+step() { printf '\033[1m==> %s\033[0m\n' "$*"; }
+# An NVIDIA GPU: the CUDA libraries are installed and the learner must use it (--device cuda
+# fails loudly instead of training on the CPU).
+gpu=$(nvidia-smi -L 2>/dev/null | head -1 || true)
+if [ -z "$config" ] && [ -z "$preset" ]; then
+  if [ -n "$gpu" ]; then
+    preset=paper
+    step "preset paper (the paper's network): found $gpu; --preset quick for the CPU preset"
+  else
+    preset=quick
+    step "preset quick (the CPU preset): no NVIDIA GPU found (nvidia-smi lists none); --preset paper runs the paper's network, 7-22 h on a CPU"
+  fi
+fi
 if [ -z "$config" ]; then
   config="deploy/presets/$preset.toml"
   [ -f "$config" ] || { echo "run-sim.sh: unknown preset '$preset' (deploy/presets/ has: $(ls deploy/presets | sed 's/\.toml//' | tr '\n' ' '))" >&2; exit 2; }
 fi
 
-step() { printf '\033[1m==> %s\033[0m\n' "$*"; }
 if [ -z "$bin" ]; then
-  deploy/setup.sh --release
+  deploy/setup.sh --release ${gpu:+--cuda}
   bin="$root/target/release"
 fi
+device=auto
+[ -n "$gpu" ] && device=cuda
 
 # The effective config: the file, the flags, the worker count, the seed and the run's name.
 tmpcfg=$(mktemp)
@@ -84,8 +99,16 @@ stop_all() {
 }
 trap stop_all INT TERM
 
-"$bin/learner" --config "$dir/config.toml" --run-dir "$dir" >"$dir/learner.log" 2>&1 &
+"$bin/learner" --config "$dir/config.toml" --run-dir "$dir" --device "$device" >"$dir/learner.log" 2>&1 &
 learner=$!; pids+=("$learner")
+# The learner's first line names its device, dtype and threads: show it here, not only in
+# the log.
+for _ in $(seq 600); do
+  grep -q '^learner for run' "$dir/learner.log" 2>/dev/null && break
+  kill -0 "$learner" 2>/dev/null || break
+  sleep 0.1
+done
+grep -m1 '^learner for run' "$dir/learner.log" || true
 "$bin/monitor" --run "$name" --out "$dir" --plot-every 30 &
 monitor=$!; pids+=("$monitor")
 # A worker that crashes is restarted (up to 5 times) while the learner runs: the learner

@@ -47,7 +47,8 @@ have_torch() {
   v=$(sed -n "s/^__version__ = '\(.*\)'/\1/p" "$venv/torch/version.py" 2>/dev/null) || return 1
   [[ "$v" == "$TORCH_VERSION"* ]] && [ -e "$venv/torch/lib/libtorch_cpu.so" ]
 }
-have_cuda_libs() { ls "$venv"/lib/python3*/site-packages/nvidia/cublas/lib/libcublas.so.* >/dev/null 2>&1; }
+# cuBLAS: nvidia/cublas/lib in the cu12 wheels, nvidia/cu13/lib in the cu13 ones (torch 2.11).
+have_cuda_libs() { ls "$venv"/lib/python3*/site-packages/nvidia/{cublas,cu13}/lib/libcublas.so.* >/dev/null 2>&1; }
 
 if have_torch && { [ $cuda = 0 ] || have_cuda_libs; }; then
   step "PyTorch $TORCH_VERSION already in .venv"

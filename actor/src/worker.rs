@@ -113,9 +113,10 @@ pub enum WorkerError {
         what: &'static str,
         secs: u64,
     },
-    /// The outbox stayed full: the learner acknowledges too rarely for its size.
+    /// The outbox stayed full: the learner does not acknowledge (another outbox size in its
+    /// config, or a learner that cannot checkpoint).
     #[error(
-        "run '{run}': {capacity} transitions await acknowledgement and none came for {secs} s: raise [run] outbox_capacity or lower [run] checkpoint_every"
+        "run '{run}': {capacity} transitions await acknowledgement and none came for {secs} s: the learner checkpoints when half an outbox waits, so check that it runs with this worker's [run] outbox_capacity (its log reports the stall)"
     )]
     OutboxFull {
         run: String,

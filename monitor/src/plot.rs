@@ -47,6 +47,29 @@ pub struct Curve {
     pub mean: Vec<f64>,
     pub se: Vec<Option<f64>>,
     pub runs: usize,
+    /// The raw points behind a smoothed curve, drawn faint (empty: none drawn).
+    pub raw: Vec<(f64, f64)>,
+}
+
+/// Episodes the training curves' moving average is taken over: a point of one episode's
+/// success is 0 or 1, and a bin holds only a few of them.
+pub const SMOOTH_EPISODES: usize = 20;
+
+/// The trailing mean over the last `window` values at each point of one run (in the order
+/// recorded, which is the order the episodes ended).
+pub fn moving_average(run: &[(u64, f64)], window: usize) -> Vec<(u64, f64)> {
+    let window = window.max(1);
+    let mut sum = 0.0;
+    run.iter()
+        .enumerate()
+        .map(|(i, &(x, v))| {
+            sum += v;
+            if i >= window {
+                sum -= run[i - window].1;
+            }
+            (x, sum / (i + 1).min(window) as f64)
+        })
+        .collect()
 }
 
 /// Bins `runs` (each a list of (env step, value)) into `bins` equal env-step intervals.
@@ -83,6 +106,7 @@ pub fn curve(runs: &[Vec<(u64, f64)>], bins: usize) -> Curve {
         mean: Vec::new(),
         se: Vec::new(),
         runs: runs.len(),
+        raw: Vec::new(),
     };
     for b in 0..bins {
         let means: Vec<f64> = per_run
@@ -124,6 +148,7 @@ pub fn at_points(runs: &[Vec<(u64, f64)>]) -> Curve {
         mean: Vec::new(),
         se: Vec::new(),
         runs: runs.len(),
+        raw: Vec::new(),
     };
     for x in xs {
         let values: Vec<f64> = runs
@@ -255,6 +280,13 @@ pub fn plot_curve(
         .draw()
         .map_err(|e| err(e.to_string()))?;
     let colour = RGBColor(31, 119, 180);
+    chart
+        .draw_series(
+            c.raw
+                .iter()
+                .map(|&(x, y)| Circle::new((x, y), 2, colour.mix(0.15).filled())),
+        )
+        .map_err(|e| err(e.to_string()))?;
     let band: Vec<(f64, f64, f64)> =
         c.x.iter()
             .zip(&c.mean)
@@ -297,17 +329,18 @@ pub fn learning_curves(
         message: e.to_string(),
     })?;
     let mut written = Vec::new();
+    let title = |what: &str| format!("{what}, moving average over {SMOOTH_EPISODES} episodes");
     for (metric, file, title, y_label) in [
         (
             metrics::DISCOUNTED_RETURN,
             "discounted_reward.png",
-            "Discounted reward",
+            title("Discounted reward"),
             "Σ γ^t r (γ = 0.99)",
         ),
         (
             metrics::SUCCESS,
             "success_rate.png",
-            "Success rate",
+            title("Success rate"),
             "success rate",
         ),
     ] {
@@ -324,14 +357,17 @@ pub fn learning_curves(
             "env steps of the demonstrations"
         };
         let path = out.join(file);
-        plot_curve(
-            &path,
-            title,
-            y_label,
-            x_label,
-            (0.0, 1.05),
-            &curve(&per_run, bins),
-        )?;
+        let smooth: Vec<Vec<(u64, f64)>> = per_run
+            .iter()
+            .map(|r| moving_average(r, SMOOTH_EPISODES))
+            .collect();
+        let mut c = curve(&smooth, bins);
+        c.raw = per_run
+            .iter()
+            .flatten()
+            .map(|&(x, v)| (x as f64, v))
+            .collect();
+        plot_curve(&path, &title, y_label, x_label, (0.0, 1.05), &c)?;
         written.push(path);
     }
     if written.is_empty() {
@@ -424,6 +460,22 @@ pub fn observation(path: &Path, side: usize, depth: &[f32], title: &str) -> Resu
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_moving_average_is_the_trailing_mean_over_the_window() {
+        let run = [(1, 0.0), (2, 1.0), (3, 1.0), (4, 0.0), (5, 1.0)];
+        assert_eq!(
+            moving_average(&run, 3),
+            vec![
+                (1, 0.0),
+                (2, 0.5),
+                (3, 2.0 / 3.0),
+                (4, 2.0 / 3.0),
+                (5, 2.0 / 3.0)
+            ]
+        );
+        assert_eq!(moving_average(&run, 1), run.to_vec());
+    }
 
     #[test]
     fn the_curve_averages_runs_per_bin_with_a_standard_error() {

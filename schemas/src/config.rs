@@ -195,7 +195,9 @@ impl Default for RunSection {
     }
 }
 
-/// The environment and the expert phase.
+/// The environment and the expert phase. The action scale is the paper's and not a setting:
+/// [`crate::PhysicalAction::DPOS_M`] (5 cm) and [`crate::PhysicalAction::DROT_RAD`] (π/4) per
+/// step, in the simulator, the experts and on the robot alike.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct EnvConfig {
@@ -204,10 +206,6 @@ pub struct EnvConfig {
     pub max_episode_steps: u32,
     /// Successful expert episodes stored before training (`--planner_episode=20`).
     pub expert_episodes: u32,
-    /// Largest translation per step, metres (`--dpos=0.05`).
-    pub dpos_m: f32,
-    /// Largest yaw increment per step, radians (π/`drot_n`, drot_n = 4).
-    pub drot_rad: f32,
     /// Height-map side in pixels: 128, or 142 for the crop baselines.
     pub heightmap_size: u32,
 }
@@ -218,8 +216,6 @@ impl Default for EnvConfig {
             task: Task::BlockPicking,
             max_episode_steps: 50,
             expert_episodes: 20,
-            dpos_m: 0.05,
-            drot_rad: std::f32::consts::FRAC_PI_4,
             heightmap_size: 128,
         }
     }
@@ -567,8 +563,6 @@ impl RunConfig {
         at_least_1("run.outbox_capacity", self.run.outbox_capacity)?;
         positive("run.stall_timeout_s", self.run.stall_timeout_s)?;
         at_least_1("env.max_episode_steps", self.env.max_episode_steps.into())?;
-        positive("env.dpos_m", self.env.dpos_m.into())?;
-        positive("env.drot_rad", self.env.drot_rad.into())?;
         if !matches!(self.env.heightmap_size, 128 | 142) {
             return Err((
                 "env.heightmap_size",
@@ -744,10 +738,6 @@ mod tests {
         assert_eq!((c.buffer.capacity, c.buffer.aug_n), (100_000, 4));
         assert_eq!(c.buffer.augmentation, BufferAugmentation::So2);
         assert_eq!((c.env.expert_episodes, c.env.max_episode_steps), (20, 50));
-        assert_eq!(
-            (c.env.dpos_m, c.env.drot_rad),
-            (0.05, std::f32::consts::FRAC_PI_4)
-        );
         assert_eq!(
             (c.network.n_hidden, c.network.group, c.network.model),
             (64, Group::D4, Model::Equi)

@@ -83,8 +83,8 @@ fn main() -> anyhow::Result<()> {
         "the critic's best (dx, dy): ({:+.2}, {:+.2}); toward the block: ({:+.2}, {:+.2})",
         best.1,
         best.2,
-        ((o[0] - g[0]) / cfg.env.dpos_m).clamp(-1.0, 1.0),
-        ((o[1] - g[1]) / cfg.env.dpos_m).clamp(-1.0, 1.0)
+        ((o[0] - g[0]) / schemas::PhysicalAction::DPOS_M).clamp(-1.0, 1.0),
+        ((o[1] - g[1]) / schemas::PhysicalAction::DPOS_M).clamp(-1.0, 1.0)
     );
     Ok(())
 }
