@@ -24,6 +24,9 @@ pub struct RunState {
     /// Success of the most recent non-expert episodes, newest last.
     recent: VecDeque<bool>,
     pub learner: Option<LearnerStats>,
+    /// (wall seconds, SGD steps) at the first report with an update, and at the newest: the
+    /// ETA uses the mean rate between them, steadier than the learner's 5 s window.
+    sgd_span: Option<((f64, u64), (f64, u64))>,
 }
 
 impl RunState {
@@ -76,6 +79,11 @@ impl RunState {
     /// Takes in the learner's report; returns its metric records.
     pub fn on_learner(&mut self, l: &LearnerStats, wall_s: f64) -> Vec<Record> {
         self.learner = Some(*l);
+        if l.sgd_steps > 0 {
+            let now = (wall_s, l.sgd_steps);
+            let first = self.sgd_span.map_or(now, |(first, _)| first);
+            self.sgd_span = Some((first, now));
+        }
         let env_step = self.env_steps().max(l.env_steps_stored);
         let rec = |name: &str, value: f64| Record {
             name: name.to_owned(),
@@ -172,7 +180,7 @@ impl RunState {
             )),
             Some(l) => line.push_str(&format!(
                 " | sgd {}/{} ({:.2}/s{}) | utd {:.2} | buffer {} | critic {:.4} actor {:.4} | alpha {:.4}",
-                l.sgd_steps, l.max_train_steps, l.sgd_steps_per_s, eta(l), l.update_to_data, l.buffer_len, l.critic_loss, l.actor_loss, l.alpha
+                l.sgd_steps, l.max_train_steps, l.sgd_steps_per_s, self.eta(), l.update_to_data, l.buffer_len, l.critic_loss, l.actor_loss, l.alpha
             )),
             None => line.push_str(" | learner: no report yet"),
         }
@@ -185,16 +193,22 @@ impl RunState {
         }
         line
     }
+
+    /// ", ETA 12 min" from the mean SGD rate since the first update and the steps left;
+    /// empty until there is a rate.
+    fn eta(&self) -> String {
+        let (Some(l), Some(((t0, s0), (t1, s1)))) = (self.learner, self.sgd_span) else {
+            return String::new();
+        };
+        let left = l.max_train_steps.saturating_sub(l.sgd_steps) as f64;
+        if left == 0.0 || t1 <= t0 || s1 <= s0 {
+            return String::new();
+        }
+        format_eta(left * (t1 - t0) / (s1 - s0) as f64)
+    }
 }
 
-/// ", ETA 12 min" from the learner's rate and the SGD steps left; empty while it has none.
-fn eta(l: &LearnerStats) -> String {
-    let left = l.max_train_steps.saturating_sub(l.sgd_steps) as f64;
-    let rate = f64::from(l.sgd_steps_per_s);
-    if left == 0.0 || rate.is_nan() || rate <= 0.0 {
-        return String::new();
-    }
-    let secs = left / rate;
+fn format_eta(secs: f64) -> String {
     if secs < 90.0 {
         format!(", ETA {secs:.0} s")
     } else if secs < 5400.0 {
@@ -252,20 +266,30 @@ mod tests {
             line.contains("buffer 700 | learner: no update yet") && !line.contains("NaN"),
             "{line}"
         );
+        let stats = LearnerStats {
+            sgd_steps: 7,
+            max_train_steps: 907,
+            sgd_steps_per_s: 0.5,
+            alpha: 0.01,
+            ..Default::default()
+        };
+        s.on_learner(&stats, 1.0);
+        assert!(
+            s.status_line().contains("sgd 7/907 (0.50/s)"),
+            "no rate yet"
+        );
+        // 10 steps in 20 s: 890 left take 30 min.
         s.on_learner(
             &LearnerStats {
-                sgd_steps: 7,
-                max_train_steps: 907,
-                sgd_steps_per_s: 0.5,
-                alpha: 0.01,
-                ..Default::default()
+                sgd_steps: 17,
+                ..stats
             },
-            1.0,
+            21.0,
         );
         s.on_worker(&WorkerStatus::dead(schemas::RunId(1), 3, 99));
         let line = s.status_line();
         assert!(
-            line.contains("sgd 7/907 (0.50/s, ETA 30 min)")
+            line.contains("sgd 17/907 (0.50/s, ETA 30 min)")
                 && line.contains("alpha 0.0100")
                 && line.contains("dead workers [3]"),
             "{line}"
