@@ -6,7 +6,7 @@
 
 use std::io::{BufRead, BufReader, Read};
 use std::os::unix::process::CommandExt;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::sync::mpsc::{Receiver, RecvTimeoutError, channel};
 use std::sync::{Arc, Mutex};
@@ -154,6 +154,20 @@ impl Proc {
         }
     }
 
+    /// The first stdout line containing `needle` within `secs`, or a panic with the child's
+    /// output.
+    pub fn line(&mut self, needle: &str, secs: u64) -> String {
+        match self.wait_for_containing(needle, Duration::from_secs(secs)) {
+            Some(line) => line,
+            None => panic!(
+                "{}: no '{needle}' within {secs} s: {:?}\n{}",
+                self.name,
+                self.seen,
+                self.stderr()
+            ),
+        }
+    }
+
     /// Like [`Proc::wait_for`] but panics with the child's output when nothing came.
     pub fn expect(&mut self, prefix: &str, timeout: Duration) -> String {
         match self.wait_for(prefix, timeout) {
@@ -212,6 +226,63 @@ impl Drop for Proc {
             reap(run);
         }
     }
+}
+
+/// Writes the learner's effective config with `sets` (`section.key=value`) applied to
+/// `dir/config.toml`; returns its path.
+pub fn write_config(dir: &Path, sets: &[String]) -> String {
+    let path = dir.join("config.toml");
+    let mut args = vec!["--write-config".to_owned(), path.display().to_string()];
+    for s in sets {
+        args.push("--set".into());
+        args.push(s.clone());
+    }
+    let args: Vec<&str> = args.iter().map(String::as_str).collect();
+    let mut p = Proc::spawn("learner", &args);
+    let status = p.wait_exit(Duration::from_secs(30));
+    assert!(status.is_some_and(|s| s.success()), "{}", p.stderr());
+    path.display().to_string()
+}
+
+/// The learner of `config`, writing into `run_dir`, on one CPU thread.
+pub fn learner(config: &str, run_dir: &str) -> Proc {
+    Proc::spawn(
+        "learner",
+        &[
+            "--config",
+            config,
+            "--run-dir",
+            run_dir,
+            "--threads",
+            "1",
+            "--device",
+            "cpu",
+        ],
+    )
+}
+
+/// Sim worker `id` of `config`, patient with a learner that restarts.
+pub fn sim_worker(config: &str, id: &str) -> Proc {
+    Proc::spawn(
+        "sim-worker",
+        &[
+            "--config",
+            config,
+            "--worker",
+            id,
+            "--learner-timeout-s",
+            "120",
+        ],
+    )
+}
+
+/// Waits for a sim worker's summary line and its clean exit; returns the transitions it
+/// sent.
+pub fn sent(w: &mut Proc) -> u64 {
+    let summary = w.line("transitions sent", 300);
+    let status = w.wait_exit(Duration::from_secs(30));
+    assert!(status.is_some_and(|s| s.success()), "{}", w.stderr());
+    number_before(&summary, "transitions sent")
 }
 
 /// Runs a `deploy/` script of the repository to its end with `args`, killing it after `secs`;

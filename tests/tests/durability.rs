@@ -7,11 +7,10 @@
 use std::path::Path;
 use std::time::Duration;
 
-use tests::{Proc, number_before};
+use tests::{Proc, learner, number_before, sent, sim_worker as worker};
 
 /// A small, fast run configuration written to `dir/config.toml`.
 fn write_config(dir: &Path, run: &str, steps: u32) -> String {
-    let path = dir.join("config.toml");
     let sets = [
         format!("run.name=\"{run}\""),
         "run.workers=2".into(),
@@ -23,82 +22,7 @@ fn write_config(dir: &Path, run: &str, steps: u32) -> String {
         "env.expert_episodes=2".into(),
         "buffer.capacity=1000".into(),
     ];
-    let mut args = vec!["--write-config".to_owned(), path.display().to_string()];
-    for s in &sets {
-        args.push("--set".into());
-        args.push(s.clone());
-    }
-    let args: Vec<&str> = args.iter().map(String::as_str).collect();
-    let mut p = Proc::spawn("learner", &args);
-    assert!(p.wait_exit(Duration::from_secs(30)).unwrap().success());
-    path.display().to_string()
-}
-
-fn learner(config: &str, run_dir: &str) -> Proc {
-    Proc::spawn(
-        "learner",
-        &[
-            "--config",
-            config,
-            "--run-dir",
-            run_dir,
-            "--threads",
-            "1",
-            "--device",
-            "cpu",
-        ],
-    )
-}
-
-/// The first stdout line of `p` containing `needle`, or a panic with its output.
-fn line(p: &mut Proc, needle: &str, secs: u64) -> String {
-    p.wait_for_containing(needle, Duration::from_secs(secs))
-        .unwrap_or_else(|| {
-            panic!(
-                "{}: no '{needle}' within {secs} s: {:?}\n{}",
-                p.name,
-                p.seen,
-                p.stderr()
-            )
-        })
-}
-
-fn worker(config: &str, id: &str) -> Proc {
-    Proc::spawn(
-        "sim-worker",
-        &[
-            "--config",
-            config,
-            "--worker",
-            id,
-            "--learner-timeout-s",
-            "120",
-        ],
-    )
-}
-
-/// `s` without its ANSI escape sequences (ESC [ … m).
-fn without_ansi(s: &str) -> String {
-    let mut out = String::with_capacity(s.len());
-    let mut chars = s.chars();
-    while let Some(c) = chars.next() {
-        if c == '\u{1b}' {
-            chars.by_ref().find(|&c| c == 'm');
-        } else {
-            out.push(c);
-        }
-    }
-    out
-}
-
-fn sent(w: &mut Proc) -> u64 {
-    let summary = line(w, "transitions sent", 240);
-    assert!(
-        w.wait_exit(Duration::from_secs(30)).unwrap().success(),
-        "{}",
-        w.stderr()
-    );
-    number_before(&summary, "transitions sent")
+    tests::write_config(dir, &sets)
 }
 
 #[test]
@@ -112,7 +36,7 @@ fn a_learner_killed_mid_run_resumes_and_nothing_is_lost_or_duplicated() {
     // Two checkpoints in (12 of 60 SGD steps), then a crash: the newest transitions are not
     // durable yet, and transitions keep arriving until the kill.
     for _ in 0..2 {
-        line(&mut learner, "checkpoint written", 240);
+        learner.line("checkpoint written", 240);
     }
     learner.signal(libc::SIGKILL);
     learner.wait_exit(Duration::from_secs(10)).unwrap();
@@ -121,8 +45,8 @@ fn a_learner_killed_mid_run_resumes_and_nothing_is_lost_or_duplicated() {
         "learner",
         &["--resume", &run_dir, "--threads", "1", "--device", "cpu"],
     );
-    line(&mut resumed, "resumed from checkpoint", 120);
-    let done = line(&mut resumed, "learner done", 300);
+    resumed.line("resumed from checkpoint", 120);
+    let done = resumed.line("learner done", 300);
     assert!(
         resumed
             .wait_exit(Duration::from_secs(30))
@@ -148,16 +72,15 @@ fn a_killed_worker_rejoins_and_its_unfinished_episode_is_kept() {
     let mut learner = learner(&config, &run_dir);
     let mut w0 = worker(&config, "0");
     let mut w1 = worker(&config, "1");
-    line(&mut learner, "checkpoint written", 240);
+    learner.line("checkpoint written", 240);
     // Mid-episode: no episode of the random policy ends within a few steps.
     w0.signal(libc::SIGKILL);
     w0.wait_exit(Duration::from_secs(10)).unwrap();
-    line(&mut learner, "worker died", 30);
+    learner.line("worker died", 30);
     let mut again = worker(&config, "0");
-    let done = line(&mut learner, "learner done", 300);
+    let done = learner.line("learner done", 300);
     let later = sent(&mut again) + sent(&mut w1);
-    // tracing colours the fields: read them without the escape sequences.
-    let log = without_ansi(&format!("{}\n{}", again.seen.join("\n"), again.stderr()));
+    let log = format!("{}\n{}", again.seen.join("\n"), again.stderr());
     assert!(log.contains("rejoining the run"), "{log}");
     // The new process goes on at the number after the last one the learner received of the
     // dead one; everything below it was stored, the unfinished episode included.

@@ -5,11 +5,10 @@
 use std::path::Path;
 use std::time::Duration;
 
-use tests::{Proc, number_before};
+use tests::{Proc, learner, number_before, sent, sim_worker as worker};
 
 /// Two workers, a 64-transition outbox, no interval checkpoint within the run.
 fn write_config(dir: &Path, run: &str, steps: u32, extra: &[&str]) -> String {
-    let path = dir.join("config.toml");
     let mut sets = vec![
         format!("run.name=\"{run}\""),
         "run.workers=2".into(),
@@ -24,68 +23,7 @@ fn write_config(dir: &Path, run: &str, steps: u32, extra: &[&str]) -> String {
         "buffer.capacity=1000".into(),
     ];
     sets.extend(extra.iter().map(|s| (*s).to_owned()));
-    let mut args = vec!["--write-config".to_owned(), path.display().to_string()];
-    for s in &sets {
-        args.push("--set".into());
-        args.push(s.clone());
-    }
-    let args: Vec<&str> = args.iter().map(String::as_str).collect();
-    let mut p = Proc::spawn("learner", &args);
-    assert!(p.wait_exit(Duration::from_secs(30)).unwrap().success());
-    path.display().to_string()
-}
-
-fn learner(config: &str, run_dir: &str) -> Proc {
-    Proc::spawn(
-        "learner",
-        &[
-            "--config",
-            config,
-            "--run-dir",
-            run_dir,
-            "--threads",
-            "1",
-            "--device",
-            "cpu",
-        ],
-    )
-}
-
-fn worker(config: &str, id: &str) -> Proc {
-    Proc::spawn(
-        "sim-worker",
-        &[
-            "--config",
-            config,
-            "--worker",
-            id,
-            "--learner-timeout-s",
-            "120",
-        ],
-    )
-}
-
-/// The first stdout line of `p` containing `needle`, or a panic with its output.
-fn line(p: &mut Proc, needle: &str, secs: u64) -> String {
-    p.wait_for_containing(needle, Duration::from_secs(secs))
-        .unwrap_or_else(|| {
-            panic!(
-                "{}: no '{needle}' within {secs} s: {:?}\n{}",
-                p.name,
-                p.seen,
-                p.stderr()
-            )
-        })
-}
-
-fn sent(w: &mut Proc) -> u64 {
-    let summary = line(w, "transitions sent", 300);
-    assert!(
-        w.wait_exit(Duration::from_secs(30)).unwrap().success(),
-        "{}",
-        w.stderr()
-    );
-    number_before(&summary, "transitions sent")
+    tests::write_config(dir, &sets)
 }
 
 fn control(run: &str, command: &str) {
@@ -104,7 +42,7 @@ fn two_workers_with_a_small_outbox_at_half_ratio_finish_with_every_transition_st
     let run_dir = dir.path().display().to_string();
     let mut learner = learner(&config, &run_dir);
     let mut workers = [worker(&config, "0"), worker(&config, "1")];
-    let done = line(&mut learner, "learner done", 600);
+    let done = learner.line("learner done", 600);
     assert!(
         learner
             .wait_exit(Duration::from_secs(30))
@@ -142,9 +80,9 @@ fn a_paused_learner_is_reported_as_stalled_by_learner_and_monitor_and_resumes() 
     let run_dir = dir.path().display().to_string();
     let mut learner = learner(&config, &run_dir);
     let mut workers = [worker(&config, "0"), worker(&config, "1")];
-    line(&mut learner, "sgd=", 300);
+    learner.line("sgd=", 300);
     control(&run, "pause");
-    let report = line(&mut learner, "run stalled", 60);
+    let report = learner.line("run stalled", 60);
     assert!(
         report.contains("is paused") && report.contains("control resume"),
         "{report}"
@@ -158,11 +96,11 @@ fn a_paused_learner_is_reported_as_stalled_by_learner_and_monitor_and_resumes() 
         "monitor",
         &["--run", &run, "--out", &out, "--status-every", "0.5"],
     );
-    let shown = line(&mut monitor, "STALLED", 30);
+    let shown = monitor.line("STALLED", 30);
     assert!(shown.contains("the learner is paused"), "{shown}");
     drop(monitor);
     control(&run, "resume");
-    let done = line(&mut learner, "learner done", 300);
+    let done = learner.line("learner done", 300);
     assert!(
         learner
             .wait_exit(Duration::from_secs(30))
