@@ -88,6 +88,9 @@ pub const LIFT_HEIGHT_M: f32 = 0.15;
 /// Gripper height after a reset, metres.
 pub const HOME_Z_M: f32 = 0.2;
 /// Block Pushing: the goal patch is 22 reference pixels wide and raises the depth by 2 cm.
+/// Block in Bowl: the block and the bowl start more than this far apart, metres (BulletArm's
+/// `min_distance` for the bowl).
+pub const BOWL_MIN_DISTANCE_M: f32 = 0.17;
 const GOAL_PATCH_PX: f32 = 22.0;
 const GOAL_PATCH_DEPTH_M: f32 = 0.02;
 
@@ -245,7 +248,8 @@ impl SimEnv {
                 let (bowl_xy, block_xy) = loop {
                     let bowl = uniform_xy(&mut rng, 0.065);
                     let block = uniform_xy(&mut rng, 0.09);
-                    if (bowl[0] - block[0]).hypot(bowl[1] - block[1]) >= 0.13 {
+                    // More than 0.17 m apart, as the reference places them.
+                    if (bowl[0] - block[0]).hypot(bowl[1] - block[1]) > BOWL_MIN_DISTANCE_M {
                         break (bowl, block);
                     }
                 };

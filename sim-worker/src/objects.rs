@@ -99,8 +99,8 @@ pub(crate) fn leaning_slab(
     )
 }
 
-/// The bowl: a polygonal floor and `PIECES` flared wall slabs, 0.3 kg, origin at the base
-/// centre.
+/// The bowl: a polygonal floor and `PIECES` flared wall slabs, 0.1 kg and friction 1.0 (the
+/// reference's `bowl1.urdf`), origin at the base centre.
 pub fn bowl() -> ShapeSpec {
     use bowl::*;
     let mut parts = Vec::new();
@@ -135,8 +135,8 @@ pub fn bowl() -> ShapeSpec {
     ShapeSpec {
         kind: Kind::Bowl,
         shape: SharedShape::compound(parts),
-        mass_kg: 0.3,
-        friction: 0.6,
+        mass_kg: 0.1,
+        friction: 1.0,
         rest_height_m: 0.0,
     }
 }

@@ -57,12 +57,33 @@ pub const FINGERTIP_BELOW_M: f32 = 0.01;
 /// Half extents of the palm above the fingers, metres.
 const PALM_HALF: [f32; 3] = [0.065, 0.015, 0.015];
 
-/// Inner floor half-width of the tray, metres (reference tray 0.25 m).
-pub const TRAY_HALF_M: f32 = 0.125;
+/// The tray, as BulletArm builds it (docs/SIM-FIDELITY.md, "Table and tray"): a flat floor to
+/// ±[`TRAY_FLOOR_HALF_M`], a ramp rising at [`TRAY_RAMP_DEG`] from there, and the wall proper
+/// at [`TRAY_WALL_DEG`] from ±[`TRAY_WALL_FOOT_M`] up to [`TRAY_HEIGHT_M`]; every wall piece
+/// frictionless, so what slides onto it slides back in.
+pub const TRAY_FLOOR_HALF_M: f32 = 0.110;
+/// Where the 45° wall starts, metres from the centre.
+pub const TRAY_WALL_FOOT_M: f32 = 0.125;
 /// Tray wall height, metres.
 pub const TRAY_HEIGHT_M: f32 = 0.1;
-/// Inner wall inclination from the horizontal (reference: 70°).
-const TRAY_WALL_DEG: f32 = 70.0;
+/// The ramp's and the wall's inclination from the floor.
+const TRAY_RAMP_DEG: f32 = 20.0;
+const TRAY_WALL_DEG: f32 = 45.0;
+/// Friction of the tray's slopes (BulletArm sets 0 on every wall link).
+const TRAY_WALL_FRICTION: f32 = 0.0;
+/// Friction of the table under the objects (BulletArm's tray floor).
+const FLOOR_FRICTION: f32 = 0.5;
+/// How two colliders' friction coefficients combine: their product, as in pybullet (rapier
+/// averages by default, which made the cube on the floor 0.75 instead of 0.5). Every collider
+/// sets it, so every contact multiplies.
+pub(crate) const FRICTION_COMBINE: CoefficientCombineRule = CoefficientCombineRule::Multiply;
+
+/// Height of the tray's slope at `r` metres from the centre along an axis (0 on the floor).
+pub fn tray_height_at(r: f32) -> f32 {
+    let ramp = (r - TRAY_FLOOR_HALF_M).max(0.0) * TRAY_RAMP_DEG.to_radians().tan();
+    let wall = (r - TRAY_WALL_FOOT_M).max(0.0) * TRAY_WALL_DEG.to_radians().tan();
+    ramp.max(wall).min(TRAY_HEIGHT_M)
+}
 
 /// Collision group of the gripper's colliders: they never collide with each other, and the
 /// observation's ray casts skip them.
@@ -156,27 +177,16 @@ impl Scene {
         // The table: its top is z = 0.
         world.insert(
             RigidBodyBuilder::fixed().translation(Vector::new(0.45, 0.0, -0.05)),
-            ColliderBuilder::cuboid(1.0, 1.0, 0.05).friction(0.5),
+            ColliderBuilder::cuboid(1.0, 1.0, 0.05)
+                .friction(FLOOR_FRICTION)
+                .friction_combine_rule(FRICTION_COMBINE),
         );
         let centre = workspace.centre();
         let tray = world.insert_body(
             RigidBodyBuilder::fixed().translation(Vector::new(centre[0], centre[1], 0.0)),
         );
-        let run = TRAY_HEIGHT_M / TRAY_WALL_DEG.to_radians().tan();
-        for k in 0..(if with_tray { 4 } else { 0 }) {
-            let (pose, shape) = crate::objects::leaning_slab(
-                TRAY_HALF_M,
-                0.0,
-                TRAY_HEIGHT_M,
-                run,
-                2.0 * (TRAY_HALF_M + run) + 0.02,
-                0.01,
-                k as f32 * std::f32::consts::FRAC_PI_2,
-            );
-            world.insert_collider(
-                ColliderBuilder::new(shape).position(pose).friction(0.5),
-                Some(tray),
-            );
+        if with_tray {
+            Self::build_tray(&mut world, tray);
         }
 
         let home = Vector::new(centre[0], centre[1], 0.2);
@@ -189,6 +199,41 @@ impl Scene {
         };
         scene.settle(2);
         scene
+    }
+
+    /// The ramp and the wall on each of the four sides, as slabs leaning out from the floor.
+    fn build_tray(world: &mut PhysicsWorld, tray: RigidBodyHandle) {
+        let (t_ramp, t_wall) = (
+            TRAY_RAMP_DEG.to_radians().tan(),
+            TRAY_WALL_DEG.to_radians().tan(),
+        );
+        // The ramp ends where it meets the wall's face.
+        let meet = (TRAY_WALL_FOOT_M * t_wall - TRAY_FLOOR_HALF_M * t_ramp) / (t_wall - t_ramp);
+        let ramp_run = meet - TRAY_FLOOR_HALF_M;
+        let pieces = [
+            (TRAY_FLOOR_HALF_M, ramp_run * t_ramp, ramp_run),
+            (TRAY_WALL_FOOT_M, TRAY_HEIGHT_M, TRAY_HEIGHT_M / t_wall),
+        ];
+        for k in 0..4 {
+            for (r0, height, run) in pieces {
+                let (pose, shape) = crate::objects::leaning_slab(
+                    r0,
+                    0.0,
+                    height,
+                    run,
+                    2.0 * (r0 + run) + 0.02,
+                    0.01,
+                    k as f32 * std::f32::consts::FRAC_PI_2,
+                );
+                world.insert_collider(
+                    ColliderBuilder::new(shape)
+                        .position(pose)
+                        .friction(TRAY_WALL_FRICTION)
+                        .friction_combine_rule(FRICTION_COMBINE),
+                    Some(tray),
+                );
+            }
+        }
     }
 
     fn build_gripper(world: &mut PhysicsWorld, home: Vector) -> Gripper {
@@ -254,6 +299,7 @@ impl Scene {
                 ))
                 .mass(FINGER_MASS_KG)
                 .friction(1.0)
+                .friction_combine_rule(FRICTION_COMBINE)
                 .collision_groups(gripper_groups()),
                 Some(body),
             );
@@ -308,7 +354,8 @@ impl Scene {
         let collider = self.world.insert_collider(
             ColliderBuilder::new(spec.shape)
                 .mass(spec.mass_kg)
-                .friction(spec.friction),
+                .friction(spec.friction)
+                .friction_combine_rule(FRICTION_COMBINE),
             Some(body),
         );
         self.objects.push(Object {
@@ -330,6 +377,17 @@ impl Scene {
             b.set_position(pose, true);
             b.set_linvel(Vector::ZERO, true);
             b.set_angvel(Vector::ZERO, true);
+        }
+    }
+
+    /// Sets object `index` moving at `velocity` (m/s, world frame) — for tests of contact and
+    /// friction.
+    pub fn launch_object(&mut self, index: usize, velocity: [f32; 3]) {
+        let Some(o) = self.objects.get(index) else {
+            return;
+        };
+        if let Some(b) = self.world.bodies.get_mut(o.body) {
+            b.set_linvel(Vector::from_array(velocity), true);
         }
     }
 

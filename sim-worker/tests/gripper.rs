@@ -106,17 +106,24 @@ fn the_gripper_stops_at_the_table_and_the_tray_wall() {
         g[2] >= 0.009 && g[2] < 0.013,
         "at the floor of the workspace: {g:?}"
     );
-    // Toward −x at the bottom: the open finger meets the tray wall before x = 0.30.
+    // Toward −x at the bottom: the open finger meets the tray's frictionless slope, which
+    // pushes it shut and lifts the hand; the finger rests on the slope, never inside it.
     for _ in 0..4 {
         env.step(act(1.0, -1.0, 0.0, 0.0, 0.0)).unwrap();
     }
     let (g, _) = env.scene().gripper_pose();
-    let wall_inner = 0.45 - sim_worker::scene::TRAY_HALF_M;
-    let finger_outer = g[0] - 0.04 - sim_worker::scene::FINGER_THICKNESS_M;
+    let offset = env.scene().finger_offsets()[1];
+    let outer_edge = 0.45 - (g[0] - offset - sim_worker::scene::FINGER_THICKNESS_M);
+    let tip = g[2] - sim_worker::scene::FINGERTIP_BELOW_M;
+    let slope = sim_worker::scene::tray_height_at(outer_edge);
     assert!(g[0] > 0.305, "stopped by the wall: {g:?}");
     assert!(
-        finger_outer > wall_inner - 0.01,
-        "finger {finger_outer} vs wall {wall_inner}"
+        slope > 0.0,
+        "the finger reached the slope: {outer_edge} m out"
+    );
+    assert!(
+        tip > slope - 0.005,
+        "fingertip at z {tip} on the slope at {slope} ({outer_edge} m out)"
     );
 }
 
@@ -136,11 +143,12 @@ fn targets_are_clipped_at_the_workspace_edges() {
 fn pushing_moves_the_block_toward_the_push_direction() {
     let mut env = SimEnv::new(SimConfig::new(Task::BlockPushing));
     env.reset(3).unwrap();
-    env.scene_mut().place_object(0, [0.42, 0.0, 0.0255], 0.3);
+    // 5 cm in from the centre, so the push ends on the tray's flat floor (to ±0.11 m).
+    env.scene_mut().place_object(0, [0.40, 0.0, 0.0255], 0.3);
     env.scene_mut().settle_objects(240);
     // Behind the block (−x), fingers across the push (yaw π/2), half open, at z = 0.03.
     env.step(act(0.0, -1.0, 0.0, 0.0, 1.0)).unwrap();
-    env.step(act(0.0, -0.6, 0.0, 0.0, 1.0)).unwrap();
+    env.step(act(0.0, -1.0, 0.0, 0.0, 1.0)).unwrap();
     for _ in 0..4 {
         env.step(act(0.0, 0.0, 0.0, -1.0, 0.0)).unwrap();
     }

@@ -1,0 +1,71 @@
+//! The scene properties docs/SIM-FIDELITY.md compares with BulletArm, pinned by measurement:
+//! the tray's profile and its frictionless slopes, and friction combined as a product.
+#![allow(clippy::unwrap_used)]
+
+use actor::Env;
+use schemas::Task;
+use sim_worker::scene::{TRAY_FLOOR_HALF_M, TRAY_WALL_FOOT_M, tray_height_at};
+use sim_worker::{SimConfig, SimEnv};
+
+/// A Block Picking scene with its block at `(x, y, z)`, yaw 0, at rest.
+fn block_at(x: f32, y: f32, z: f32) -> SimEnv {
+    let mut env = SimEnv::new(SimConfig::new(Task::BlockPicking));
+    env.reset(1).unwrap();
+    env.scene_mut().place_object(0, [x, y, z], 0.0);
+    env
+}
+
+#[test]
+fn the_tray_is_flat_to_11_cm_then_a_20_degree_ramp_then_a_45_degree_wall() {
+    assert_eq!(tray_height_at(0.0), 0.0);
+    assert_eq!(tray_height_at(TRAY_FLOOR_HALF_M), 0.0);
+    let ramp = 0.125 - 0.110;
+    assert!((tray_height_at(TRAY_WALL_FOOT_M) - ramp * 20f32.to_radians().tan()).abs() < 1e-4);
+    // BulletArm's heights: 2.5 cm at the workspace edge, 10 cm at ±0.225 m.
+    assert!((tray_height_at(0.15) - 0.025).abs() < 1e-4);
+    assert!((tray_height_at(0.225) - 0.1).abs() < 1e-4);
+    // The ray-cast map sees the same profile: the surface under a vertical ray.
+    let env = block_at(0.45, 0.0, 0.0255);
+    let scene = env.scene();
+    let query = scene.query();
+    for r in [0.12f32, 0.15, 0.18, 0.21] {
+        let z = scene.surface_z(&query, 0.45 + r, 0.0, 0.3);
+        assert!(
+            (z - tray_height_at(r)).abs() < 0.003,
+            "at {r} m: surface {z}, profile {}",
+            tray_height_at(r)
+        );
+    }
+}
+
+#[test]
+fn a_block_dropped_on_the_slope_slides_back_onto_the_floor() {
+    // On the 45° wall at 17 cm out: frictionless, it slides down to the ramp's foot.
+    let r = 0.17;
+    let mut env = block_at(0.45 + r, 0.0, tray_height_at(r) + 0.04);
+    env.scene_mut().settle_objects(2400);
+    let p = env.scene().object_pose(0).unwrap().position;
+    assert!(
+        p[0] - 0.45 < TRAY_FLOOR_HALF_M + 0.01 && p[2] < 0.03,
+        "the block stayed on the slope: {p:?}"
+    );
+}
+
+#[test]
+fn a_sliding_block_stops_as_the_product_of_its_and_the_floors_friction_says() {
+    // Cube 1.0 on floor 0.5: μ = 0.5 as in pybullet (the average would be 0.75). A block
+    // launched at v slides v² / (2 μ g).
+    let v = 0.8f32;
+    let mut env = block_at(0.37, 0.0, 0.0255);
+    env.scene_mut().settle_objects(240);
+    let start = env.scene().object_pose(0).unwrap().position[0];
+    env.scene_mut().launch_object(0, [v, 0.0, 0.0]);
+    env.scene_mut().settle_objects(2400);
+    let slid = env.scene().object_pose(0).unwrap().position[0] - start;
+    let expected = v * v / (2.0 * 0.5 * 9.81);
+    assert!(
+        (slid - expected).abs() < 0.15 * expected,
+        "slid {slid} m, μ = 0.5 gives {expected} m (μ = 0.75: {})",
+        v * v / (2.0 * 0.75 * 9.81)
+    );
+}
