@@ -8,8 +8,6 @@
 
 pub mod worker;
 
-use std::sync::atomic::{AtomicBool, Ordering};
-
 use schemas::{Action, Observation};
 
 /// The result of one environment step.
@@ -166,24 +164,6 @@ impl std::fmt::Display for Evaluation {
             self.mean_return()
         )
     }
-}
-
-static STOP: AtomicBool = AtomicBool::new(false);
-
-extern "C" fn request_stop(_signal: libc::c_int) {
-    STOP.store(true, Ordering::SeqCst);
-}
-
-/// Installs SIGINT and SIGTERM handlers that ask the process's loops to stop cleanly (Ctrl-C
-/// in `run-sim.sh` stops every process this way), and returns the flag they set.
-pub fn stop_on_signals() -> &'static AtomicBool {
-    for sig in [libc::SIGINT, libc::SIGTERM] {
-        // SAFETY: the handler only stores to an atomic, which is async-signal-safe.
-        unsafe {
-            libc::signal(sig, request_stop as *const () as libc::sighandler_t);
-        }
-    }
-    &STOP
 }
 
 #[cfg(test)]

@@ -23,6 +23,7 @@ use std::collections::VecDeque;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
+use bus::rate::Pace;
 use bus::{Bus, BusError, Role};
 use equi::models::{NetConfig, SacActor};
 use schemas::{
@@ -757,52 +758,6 @@ fn what_blocks(cfg: &WorkerConfig, f: &Follower, streamer: &Streamer) -> Waiting
     }
 }
 
-/// How a worker keeps pace with the learner's updates (DESIGN §7). The learner's side of the
-/// rule, and the test that runs both sides together, are in `learner::rate`.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Pace {
-    /// SGD updates per real env step; 0 disables waiting (the robot).
-    pub update_to_data: f64,
-    /// How many workers share the ratio.
-    pub workers: u32,
-    /// The learner's `sac.training_offset`: it updates once it holds this many transitions.
-    /// Until its first update each worker may send ⌈offset / workers⌉ (demonstrations
-    /// included) without waiting, so that a run with fewer demonstrations than the offset
-    /// fills the buffer instead of waiting for an update that waits for data.
-    pub training_offset: u64,
-}
-
-impl Pace {
-    /// Whether the worker waits for the learner at all (not on the robot).
-    pub fn rate_limited(&self) -> bool {
-        self.update_to_data > 0.0
-    }
-
-    /// How many agent steps the worker may run ahead of its share of the learner's updates:
-    /// one, and at a ratio below 1 the ⌈1 / ratio⌉ steps that earn the learner its next
-    /// update (with less, the worker would wait for an update that waits for its steps). No
-    /// more: a worker further ahead would act with weights that depend on timing.
-    pub fn lead(&self) -> u64 {
-        ((1.0 / self.update_to_data).ceil() as u64).max(1)
-    }
-
-    /// Whether the worker may take another step: with `W` workers, each may have taken
-    /// `sgd / (ratio · W)` plus [`Pace::lead`] agent steps — and before the learner's first
-    /// update, as many as it takes to send its share of the training offset (`sent` counts
-    /// every transition this worker sent, demonstrations included).
-    pub fn may_step(&self, sent: u64, agent_steps: u64, sgd_steps: u64) -> bool {
-        if !self.rate_limited() {
-            return true;
-        }
-        let workers = self.workers.max(1);
-        if sgd_steps == 0 && sent < self.training_offset.div_ceil(u64::from(workers)) {
-            return true;
-        }
-        let share = sgd_steps as f64 / (self.update_to_data * f64::from(workers));
-        (agent_steps as f64) < share + self.lead() as f64
-    }
-}
-
 /// Whether weights taken at SGD step `policy_sgd_step` are the newest published by a learner at
 /// `sgd_steps`. The learner publishes weights before the counter, but the two are separate
 /// services: this keeps a rate-limited worker's actions independent of delivery order. The
@@ -811,44 +766,10 @@ fn newest_weights(cfg: &WorkerConfig, policy_sgd_step: u64, sgd_steps: u64) -> b
     !cfg.pace.rate_limited() || policy_sgd_step >= sgd_steps - sgd_steps % cfg.weights_every.max(1)
 }
 
-/// Why a configuration names networks this build cannot make.
-#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("[network] model = '{0}' is not available yet: use 'equi', 'cnn' or 'ferm'")]
-pub struct UnsupportedModel(pub &'static str);
-
-/// The `equi` networks a run configuration asks for.
-pub fn net_config(cfg: &schemas::RunConfig) -> Result<NetConfig, UnsupportedModel> {
-    use equi::group::Group as G;
-    use equi::models::Architecture;
-    use schemas::{Group, Model};
-    let group = match cfg.network.group {
-        Group::C4 => G::Cyclic(4),
-        Group::C8 => G::Cyclic(8),
-        Group::D4 => G::Dihedral(4),
-        Group::D8 => G::Dihedral(8),
-        Group::So2 => G::So2 { max_freq: 3 },
-        Group::O2 => G::O2 { max_freq: 3 },
-    };
-    let arch = match cfg.network.model {
-        Model::Equi => Architecture::Equivariant(group),
-        Model::Cnn => Architecture::Cnn,
-        Model::Ferm => Architecture::Ferm,
-        other @ (Model::EquiActor | Model::EquiCritic) => {
-            return Err(UnsupportedModel(other.name()));
-        }
-    };
-    Ok(NetConfig {
-        arch,
-        n_hidden: i64::from(cfg.network.n_hidden),
-        dtheta_sign: cfg.network.dtheta_sign,
-        depth_offset: cfg.network.depth_offset,
-        ..NetConfig::default()
-    })
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use equi::models::net_config;
 
     /// Two simulated workers at the paper's ratio, the learner updating from 100 transitions.
     fn rate_limited() -> WorkerConfig {

@@ -3,7 +3,8 @@
 //! Owns the shared-memory bus of a run over iceoryx2 0.10: the names of a run's services
 //! ([`ServiceNames`]), typed publishers and subscribers made by a [`Bus`] and returning
 //! [`BusError`], liveness of the processes on it ([`Bus::participants`], [`Bus::reap_dead`]),
-//! and the rate-limit counter ([`CounterWriter`], [`CounterWatch`]).
+//! the rate-limit counter ([`CounterWriter`], [`CounterWatch`]) and both sides of the rate
+//! limit's rule ([`rate`]).
 //!
 //! Must not know: networks, physics, robot protocols. The messages are `schemas` types.
 //!
@@ -84,7 +85,9 @@ mod counter;
 mod error;
 mod names;
 mod node;
+pub mod rate;
 mod service;
+mod signals;
 mod transitions;
 mod weights;
 mod wire;
@@ -95,6 +98,7 @@ pub use error::BusError;
 pub use names::{InvalidRunName, Role, ServiceNames};
 pub use node::{Bus, BusOptions, Participant, quiet_iceoryx2_logs, reap_all_dead};
 pub use service::{Message, Publisher, Subscriber};
+pub use signals::stop_on_signals;
 pub use transitions::{
     LEARNER_BACKPRESSURE_BOUND, MAX_SIDE, MAX_TRANSITION_SUBSCRIBERS, Sent, TRANSITION_BUFFER,
     TransitionPublisher, TransitionSample, TransitionSubscriber,

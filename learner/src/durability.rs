@@ -61,8 +61,7 @@ impl CheckpointPolicy {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::rate::RateLimiter;
-    use actor::worker::Pace;
+    use bus::rate::{Pace, RateLimiter};
 
     /// One worker of the model: its numbered transitions, its outbox, its pace.
     struct Worker {

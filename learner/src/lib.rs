@@ -1,13 +1,13 @@
 //! # learner
 //!
-//! Owns Equivariant SAC and its variants, the replay buffer and its SO(2) augmentation, the
-//! update-to-data rate limiter, checkpoints and the `learner` binary.
+//! Owns Equivariant SAC and its variants, the replay buffer and its SO(2) augmentation,
+//! checkpoints and the `learner` binary; it keeps the update-to-data ratio with
+//! [`bus::rate::RateLimiter`].
 //!
 //! Must not know: environments (it sees only transitions from the bus).
 //!
 //! Parts: a checkpointable Adam ([`adam`]), the replay buffer with its SO(2) augmentation and
-//! optional prioritized sampling ([`buffer`], [`augment`], [`priority`]), the rate
-//! limiter ([`rate`]), the SAC update ([`sac`]), the process loop over the bus ([`run`]),
+//! optional prioritized sampling ([`buffer`], [`augment`], [`priority`]), the SAC update ([`sac`]), the process loop over the bus ([`run`]),
 //! checksummed run files ([`checkpoint`]), when to write them ([`durability`]) and noticing
 //! a run that stopped moving ([`stall`]).
 
@@ -18,7 +18,6 @@ pub mod checkpoint;
 pub mod durability;
 pub mod intake;
 pub mod priority;
-pub mod rate;
 pub mod run;
 pub mod sac;
 pub mod stall;

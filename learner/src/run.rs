@@ -23,12 +23,12 @@ use crate::buffer::{Batch, ReplayBuffer, TransitionIn};
 use crate::durability::CheckpointPolicy;
 use crate::intake::{Incoming, Intake, Offer};
 use crate::priority::PerParams;
-use crate::rate::RateLimiter;
 use crate::sac::{BatchTensors, Sac, SacError, SacHyper, UpdateStats};
 use crate::stall::StallWatch;
 use crate::state::{
     CHECKPOINT_FILE, LearnerState, RngState, STATE_FORMAT, Sequencing, StateError, Tally,
 };
+use bus::rate::RateLimiter;
 
 /// Why the learner stopped.
 #[derive(Debug, thiserror::Error)]
@@ -1197,7 +1197,7 @@ mod tests {
     ) -> SgdContext<'a> {
         SgdContext {
             cfg,
-            net: actor::worker::net_config(cfg).unwrap(),
+            net: equi::models::net_config(cfg).unwrap(),
             device: tch::Device::Cpu,
             run_dir,
             resume,

@@ -141,10 +141,10 @@ fn act(args: &Args) -> anyhow::Result<()> {
         max_episode_steps: cfg.env.max_episode_steps,
         gamma: cfg.sac.gamma,
         seed: cfg.run.seed.wrapping_mul(7919),
-        net: actor::worker::net_config(&cfg)?,
+        net: equi::models::net_config(&cfg)?,
         device: tch::Device::Cpu,
         // The robot never waits for SGD (paper §5: SGD runs while the arm moves).
-        pace: actor::worker::Pace {
+        pace: bus::rate::Pace {
             update_to_data: 0.0,
             workers: 1,
             training_offset: cfg.sac.training_offset,
@@ -163,7 +163,7 @@ fn act(args: &Args) -> anyhow::Result<()> {
         worker_cfg.expert_episodes,
         robot.motion.tool_speed_m_s
     );
-    let stop = actor::stop_on_signals();
+    let stop = bus::stop_on_signals();
     let summary = actor::worker::run_worker(&mut env, &worker_cfg, stop).context("robot-worker")?;
     println!("robot-worker done: {summary}");
     Ok(())
@@ -186,7 +186,7 @@ fn camera_bridge(args: &Args, check: bool) -> anyhow::Result<()> {
     let Some(run) = &args.run else {
         bail!("which run's bus? pass --run NAME (deploy/run-robot.sh passes it)")
     };
-    let stop = actor::stop_on_signals();
+    let stop = bus::stop_on_signals();
     let frames = robot_worker::sidecar::run_sidecar_bridge(run, &robot.cameras, stop)
         .context("camera bridge")?;
     println!("camera bridge done: {frames} frames published");
@@ -203,12 +203,12 @@ fn eval(
     let (robot, cfg) = load_configs(args)?;
     tch::set_num_threads(1);
     let mut policy =
-        actor::worker::NetPolicy::new(&actor::worker::net_config(&cfg)?, tch::Device::Cpu)?;
+        actor::worker::NetPolicy::new(&equi::models::net_config(&cfg)?, tch::Device::Cpu)?;
     policy
         .load_file(weights)
         .with_context(|| format!("loading {}", weights.display()))?;
     let mut env = connect(&robot, &cfg.run.name)?;
-    let stop = actor::stop_on_signals();
+    let stop = bus::stop_on_signals();
     let mut tally = actor::Evaluation::default();
     for e in 0..episodes {
         if stop.load(std::sync::atomic::Ordering::Relaxed) {

@@ -145,9 +145,9 @@ fn act(args: &Args) -> anyhow::Result<()> {
             .seed
             .wrapping_mul(7919)
             .wrapping_add(u64::from(args.worker)),
-        net: actor::worker::net_config(&cfg)?,
+        net: equi::models::net_config(&cfg)?,
         device: tch::Device::Cpu,
-        pace: actor::worker::Pace {
+        pace: bus::rate::Pace {
             update_to_data: cfg.sac.update_to_data,
             workers,
             training_offset: cfg.sac.training_offset,
@@ -162,7 +162,7 @@ fn act(args: &Args) -> anyhow::Result<()> {
         args.worker, cfg.run.name, cfg.env.task, worker_cfg.expert_episodes
     );
     let mut env = SimEnv::new(SimConfig::for_run(&cfg));
-    let stop = actor::stop_on_signals();
+    let stop = bus::stop_on_signals();
     let summary = actor::worker::run_worker(&mut env, &worker_cfg, stop)
         .with_context(|| format!("sim-worker {}", args.worker))?;
     println!("sim-worker {} done: {summary}", args.worker);
@@ -180,7 +180,7 @@ fn eval(
     stochastic: bool,
 ) -> anyhow::Result<()> {
     let mut policy =
-        actor::worker::NetPolicy::new(&actor::worker::net_config(cfg)?, tch::Device::Cpu)?;
+        actor::worker::NetPolicy::new(&equi::models::net_config(cfg)?, tch::Device::Cpu)?;
     policy
         .load_file(weights)
         .with_context(|| format!("loading {}", weights.display()))?;

@@ -195,7 +195,7 @@ fn main() -> anyhow::Result<()> {
         Some(path) => {
             let state = learner::state::LearnerState::load(path)?;
             let cfg = schemas::RunConfig::from_toml_str(&state.config_toml, path)?;
-            let actor = equi::models::actor(&vs.root(), &actor::worker::net_config(&cfg)?)?;
+            let actor = equi::models::actor(&vs.root(), &equi::models::net_config(&cfg)?)?;
             equi::params::load_flat(&mut vs, &state.actor)?;
             actor
         }

@@ -23,6 +23,9 @@
 
 pub mod cnn;
 pub mod equivariant;
+mod from_config;
+
+pub use from_config::{UnsupportedModel, net_config};
 
 use tch::{Kind, Tensor, nn};
 

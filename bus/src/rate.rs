@@ -1,12 +1,13 @@
-//! The update-to-data rate limiter (DESIGN §1, §7).
-//!
-//! The paper's CoRL runs do one SGD step per real env step (augmented copies not counted).
-//! In simulation the workers wait when they run ahead of the learner, so sample efficiency is
-//! measured at the paper's ratio; on the robot the worker never waits — SGD runs while the arm
-//! moves, and the learner simply does as many updates as the ratio allows.
+//! The update-to-data rate limit (the paper runs one SGD step per real env step, augmented
+//! copies not counted), both sides of the rule: the learner's [`RateLimiter`] and the
+//! worker's [`Pace`], with the test that runs them together. In simulation the workers wait
+//! when they run ahead of the learner, so sample efficiency is measured at the paper's ratio;
+//! on the robot the worker never waits: SGD runs while the arm moves, and the learner does as
+//! many updates as the ratio allows. The learner's SGD counter that the workers read is
+//! [`crate::CounterWriter`].
 
 /// Keeps `sgd_steps ≈ ratio × env_steps`: the learner's side of the rule. The worker's side,
-/// waiting when it runs ahead, is [`actor::worker::Pace`].
+/// waiting when it runs ahead, is [`Pace`].
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct RateLimiter {
     /// SGD updates per real env step (default 1.0).
@@ -31,10 +32,54 @@ impl RateLimiter {
     }
 }
 
+/// How a worker keeps pace with the learner's updates: its side of the rule.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Pace {
+    /// SGD updates per real env step; 0 disables waiting (the robot).
+    pub update_to_data: f64,
+    /// How many workers share the ratio.
+    pub workers: u32,
+    /// The learner's `sac.training_offset`: it updates once it holds this many transitions.
+    /// Until its first update each worker may send ⌈offset / workers⌉ (demonstrations
+    /// included) without waiting, so that a run with fewer demonstrations than the offset
+    /// fills the buffer instead of waiting for an update that waits for data.
+    pub training_offset: u64,
+}
+
+impl Pace {
+    /// Whether the worker waits for the learner at all (not on the robot).
+    pub fn rate_limited(&self) -> bool {
+        self.update_to_data > 0.0
+    }
+
+    /// How many agent steps the worker may run ahead of its share of the learner's updates:
+    /// one, and at a ratio below 1 the ⌈1 / ratio⌉ steps that earn the learner its next
+    /// update (with less, the worker would wait for an update that waits for its steps). No
+    /// more: a worker further ahead would act with weights that depend on timing.
+    pub fn lead(&self) -> u64 {
+        ((1.0 / self.update_to_data).ceil() as u64).max(1)
+    }
+
+    /// Whether the worker may take another step: with `W` workers, each may have taken
+    /// `sgd / (ratio · W)` plus [`Pace::lead`] agent steps — and before the learner's first
+    /// update, as many as it takes to send its share of the training offset (`sent` counts
+    /// every transition this worker sent, demonstrations included).
+    pub fn may_step(&self, sent: u64, agent_steps: u64, sgd_steps: u64) -> bool {
+        if !self.rate_limited() {
+            return true;
+        }
+        let workers = self.workers.max(1);
+        if sgd_steps == 0 && sent < self.training_offset.div_ceil(u64::from(workers)) {
+            return true;
+        }
+        let share = sgd_steps as f64 / (self.update_to_data * f64::from(workers));
+        (agent_steps as f64) < share + self.lead() as f64
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
-    use actor::worker::Pace;
 
     fn pace(update_to_data: f64, workers: u32) -> Pace {
         Pace {

@@ -1,0 +1,37 @@
+//! The networks a run configuration (`schemas::RunConfig`'s `[network]`) asks for.
+
+use super::{Architecture, NetConfig};
+
+/// Why a configuration names networks this build cannot make.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("[network] model = '{0}' is not available yet: use 'equi', 'cnn' or 'ferm'")]
+pub struct UnsupportedModel(pub &'static str);
+
+/// The `equi` networks a run configuration asks for.
+pub fn net_config(cfg: &schemas::RunConfig) -> Result<NetConfig, UnsupportedModel> {
+    use crate::group::Group as G;
+    use schemas::{Group, Model};
+    let group = match cfg.network.group {
+        Group::C4 => G::Cyclic(4),
+        Group::C8 => G::Cyclic(8),
+        Group::D4 => G::Dihedral(4),
+        Group::D8 => G::Dihedral(8),
+        Group::So2 => G::So2 { max_freq: 3 },
+        Group::O2 => G::O2 { max_freq: 3 },
+    };
+    let arch = match cfg.network.model {
+        Model::Equi => Architecture::Equivariant(group),
+        Model::Cnn => Architecture::Cnn,
+        Model::Ferm => Architecture::Ferm,
+        other @ (Model::EquiActor | Model::EquiCritic) => {
+            return Err(UnsupportedModel(other.name()));
+        }
+    };
+    Ok(NetConfig {
+        arch,
+        n_hidden: i64::from(cfg.network.n_hidden),
+        dtheta_sign: cfg.network.dtheta_sign,
+        depth_offset: cfg.network.depth_offset,
+        ..NetConfig::default()
+    })
+}
