@@ -1,5 +1,6 @@
-//! The loop every actor worker runs (DESIGN §1, spec §5.1): the expert phase, then acting
-//! with the newest weights, streaming every transition to the learner over the bus.
+//! The loop every actor worker runs (docs/DESIGN.md §1, §10; docs/REFERENCE.md §5.1): the
+//! expert phase, then acting with the newest weights, streaming every transition to the
+//! learner over the bus.
 //!
 //! - **Expert phase**: the worker runs the task's expert planner until its share of the
 //!   demonstrations is done. As in the CoRL code only successful expert episodes go to the
@@ -10,8 +11,8 @@
 //!   steps by more than its share of the update-to-data ratio allows, and acts only with the
 //!   newest published weights; with the policy's noise seeded, one worker's run is the same
 //!   on every try (same seed, same run). The robot never waits for SGD.
-//! - **Nothing lost** (DESIGN §6): every transition is numbered and kept in a bounded outbox
-//!   until the learner's acknowledgement says a checkpoint holds it. When the learner's
+//! - **Nothing lost** (docs/DESIGN.md §6): every transition is numbered and kept in a bounded
+//!   outbox until the learner's acknowledgement says a checkpoint holds it. When the learner's
 //!   counter goes stale the worker holds still; when a restarted learner appears (a new
 //!   incarnation) it waits for its weights, re-sends what the learner lacks, then goes on.
 //!   The last transition of each episode is flagged (the learner counts complete
@@ -186,7 +187,7 @@ impl NetPolicy {
     }
 }
 
-/// `[1, 2, S, S]`: depth and the holding flag as a constant plane (spec §1.1).
+/// `[1, 2, S, S]`: depth and the holding flag as a constant plane (docs/REFERENCE.md §1.1).
 pub fn obs_tensor(obs: &Observation, device: tch::Device) -> Tensor {
     let s = obs.side() as i64;
     let depth = Tensor::from_slice(obs.depth()).view([1, 1, s, s]);

@@ -1,9 +1,9 @@
 """The D4, n_hidden 64 Equivariant SAC actor and critic built in e2cnn, timed like equi_bench.
 
 What it builds is the reference's `EquivariantSACActorDihedral` / `EquivariantSACCriticDihedral`
-(spec REFERENCE-IMPLEMENTATION.md §1.2-1.4), written here from that description. It times, on
-the same inputs and with the same protocol as `examples/equi_bench.rs` (one warm-up, then the
-minimum of round-robin repetitions):
+(docs/REFERENCE.md §1.2-1.4), written here from that description. It times, on the same inputs
+and with the same protocol as `examples/equi_bench.rs` (one warm-up, then the minimum of
+round-robin repetitions):
 
 - actor forward+backward at batch 64 on 2x128x128 (a reparameterised sample, then
   backward of mean(log pi) + mean(action)),
@@ -47,7 +47,7 @@ def encoder(group, n_out):
     reg = group.regular_repr
     layers = []
     in_type = enn.FieldType(group, 2 * [group.trivial_repr])
-    # (fields, padding, pool after) of the seven layers, spec §1.2.
+    # (fields, padding, pool after) of the seven layers, docs/REFERENCE.md §1.2.
     for fields, pad, pool in [
         (n_out // 8, 1, True),
         (n_out // 4, 1, True),

@@ -10,7 +10,7 @@
 //!
 //! Must not know: the bus, environments, configs of other crates.
 //!
-//! Conventions (`/shared/spec/EQUIVARIANCE.md`): images are `[row, col]` with row = world +x,
+//! Conventions (`docs/EQUIVARIANCE.md` §1–§2): images are `[row, col]` with row = world +x,
 //! col = world +y; a rotation moves the content at offset (a, b) to R(θ)(a, b); the flip of
 //! D_N and O(2) maps (a, b) → (a, −b).
 //!

@@ -1,5 +1,5 @@
 //! Where the objects of each task start: the placements of the sim-worker's tasks
-//! (spec/REFERENCE-IMPLEMENTATION.md §4.3), around the centre of one bin instead of the tray.
+//! (docs/REFERENCE.md §4.3), around the centre of one bin instead of the tray.
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;

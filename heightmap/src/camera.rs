@@ -114,8 +114,8 @@ impl DepthFrame {
     }
 }
 
-/// Fuses depth frames into the gripper-centred height map of `view` (spec §4.2): every frame is
-/// back-projected to world points and the union projected as by [`crate::project_points`].
+/// Fuses depth frames into the gripper-centred height map of `view` (docs/REFERENCE.md §4.2): every
+/// frame is back-projected to world points and the union projected as by [`crate::project_points`].
 pub fn fuse(
     view: &View,
     gripper: [f32; 3],

@@ -50,8 +50,8 @@ impl Fingers {
 }
 
 /// Adds `height_m` to the depth of a `side_m`-wide square centred on the goal at offset
-/// `(dx, dy)` from the gripper (Block Pushing: +2 cm over a 22-pixel square, spec §4.3). Pixels
-/// outside the view are skipped.
+/// `(dx, dy)` from the gripper (Block Pushing: +2 cm over a 22-pixel square, docs/REFERENCE.md
+/// §4.3). Pixels outside the view are skipped.
 pub fn add_goal_patch(
     view: &View,
     depth: &mut [f32],

@@ -1,7 +1,7 @@
 //! # heightmap
 //!
-//! Owns the observation geometry shared by the simulator and the real robot (paper §4, spec
-//! §4.2 `render_center`):
+//! Owns the observation geometry shared by the simulator and the real robot (paper §4;
+//! `docs/REFERENCE.md` §4.2, `render_center`):
 //!
 //! - [`View`]: the gripper-centred orthographic grid — pixel size, which pixel sees which world
 //!   point (row = world +x, column = world +y, the gripper at pixel `(side/2, side/2)`).
@@ -44,7 +44,7 @@ mod fingers;
 pub use camera::{Camera, DepthFrame, Intrinsics, fuse, fuse_sparse};
 pub use fingers::{Fingers, add_goal_patch};
 
-/// Points higher than the gripper minus this are removed (spec §4.2 step 2), metres.
+/// Points higher than the gripper minus this are removed (docs/REFERENCE.md §4.2 step 2), metres.
 pub const CROP_BELOW_GRIPPER_M: f32 = 0.01;
 
 /// ... but never below this height above the floor (the reference's max(gripper_z − 0.01,
@@ -101,7 +101,8 @@ impl View {
     }
 
     /// Points above this height are removed from a map taken with the gripper at height
-    /// `gripper_z` (spec §4.2 step 2): what is above the fingers, except near the floor.
+    /// `gripper_z` (docs/REFERENCE.md §4.2 step 2): what is above the fingers, except near the
+    /// floor.
     pub fn crop_height(&self, gripper_z: f32) -> f32 {
         (gripper_z - CROP_BELOW_GRIPPER_M).max(self.floor_z + CROP_FLOOR_M)
     }

@@ -1,4 +1,4 @@
-//! SO(2) rotation of observations and actions (spec §3.1, `augmentTransitionSO2`).
+//! SO(2) rotation of observations and actions (docs/REFERENCE.md §3.1, `augmentTransitionSO2`).
 //!
 //! A pixel at centred offset (a, b) = (row − c, col − c), c = (S − 1)/2, moves to R(θ)(a, b);
 //! the action's (dx, dy) is rotated by the same R(θ), then clipped elementwise to [−1, 1]

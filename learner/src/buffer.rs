@@ -1,4 +1,5 @@
-//! The replay buffer: compact FIFO storage with SO(2) buffer augmentation (spec §2.1, §3.1).
+//! The replay buffer: compact FIFO storage with SO(2) buffer augmentation
+//! (docs/REFERENCE.md §2.1, §3.1).
 //!
 //! The reference stores every transition plus `n` rotated copies (5 entries per env step) as
 //! uint8 images. We store each real transition once — depth as 16-bit fixed point, the holding

@@ -1,5 +1,5 @@
 //! Run files that survive a crash: written to a temporary file, flushed, renamed over the old
-//! one, and checked on read (DESIGN §6).
+//! one, and checked on read (docs/DESIGN.md §6).
 //!
 //! Format: the magic `EQLCKPT1`, the payload length (u64 LE), the payload's CRC-32 (u32 LE),
 //! then the payload. A reader that finds anything else refuses the file and says why.

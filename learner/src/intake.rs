@@ -1,9 +1,9 @@
-//! Exactly-once intake of transitions (DESIGN §6).
+//! Exactly-once intake of transitions (docs/DESIGN.md §6).
 //!
 //! Each worker numbers its transitions 0, 1, 2, … and keeps every one in its outbox until the
 //! learner says it is durable. The intake takes them strictly in order per worker and stores
-//! each one as it arrives, as the reference does (spec §5.1): a number already taken is a
-//! duplicate (a re-send after a restart) and is dropped; a number ahead of the expected one
+//! each one as it arrives, as the reference does (docs/REFERENCE.md §5.1): a number already taken
+//! is a duplicate (a re-send after a restart) and is dropped; a number ahead of the expected one
 //! means one went missing, so it is dropped too and the worker re-sends from the expected
 //! number. A dead worker's unfinished episode is kept: its transitions are valid ones, only
 //! not followed by more (and the next one starts from a reset).

@@ -1,5 +1,5 @@
 //! Prioritized replay with an expert bonus: the sampling of the reference's SACfD buffer
-//! (`per_expert_aug`, spec §2.1; Schaul et al. 2016).
+//! (`per_expert_aug`, docs/REFERENCE.md §2.1; Schaul et al. 2016).
 //!
 //! Every buffer entry — each original transition and each of its rotated copies — has a
 //! priority p and is drawn with probability p^α / Σ p^α. A new entry gets the largest

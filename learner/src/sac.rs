@@ -1,6 +1,6 @@
 //! Soft Actor-Critic as the reference implements it (Haarnoja et al. 2018; Wang et al.,
-//! CoRL 2022; `../shared/spec/REFERENCE-IMPLEMENTATION.md` §2), over any actor and twin-Q
-//! critic — the equivariant networks of `equi` or the CNN baseline.
+//! CoRL 2022; `docs/REFERENCE.md` §2), over any actor and twin-Q critic — the equivariant
+//! networks of `equi` or the CNN baseline.
 //!
 //! The networks are `equi`'s [`SacActor`] and [`SacCritic`]. One update, top to bottom:
 //! 1. critic: L = MSE(Q1, y) + MSE(Q2, y) with
@@ -29,7 +29,7 @@ use tch::{Device, Kind, Tensor};
 use crate::adam::Adam;
 use crate::buffer::Batch;
 
-/// SAC's hyperparameters; the defaults are the paper's (spec §2.1).
+/// SAC's hyperparameters; the defaults are the paper's (docs/REFERENCE.md §2.1).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct SacHyper {
     pub lr_actor: f64,
@@ -131,7 +131,8 @@ pub struct CloneStep {
 
 /// A mini-batch on the learner's device.
 pub struct BatchTensors {
-    /// `[B, 2, S, S]`: depth (metres) and the holding flag tiled as a plane (spec §1.1).
+    /// `[B, 2, S, S]`: depth (metres) and the holding flag tiled as a plane
+    /// (docs/REFERENCE.md §1.1).
     pub obs: Tensor,
     pub action: Tensor,
     pub reward: Tensor,
@@ -290,7 +291,8 @@ impl<A: SacActor + ?Sized, C: SacCritic + ?Sized> Sac<A, C> {
         let mut actor_loss = (&alpha * &logp - q1.minimum(&q2)).mean(Kind::Float);
         let demo = demo_loss(&a, &b.action, &b.expert, b.n_expert, &b.original, &h);
         if h.demo_weight > 0.0 {
-            // SACfD (spec §2.1): pull the sampled action toward the expert's on expert samples.
+            // SACfD (docs/REFERENCE.md §2.1): pull the sampled action toward the expert's on
+            // expert samples.
             actor_loss += &demo * h.demo_weight;
         }
         self.actor_opt.zero_grad();

@@ -1,5 +1,5 @@
 //! The learner's checkpoint: everything a restarted learner needs to continue where it
-//! stopped (DESIGN §6) — the networks, the target, α, the three Adam states, the counters,
+//! stopped (docs/DESIGN.md §6) — the networks, the target, α, the three Adam states, the counters,
 //! the per-worker sequence numbers, the sampling RNG, the replay buffer in its compact
 //! storage, and the effective config. One rkyv archive inside an atomic, CRC-checked file
 //! ([`crate::checkpoint`]).

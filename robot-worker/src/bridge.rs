@@ -1,4 +1,4 @@
-//! Depth frames over the bus (spec/ROBOT.md §4): [`BusCameras`], the worker's
+//! Depth frames over the bus (docs/ROBOT.md §9.1): [`BusCameras`], the worker's
 //! [`CameraSource`] reading the camera bridge's streams, and [`run_bridge`], the publishing
 //! side that a bridge (or the fake UR5's rendered cameras) runs.
 //!

@@ -1,6 +1,6 @@
 //! Depth cameras: the frame message the camera bridge sends, the [`CameraSource`] the `Env`
 //! reads frames from, the extrinsics format of `deploy/robot.toml`, and the fusion of all
-//! cameras into the gripper-centred height map of the observation (spec/ROBOT.md §4).
+//! cameras into the gripper-centred height map of the observation (docs/ROBOT.md §9).
 //!
 //! No vendor SDK is linked here: a small bridge process next to the camera drivers publishes
 //! [`CameraFrame`]s (on the bus, later; the header is plain `#[repr(C)]` data and the depth a

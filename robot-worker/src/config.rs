@@ -170,7 +170,7 @@ pub struct EnvSection {
     /// A placed object lands within ± this of the other bin's centre, metres.
     pub place_jitter_m: f64,
     /// A bin is empty when fewer than `empty_pixels` pixels of the map over its centre are
-    /// higher than `floor_z + empty_height_m` (spec/ROBOT.md §5, `isBinEmpty`), metres.
+    /// higher than `floor_z + empty_height_m` (docs/ROBOT.md §8, `isBinEmpty`), metres.
     pub empty_height_m: f64,
     pub empty_pixels: u32,
 }

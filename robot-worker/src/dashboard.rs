@@ -1,4 +1,4 @@
-//! Dashboard client (port 29999, spec/ROBOT.md §1.5): one `\n`-terminated command, one reply
+//! Dashboard client (port 29999, docs/ROBOT.md §4): one `\n`-terminated command, one reply
 //! line. Replies are matched against the strings of the e-Series/CB3 ("G5") table.
 //!
 //! ```no_run

@@ -1,4 +1,4 @@
-//! The robot as an [`actor::Env`] (spec/ROBOT.md §5, paper §5): one action per step, the
+//! The robot as an [`actor::Env`] (docs/ROBOT.md §7, §8; paper §5): one action per step, the
 //! observation fused from the depth cameras, the task's reward, and automatic resets between
 //! two bins.
 //!
@@ -21,10 +21,11 @@
 //!   other bin's centre ± `env.place_jitter_m` (seeded) and released there, and that bin becomes
 //!   the active one (open-loop dual-bin env: the bins swap roles, no separate reset phase). The
 //!   arm then lifts to `env.home_z`, goes over the active bin's centre (keeping its yaw, so
-//!   wrist 3 never winds during a reset), opens the fingers and looks. When the active bin is empty (fewer than
-//!   `env.empty_pixels` pixels higher than `floor_z + empty_height_m`, spec §5 `isBinEmpty`),
-//!   the bins swap; if both are empty the reset waits (up to [`HUMAN_WAIT`], warning every
-//!   few seconds) for a human to put the objects back, then fails with `BinsEmpty`.
+//!   wrist 3 never winds during a reset), opens the fingers and looks. When the active bin is
+//!   empty (fewer than `env.empty_pixels` pixels higher than `floor_z + empty_height_m`,
+//!   docs/ROBOT.md §8, `isBinEmpty`), the bins swap; if both are empty the reset waits (up to
+//!   [`HUMAN_WAIT`], warning every few seconds) for a human to put the objects back, then fails
+//!   with `BinsEmpty`.
 //! - **Experts** ([`actor::Env::expert_action`]): Block Picking and Clutter Grasping go over
 //!   the highest object's top face ([`crate::grasp::top_face`]), turned square with it (Block
 //!   Picking) or to the first yaw from a seeded random one whose open fingers clear the
@@ -67,7 +68,7 @@ use crate::safety::WorkspaceBox;
 
 /// Side of the observation, pixels (the paper's 128).
 pub const SIDE: usize = 128;
-/// The 2F-85's fingers seen from above (spec §4.2: 2 cm long, 1.5 cm thick).
+/// The 2F-85's fingers seen from above (docs/ROBOT.md §9.4: 2 cm long, 1.5 cm thick).
 pub const FINGERS: Fingers = Fingers {
     thickness_m: 0.015,
     width_m: 0.02,
@@ -76,7 +77,8 @@ pub const FINGERS: Fingers = Fingers {
 const CLUTTER_YAWS: usize = 8;
 /// The penalty of a protective stop (paper §5).
 pub const PROTECTIVE_STOP_PENALTY: f32 = 0.1;
-/// Block Pushing's goal patch: 22 reference pixels wide, 2 cm deeper (spec §4.3, as the sim).
+/// Block Pushing's goal patch: 22 reference pixels wide, 2 cm deeper, as the sim
+/// (docs/REFERENCE.md §4.3).
 const GOAL_PATCH_PX: f32 = 22.0;
 const GOAL_PATCH_DEPTH_M: f32 = 0.02;
 

@@ -1,5 +1,5 @@
-//! Block Pushing's and Block in Bowl's scripted experts on the robot (spec/REFERENCE-
-//! IMPLEMENTATION.md §4.4), planned from what the cameras see ([`crate::reward::BinMap`]).
+//! Block Pushing's and Block in Bowl's scripted experts on the robot (docs/REFERENCE.md §4.4),
+//! planned from what the cameras see ([`crate::reward::BinMap`]).
 //!
 //! A plan is a list of [`Waypoint`]s; each step moves toward the next one by at most 5 cm and
 //! π/4 per axis (the shared step rule), the gripper keeps its "moving" opening on the way and

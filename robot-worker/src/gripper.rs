@@ -1,4 +1,4 @@
-//! Robotiq 2F-85 client over the URCap socket (port 63352, spec/ROBOT.md §3): activation,
+//! Robotiq 2F-85 client over the URCap socket (port 63352, docs/ROBOT.md §6): activation,
 //! moves with speed and force, and the grasp signal: success = `OBJ 2` (stopped on contact
 //! while closing) once the fingers stop, checked again after lifting to catch slips.
 //!

@@ -1,4 +1,4 @@
-//! Protective-stop recovery (spec/ROBOT.md §1.5): wait ≥ 5 s after the stop, close the safety
+//! Protective-stop recovery (docs/ROBOT.md §5.3): wait ≥ 5 s after the stop, close the safety
 //! popup, unlock (retrying while the controller says it is too early), wait for NORMAL,
 //! re-upload our program, lift 1 cm. After `max_failures` failed attempts in a row a human is
 //! asked. An emergency stop, a safeguard stop or a fault is never recovered automatically.

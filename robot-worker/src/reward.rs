@@ -7,7 +7,7 @@
 //! [`GRIPPER_HALF_WIDTH_M`] around the TCP, turned by its yaw) from its fingertips up, and
 //! every point higher than [`CEILING_M`] above the floor (the arm). What lies under the
 //! fingertips, such as the block being pushed, stays. The checks then follow
-//! spec/REFERENCE-IMPLEMENTATION.md §4.3 with what a height map can tell:
+//! docs/REFERENCE.md §4.3 with what a height map can tell:
 //!
 //! - **Block Pushing** ([`pushing_success`]): the block — the pixels higher than the
 //!   configured `empty_height_m` — has its centre within [`PUSH_SUCCESS_RADIUS_M`] of the

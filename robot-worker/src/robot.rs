@@ -1,4 +1,4 @@
-//! One RL step of motion on the robot, as the robot `Env` will use it (spec/ROBOT.md §5):
+//! One RL step of motion on the robot, as the robot `Env` will use it (docs/ROBOT.md §7):
 //! the action's target (current pose + delta, clipped to the workspace box, wrist-3 limit),
 //! the gripper command started, the arm moved, a protective stop recovered and flagged (the
 //! step earns −0.1), then the fingers waited for and the holding signal read.

@@ -1,6 +1,6 @@
 //! Where the arm may go: target = current pose + the action's delta, clipped to the configured
 //! workspace box (never outside it, whatever the action), and the wrist-3 limit that keeps the
-//! last joint from winding past its range (spec/ROBOT.md §5, the lab's closed-loop env).
+//! last joint from winding past its range (docs/ROBOT.md §5.1, the lab's closed-loop env).
 //!
 //! ```
 //! use robot_worker::safety::{WorkspaceBox, target_pose};

@@ -1,4 +1,4 @@
-//! Our URScript control program (`scripts/control.script`, spec/ROBOT.md §1.4): the register
+//! Our URScript control program (`scripts/control.script`, docs/ROBOT.md §3.3): the register
 //! layout it shares with the RTDE recipes, the parameters substituted into it, the parser the
 //! fake UR5 uses to follow it, and the upload over the secondary interface (port 30002).
 //!

@@ -1,5 +1,5 @@
 //! The controller's modes and safety states, as RTDE numbers and as dashboard words
-//! (spec/ROBOT.md §1.3, §1.5), and the one place that decides which stops may be recovered
+//! (docs/ROBOT.md §2.6, §4.2, §5.2), and the one place that decides which stops may be recovered
 //! automatically: only a protective stop.
 
 /// `robot_mode` (RTDE INT32) / dashboard `robotmode`.

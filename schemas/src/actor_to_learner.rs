@@ -15,7 +15,8 @@ pub struct TransitionFlags(pub u32);
 impl TransitionFlags {
     /// The episode ended with this step (success, time-out or invalid scene).
     pub const DONE: u32 = 1;
-    /// The episode ended because it reached the step limit (spec §4.3; also sets `DONE`).
+    /// The episode ended because it reached the step limit (also sets `DONE`;
+    /// docs/REFERENCE.md §4.3).
     pub const TIMEOUT: u32 = 1 << 1;
     /// The action came from the scripted expert planner.
     pub const EXPERT: u32 = 1 << 2;
@@ -111,7 +112,7 @@ pub struct TransitionView<'a> {
     /// Depth of `obs`, metres, `side²` values.
     pub obs: &'a [f32],
     /// Depth of `next_obs`, metres, `side²` values. For a done transition this is the reset
-    /// observation of the next episode (spec §2.1); it is masked out by the TD target.
+    /// observation of the next episode (docs/REFERENCE.md §2.1); it is masked out by the TD target.
     pub next_obs: &'a [f32],
 }
 
@@ -175,7 +176,7 @@ pub struct EpisodeStats {
     pub sgd_step: u64,
     /// Σ r, undiscounted.
     pub episodic_return: f32,
-    /// Σ γᵗ r with γ = 0.99 (spec §5.2): 0.99^(T−1) for a success at step T.
+    /// Σ γᵗ r with γ = 0.99 (docs/REFERENCE.md §5.2): 0.99^(T−1) for a success at step T.
     pub discounted_return: f32,
     /// 1 when the task's success test held at the end, else 0.
     pub success: u8,

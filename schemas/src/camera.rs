@@ -1,4 +1,4 @@
-//! Depth frames from the camera bridge (spec/ROBOT.md §4): the header of one frame, its
+//! Depth frames from the camera bridge (docs/ROBOT.md §9): the header of one frame, its
 //! pinhole intrinsics and its camera → robot-base extrinsics. The conventions (OpenCV camera
 //! frame, z-depth in metres, rotation by columns) are documented with the fusion in
 //! `robot-worker`'s `camera` module; the format of the extrinsics in `deploy/robot.toml` is

@@ -1,7 +1,7 @@
 //! Run configuration, read from TOML.
 //!
 //! Every struct denies unknown fields and defaults to the paper's settings (CoRL 2022 command
-//! in `spec/REFERENCE-IMPLEMENTATION.md` §2, §4.1), so an empty file reproduces the paper.
+//! in `docs/REFERENCE.md` §2, §4.1), so an empty file reproduces the paper.
 //! Errors name the file and the key.
 //!
 //! ```
@@ -51,7 +51,7 @@ macro_rules! coded_enum {
 }
 
 coded_enum! {
-    /// The symmetry group of the equivariant networks (spec §1.1).
+    /// The symmetry group of the equivariant networks (docs/REFERENCE.md §1.1).
     Group {
         /// Rotations by multiples of 90°.
         C4 = 0 => "c4",
@@ -69,7 +69,7 @@ coded_enum! {
 }
 
 coded_enum! {
-    /// Which networks the agent uses (`--model` of the reference, spec §1).
+    /// Which networks the agent uses (`--model` of the reference, docs/REFERENCE.md §1).
     Model {
         /// Equivariant actor and critic (`equi_both`).
         Equi = 0 => "equi",
@@ -77,9 +77,9 @@ coded_enum! {
         EquiActor = 1 => "equi_actor",
         /// CNN actor, equivariant critic.
         EquiCritic = 2 => "equi_critic",
-        /// Plain CNN SAC (spec §1.7).
+        /// Plain CNN SAC (docs/REFERENCE.md §1.7).
         Cnn = 3 => "cnn",
-        /// The FERM encoder (spec §1.8).
+        /// The FERM encoder (docs/REFERENCE.md §1.8).
         Ferm = 4 => "ferm",
     }
 }
@@ -91,17 +91,17 @@ coded_enum! {
         Sac = 0 => "sac",
         /// SAC from demonstrations: + an MSE to the expert action on expert samples.
         Sacfd = 1 => "sacfd",
-        /// DrQ shift augmentation, K = M = 2 (spec §1.9).
+        /// DrQ shift augmentation, K = M = 2 (docs/REFERENCE.md §1.9).
         SacDrq = 2 => "sac_drq",
-        /// FERM / CURL contrastive SAC (spec §1.8).
+        /// FERM / CURL contrastive SAC (docs/REFERENCE.md §1.8).
         CurlSac = 3 => "curl_sac",
-        /// Equivariance aux loss (spec §3.3).
+        /// Equivariance aux loss (docs/REFERENCE.md §3.3).
         SacAux = 4 => "sac_aux",
     }
 }
 
 coded_enum! {
-    /// What the replay buffer adds on every `add` (spec §3.1).
+    /// What the replay buffer adds on every `add` (docs/REFERENCE.md §3.1).
     BufferAugmentation {
         /// Only the original transition.
         None = 0 => "none",
@@ -111,7 +111,7 @@ coded_enum! {
 }
 
 coded_enum! {
-    /// How the replay buffer picks a batch's entries (spec §2.1).
+    /// How the replay buffer picks a batch's entries (docs/REFERENCE.md §2.1).
     Sampling {
         /// Uniformly with replacement (the reference's `aug` buffer, plain SAC).
         Uniform = 0 => "uniform",
@@ -123,7 +123,7 @@ coded_enum! {
 }
 
 coded_enum! {
-    /// What is applied to each sampled batch (spec §1.9, §3.2).
+    /// What is applied to each sampled batch (docs/REFERENCE.md §1.9, §3.2).
     SampleAugmentation {
         None = 0 => "none",
         /// Rot-RAD: one fresh rotation per sample.
@@ -268,7 +268,7 @@ pub fn toml_keys(toml: &str) -> BTreeMap<String, String> {
     out
 }
 
-/// SAC hyper-parameters (spec §2.1).
+/// SAC hyper-parameters (docs/REFERENCE.md §2.1).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SacConfig {
@@ -374,7 +374,7 @@ impl Default for SacConfig {
     }
 }
 
-/// The replay buffer (spec §2.1, §3).
+/// The replay buffer (docs/REFERENCE.md §2.1, §3).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct BufferConfig {

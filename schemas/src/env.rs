@@ -34,7 +34,7 @@ impl Task {
     }
 
     /// Side of the square observation window in metres: 0.3 for picking and clutter,
-    /// 0.45 (view scale 1.5) for pushing and bowl (spec §4.1).
+    /// 0.45 (view scale 1.5) for pushing and bowl (docs/REFERENCE.md §4.1).
     pub fn view_size_m(self) -> f32 {
         match self {
             Task::BlockPicking | Task::ClutterGrasping => 0.3,
@@ -73,8 +73,8 @@ impl FromStr for Task {
 }
 
 /// One action in the normalised order of the reference, `[p, dx, dy, dz, dθ]`, every entry in
-/// [−1, 1]. Decoding (spec §2.2): open ratio = (p + 1)/2; dx, dy, dz = u · 0.05 m in the world
-/// frame; dθ = u · π/4 rad about world +z.
+/// [−1, 1]. Decoding (docs/REFERENCE.md §2.2): open ratio = (p + 1)/2; dx, dy, dz = u · 0.05 m in
+/// the world frame; dθ = u · π/4 rad about world +z.
 #[derive(Clone, Copy, Debug, PartialEq, Default, Serialize, Deserialize)]
 #[repr(C)]
 pub struct Action {
@@ -107,8 +107,8 @@ impl Action {
         [self.p, self.dx, self.dy, self.dz, self.dtheta]
     }
 
-    /// Physical units of this action (spec §2.2): the gripper open ratio in [0, 1], metres
-    /// along world x, y, z (±0.05) and radians about world +z (±π/4).
+    /// Physical units of this action (docs/REFERENCE.md §2.2): the gripper open ratio in [0, 1],
+    /// metres along world x, y, z (±0.05) and radians about world +z (±π/4).
     pub fn decode(self) -> PhysicalAction {
         PhysicalAction {
             open_ratio: (self.p + 1.0) / 2.0,
@@ -149,7 +149,7 @@ impl PhysicalAction {
     pub const DROT_RAD: f32 = std::f32::consts::FRAC_PI_4;
 
     /// The normalised action that decodes to this one, each entry clipped to [−1, 1] — how the
-    /// expert planners' physical steps are stored (spec §2.2).
+    /// expert planners' physical steps are stored (docs/REFERENCE.md §2.2).
     pub fn encode(self) -> Action {
         let c = |v: f32| v.clamp(-1.0, 1.0);
         Action {

@@ -1,5 +1,5 @@
 //! Run files written so that a crash never leaves half of one: a temporary file next to the
-//! target, flushed, renamed over it, and the rename made durable (DESIGN §6). Every process
+//! target, flushed, renamed over it, and the rename made durable (docs/DESIGN.md §6). Every process
 //! that writes run files (checkpoints, configs, `eval.json`, actor weights) goes through
 //! [`commit`].
 

@@ -12,7 +12,7 @@
 //!
 //! Frames: the *world* frame is z-up, metres; the workspace centre is at x = 0.45 m, y = 0.
 //! Height-map images are indexed `[row, col]` with row = world +x and col = world +y
-//! (`../shared/spec/EQUIVARIANCE.md`).
+//! (`docs/EQUIVARIANCE.md` §1).
 //!
 //! Messages, grouped by direction:
 //! - [`actor_to_learner`]: the [`TransitionHeader`] (+ the obs/next_obs slice), [`EpisodeStats`],

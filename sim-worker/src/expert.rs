@@ -1,5 +1,5 @@
-//! The scripted experts (spec §4.4): each moves toward waypoints with steps clipped to the
-//! action ranges and sends its gripper command on the step that arrives.
+//! The scripted experts (docs/REFERENCE.md §4.4): each moves toward waypoints with steps clipped to
+//! the action ranges and sends its gripper command on the step that arrives.
 //!
 //! One deliberate change: the picking and bowl experts align the gripper with the block's
 //! nearest face pair (the block's yaw reduced by its 90° symmetry toward the current yaw), where

@@ -1,9 +1,9 @@
 //! # sim-worker
 //!
 //! Owns the rapier3d scenes of the four tasks of the paper (Block Picking, Clutter Grasping,
-//! Block Pushing, Block in Bowl; spec §4), the parallel-jaw gripper ([`scene`]), the height-map
-//! renderers ([`render`]), the expert planners and the `sim-worker` binary. [`SimEnv`] is the
-//! simulated [`actor::Env`].
+//! Block Pushing, Block in Bowl; docs/REFERENCE.md §4), the parallel-jaw gripper ([`scene`]), the
+//! height-map renderers ([`render`]), the expert planners and the `sim-worker` binary. [`SimEnv`]
+//! is the simulated [`actor::Env`].
 //!
 //! Must not know: the learner's internals. The observation geometry itself (grid, projection,
 //! camera fusion, finger drawing) lives in the `heightmap` crate, shared with the robot.
@@ -44,8 +44,8 @@ use crate::expert::Plan;
 pub use crate::render::Renderer;
 use crate::scene::Scene;
 
-/// The reference workspace (spec §4.1): x ∈ [0.30, 0.60], y ∈ [−0.15, 0.15], z ∈ [0.01, 0.25],
-/// metres, world frame.
+/// The reference workspace (docs/REFERENCE.md §4.1): x ∈ [0.30, 0.60], y ∈ [−0.15, 0.15],
+/// z ∈ [0.01, 0.25], metres, world frame.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Workspace {
     pub min: [f32; 3],
@@ -81,7 +81,7 @@ impl Workspace {
     }
 }
 
-/// Episode length limit (spec §4.3).
+/// Episode length limit (docs/REFERENCE.md §4.3).
 pub const MAX_STEPS: u32 = 50;
 /// Gripper z above which a held object counts as picked, metres.
 pub const LIFT_HEIGHT_M: f32 = 0.15;
@@ -149,8 +149,8 @@ pub struct SimEnv {
     goal: Option<[f32; 2]>,
     plan: Plan,
     planner_rng: ChaCha8Rng,
-    /// Clutter Grasping keeps its objects across episodes (spec §4.3): attempts since the
-    /// scene was built, and whether it must be rebuilt at the next reset.
+    /// Clutter Grasping keeps its objects across episodes (docs/REFERENCE.md §4.3): attempts since
+    /// the scene was built, and whether it must be rebuilt at the next reset.
     clutter_attempts: u32,
     rebuild: bool,
 }
@@ -205,7 +205,7 @@ impl SimEnv {
         [c[0], c[1], HOME_Z_M]
     }
 
-    /// Builds the task's scene from `seed` (spec §4.3 placements).
+    /// Builds the task's scene from `seed` (docs/REFERENCE.md §4.3 placements).
     fn build(&mut self, seed: u64) {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         self.planner_rng = ChaCha8Rng::seed_from_u64(rng.random());
@@ -288,7 +288,7 @@ impl SimEnv {
         self.rebuild = false;
     }
 
-    /// The success test of the task (spec §4.3), given the held object.
+    /// The success test of the task (docs/REFERENCE.md §4.3), given the held object.
     fn success(&self, held: Option<usize>) -> bool {
         let (g, _) = self.scene.gripper_pose();
         match self.cfg.task {
@@ -316,9 +316,9 @@ impl SimEnv {
     }
 
     /// False once an object that is not held has left the workspace (strictly inside for Block
-    /// Picking, within 5 cm for the others; spec §4.3 "validity" without the reference's
-    /// precedence bug). The held object is exempt, as in every reference `isSimValid`: the
-    /// gripper is clipped to the workspace, and a block held at its edge sticks out of it.
+    /// Picking, within 5 cm for the others; docs/REFERENCE.md §4.3 "validity" without the
+    /// reference's precedence bug). The held object is exempt, as in every reference `isSimValid`:
+    /// the gripper is clipped to the workspace, and a block held at its edge sticks out of it.
     fn valid(&self) -> bool {
         let margin = match self.cfg.task {
             Task::BlockPicking => 0.0,

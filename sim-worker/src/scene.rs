@@ -1,5 +1,5 @@
 //! The rapier3d world: table, tray, the parallel-jaw gripper and the objects, and how an action
-//! moves the gripper (spec §4.1 "step semantics").
+//! moves the gripper (docs/REFERENCE.md §4.1, "reset and step").
 //!
 //! # The gripper
 //! A Panda-like hand: two fingers, each 0–4 cm from the axis, closing along the hand's local x
@@ -10,8 +10,8 @@
 //!   hand **stops at obstacles** (table, tray walls, an object pressed against the table) with
 //!   at most [`ARM_MAX_FORCE_N`] instead of passing through them;
 //! - each finger is on a prismatic joint with a force-limited position motor: a grasp holds by
-//!   friction with at most [`GRIP_MAX_FORCE_N`] per finger (STACK-NOTES: kinematic fingers make
-//!   the squeeze effectively unbounded and break grasps).
+//!   friction with at most [`GRIP_MAX_FORCE_N`] per finger (docs/STACK-NOTES.md §3: kinematic
+//!   fingers make the squeeze effectively unbounded and break grasps).
 //!
 //! The gripper's *position* is the point between the finger pads 1 cm above the fingertips, so
 //! at the workspace floor z = 0.01 the fingertips touch the table.
@@ -462,7 +462,8 @@ impl Scene {
         })
     }
 
-    /// The measured open ratio: the mean finger offset over the travel (spec §4.2 step 4).
+    /// The measured open ratio: the mean finger offset over the travel
+    /// (docs/REFERENCE.md §4.2 step 4).
     pub fn open_ratio(&self) -> f32 {
         let [a, b] = self.finger_offsets();
         (a + b) / 2.0 / FINGER_TRAVEL_M
@@ -583,8 +584,8 @@ impl Scene {
         }
     }
 
-    /// The object the reference calls held (spec §4.1): the first one with at least two
-    /// horizontal contact points (|n_z| < 0.2) on the fingers, counted over both. One finger
+    /// The object the reference calls held (docs/REFERENCE.md §4.1): the first one with at least
+    /// two horizontal contact points (|n_z| < 0.2) on the fingers, counted over both. One finger
     /// pressed flat against a side already makes two, as in pybullet, so a finger that
     /// touches the block while the gripper descends half open sets the flag.
     pub fn held_object(&self) -> Option<usize> {

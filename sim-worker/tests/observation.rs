@@ -149,8 +149,8 @@ fn the_holding_flag_is_set_while_the_fingers_grip_the_block() {
     assert!(!s.obs.holding);
 }
 
-/// The reference counts horizontal contact points over both fingers (spec §4.1), so one
-/// finger pressed against a side is "holding" already.
+/// The reference counts horizontal contact points over both fingers (docs/REFERENCE.md §4.1), so
+/// one finger pressed against a side is "holding" already.
 #[test]
 fn one_finger_pressed_against_the_block_sets_the_holding_flag() {
     let mut env = picking();

@@ -1,6 +1,6 @@
 //! Equivariant SAC on a simulated task in one process, without the bus: the reference's
-//! own loop (spec §5.1) — 20 successful demonstrations, then one stochastic env step and
-//! one SGD update at a time, with a greedy evaluation every `--eval-every` steps.
+//! own loop (docs/REFERENCE.md §5.1) — 20 successful demonstrations, then one stochastic env step
+//! and one SGD update at a time, with a greedy evaluation every `--eval-every` steps.
 //!
 //! It separates "does the algorithm learn?" from "does the distributed system deliver?":
 //! the same `learner::sac`, buffer and augmentation, the same `SimEnv`, no processes.

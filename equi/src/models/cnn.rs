@@ -1,4 +1,4 @@
-//! The non-equivariant baselines: CNN SAC (spec §1.7) and the FERM networks (§1.8).
+//! The non-equivariant baselines: CNN SAC (docs/REFERENCE.md §1.7) and the FERM networks (§1.8).
 
 use tch::Tensor;
 use tch::nn::{self, Module};

@@ -1,5 +1,5 @@
-//! The equivariant encoder, actor and critic: spec §1.2–1.4 for C_N and D_N (regular fields,
-//! ReLU, max pooling), §1.6 for SO(2) and O(2) (copies of every irrep up to the maximum
+//! The equivariant encoder, actor and critic: docs/REFERENCE.md §1.2–1.4 for C_N and D_N (regular
+//! fields, ReLU, max pooling), §1.6 for SO(2) and O(2) (copies of every irrep up to the maximum
 //! frequency, gated nonlinearities, norm max pooling, norm pooling in the Q heads).
 
 use std::sync::Mutex;

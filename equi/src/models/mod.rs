@@ -1,5 +1,5 @@
-//! The SAC networks: the equivariant actor and twin-Q critic (Wang et al., CoRL 2022, spec
-//! §1.2–1.6), the plain CNN baseline (§1.7) and the FERM encoder (§1.8).
+//! The SAC networks: the equivariant actor and twin-Q critic (Wang et al., CoRL 2022;
+//! `docs/REFERENCE.md` §1.2–1.6), the plain CNN baseline (§1.7) and the FERM encoder (§1.8).
 //!
 //! Every network reads observations `[batch, 2, 128, 128]` (depth, holding-flag plane) and
 //! actions `[batch, 5]` in the order `[p, dx, dy, dz, dθ]`, in [−1, 1].
@@ -51,9 +51,9 @@ pub const ACTION_DIM: i64 = 5;
 pub enum Architecture {
     /// Equivariant SAC for C_N, D_N (N ≥ 3), SO(2) or O(2).
     Equivariant(Group),
-    /// Plain CNN SAC (§1.7).
+    /// Plain CNN SAC (docs/REFERENCE.md §1.7).
     Cnn,
-    /// The FERM networks (§1.8): conv encoder to 50-d + LayerNorm, MLP heads.
+    /// The FERM networks (docs/REFERENCE.md §1.8): conv encoder to 50-d + LayerNorm, MLP heads.
     Ferm,
 }
 

@@ -1,4 +1,4 @@
-//! The learner process (DESIGN §1, §6), in two threads:
+//! The learner process (docs/DESIGN.md §1, §6), in two threads:
 //! - the bus thread ([`bus_side`]) drains transitions and publishes counters,
 //!   acknowledgements, stats and weights, follows the workers and the `Control` commands, and
 //!   watches for a stall;

@@ -1,4 +1,4 @@
-//! The fake's dashboard server (port 29999): the replies of spec/ROBOT.md §1.5, including the
+//! The fake's dashboard server (port 29999): the replies of docs/ROBOT.md §4.2, including the
 //! refusal to unlock a protective stop earlier than [`super::FakeConfig::unlock_delay`].
 
 use std::net::TcpStream;

@@ -1,5 +1,5 @@
 //! The fake's Robotiq URCap socket: `GET <VAR>` → `<VAR> <n>`, `SET <VAR> <n> …` → `ack`
-//! (spec/ROBOT.md §3). Finger motion and object contact live in `World::step_gripper`.
+//! (docs/ROBOT.md §6). Finger motion and object contact live in `World::step_gripper`.
 
 use std::net::TcpStream;
 use std::sync::Arc;

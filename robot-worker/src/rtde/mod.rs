@@ -1,4 +1,4 @@
-//! RTDE client (spec/ROBOT.md §1): protocol-v2 handshake and version check, one output recipe
+//! RTDE client (docs/ROBOT.md §2): protocol-v2 handshake and version check, one output recipe
 //! streamed by the controller, any number of input recipes, start/pause, and reconnection.
 //!
 //! Std TCP and one reader thread per connection. The reader keeps only the newest output

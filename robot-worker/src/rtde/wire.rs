@@ -1,4 +1,4 @@
-//! RTDE wire format (spec/ROBOT.md §1.1): the 3-byte header (`u16 size` counting the header,
+//! RTDE wire format (docs/ROBOT.md §2.1): the 3-byte header (`u16 size` counting the header,
 //! `u8 type`), the payload layouts of protocol version 2, the field types and their big-endian
 //! encodings. Shared by the client and the fake UR5 so that both read the same table.
 
@@ -229,7 +229,7 @@ impl<'a> PayloadReader<'a> {
     }
 }
 
-/// The RTDE field types and their wire sizes (spec/ROBOT.md §1.1).
+/// The RTDE field types and their wire sizes (docs/ROBOT.md §2.3).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum FieldType {
     Bool,
@@ -427,7 +427,7 @@ fn register_index(name: &str, prefix: &str) -> Option<u8> {
 }
 
 /// The type of an output (robot → client) field, `None` when the controller would answer
-/// `NOT_FOUND`. Covers the fields of spec/ROBOT.md §1.3.
+/// `NOT_FOUND`. Covers the fields of docs/ROBOT.md §2.6.
 pub fn output_field_type(name: &str) -> Option<FieldType> {
     use FieldType::*;
     Some(match name {
