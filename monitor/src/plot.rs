@@ -284,7 +284,7 @@ pub fn plot_curve(
         .draw_series(
             c.raw
                 .iter()
-                .map(|&(x, y)| Circle::new((x, y), 2, colour.mix(0.15).filled())),
+                .map(|&(x, y)| Circle::new((x, y), 2, colour.mix(0.35).filled())),
         )
         .map_err(|e| err(e.to_string()))?;
     let band: Vec<(f64, f64, f64)> =
