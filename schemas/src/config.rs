@@ -302,8 +302,8 @@ pub struct SacConfig {
     /// (true, the reference) or on the stored transitions alone. A copy rotates the drawn
     /// fingers with the block, a view the arm never gives at an episode's start, where the
     /// expert turns by the block's yaw: with dθ fitted on every copy, a behaviour clone of
-    /// Block Picking at n_hidden 16 does not learn the turn (first-step correlation with the
-    /// expert's on held-out episodes 0.14-0.26); on the originals alone, weighted 10, 0.74.
+    /// Block Picking does not learn the turn; on the originals alone it does (measurements in
+    /// docs/BENCHMARKS.md).
     pub demo_dtheta_rotated: bool,
     /// Decay β in [0, 1) of an exponential moving average of the actor's weights, updated
     /// after every SGD step (0 = off, the reference). When on, the run delivers the average
@@ -320,8 +320,7 @@ pub struct SacConfig {
     /// without Q (false = the demonstration loss alone). Alone, that loss shrinks the clone's
     /// spread toward nothing (entropy −50 nats on Block Picking) and SAC's first updates blow
     /// it up to the target entropy; with the term the clone starts SAC near its balance
-    /// (entropy −4). Not in `quick`: on Block Picking it lifted seed 0 (94 / 100 % averaged /
-    /// online, 86 / 92 % without) and sank seed 3 (48 / 36 %, 88 / 74 % without).
+    /// (entropy −4). Not in `quick`: it helped one seed and hurt another (docs/BENCHMARKS.md).
     pub pretrain_entropy: bool,
     /// The first SGD steps that train the critic alone (0 = none, the reference): the actor
     /// and α stay as they are (a cloned actor keeps acting as cloned) while the critic learns
@@ -332,18 +331,16 @@ pub struct SacConfig {
     /// Whether the actor's loss reads the critic as it was before this update's critic step,
     /// off that step's own forward pass (rlkit's order), instead of the critic just updated
     /// (false, the reference). It saves a second pass of the critic's encoder over the batch,
-    /// about a tenth of an update on a CPU. Not in `quick`: on Block Picking seeds 9-11 it
-    /// delivered 84, 88 and 100 % greedy against the preset's 94, 96 and 98 %, its online
-    /// actors 66, 96 and 50 % against 80, 88 and 98 %.
+    /// about a tenth of an update on a CPU. Not in `quick`: it learned less on Block Picking
+    /// (docs/BENCHMARKS.md).
     pub joint_update: bool,
     /// Whether the critic's target keeps the entropy term, y = r + γ (min Q′ − α log π′)
     /// (true, the reference), or backs up the return alone, y = r + γ min Q′ (jaxrl's
     /// `backup_entropy = False`). The actor's loss keeps α log π either way. With a clone's
     /// near-deterministic policy (entropy −10 to −40 nats) the term is −0.1 to −0.4 a step,
     /// larger than the task's reward share, so Q measures how peaked the policy is more than
-    /// whether the grasp succeeds. Not in `quick`: on Block Picking seed 6 (dθ's sign
-    /// representation, demonstration weight 5) it delivered 68 % against 72 % with the term
-    /// (2026-12-23).
+    /// whether the grasp succeeds. Not in `quick`: it did not help on Block Picking
+    /// (docs/BENCHMARKS.md).
     pub backup_entropy: bool,
 }
 
