@@ -10,7 +10,7 @@
 //!   hand **stops at obstacles** (table, tray walls, an object pressed against the table) with
 //!   at most [`ARM_MAX_FORCE_N`] instead of passing through them;
 //! - each finger is on a prismatic joint with a force-limited position motor: a grasp holds by
-//!   friction with at most [`GRIP_MAX_FORCE_N`] per finger (docs/STACK-NOTES.md §3: kinematic
+//!   friction with at most [`GRIP_MAX_FORCE_N`] per finger (docs/LIBRARIES.md §3: kinematic
 //!   fingers make the squeeze effectively unbounded and break grasps).
 //!
 //! The gripper's *position* is the point between the finger pads 1 cm above the fingertips, so
