@@ -14,7 +14,7 @@
 #                      bins, cameras, and [env] task
 #   --camera-bridge CMD  the camera bridge to start; it is called as
 #                      `CMD --run <run> --config <robot.toml>` and must publish each
-#                      [[cameras]] stream on the run's bus (robot-worker/src/bridge.rs).
+#                      [[cameras]] stream on the run's bus (robot-worker/src/camera/bridge.rs).
 #                      Default: `robot-worker camera-bridge`, which runs each camera's
 #                      `source` command from the config (deploy/cameras/README.md)
 #   --fake             no robot: a physics-backed fake UR5 (the fake-ur5 binary) on loopback,

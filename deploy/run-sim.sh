@@ -15,6 +15,8 @@
 #             curve eval_success.png (20; 0 skips it)
 #   --bin-dir use the binaries in this folder and skip set-up and build (tests do this)
 #   --runs-dir where run folders go (default runs/)
+#   --threads the learner's libtorch CPU threads (default 0: one per core; 1 lets two runs
+#             share a 2-core machine without oversubscribing it)
 # Writes runs/<task>__<algo>-<model>-<group>__<seed>__<time>/: config.toml, metrics.jsonl,
 # PNG curves, actor.safetensors, eval.json, snapshots/ and every process's log (with
 # sac.actor_average > 0 also actor_online.safetensors and eval_online.json: the actor the
@@ -24,7 +26,7 @@ set -euo pipefail
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 cd "$root"
 
-workers=1 preset="" config="" env_steps="" steps_given=0 eval_episodes=50 curve_episodes=20 seed=0 bin="" runs=runs
+workers=1 preset="" config="" env_steps="" steps_given=0 eval_episodes=50 curve_episodes=20 seed=0 bin="" runs=runs threads=0
 sets=()
 while [ $# -gt 0 ]; do
   case "$1" in
@@ -41,7 +43,8 @@ while [ $# -gt 0 ]; do
     --set) sets+=("${2:?--set needs section.key=value}"); shift ;;
     --bin-dir) bin=$(cd "${2:?--bin-dir needs a folder}" && pwd); shift ;;
     --runs-dir) runs=${2:?--runs-dir needs a folder}; shift ;;
-    -h|--help) sed -n '2,21p' "$0"; exit 0 ;;
+    --threads) threads=${2:?--threads needs a number}; shift ;;
+    -h|--help) sed -n '2,23p' "$0"; exit 0 ;;
     *) echo "run-sim.sh: unknown argument '$1' (see --help)" >&2; exit 2 ;;
   esac
   shift
@@ -50,6 +53,9 @@ done
 [ $steps_given = 0 ] || [ -z "$env_steps" ] || { echo "run-sim.sh: --steps and --env-steps both set the budget: give one" >&2; exit 2; }
 case $env_steps in
   *[!0-9]*) echo "run-sim.sh: --env-steps needs a whole number of env steps, got '$env_steps'" >&2; exit 2 ;;
+esac
+case $threads in
+  ''|*[!0-9]*) echo "run-sim.sh: --threads needs a whole number (0: one per core), got '$threads'" >&2; exit 2 ;;
 esac
 for flag in "--eval $eval_episodes" "--curve $curve_episodes"; do
   case ${flag#* } in
@@ -121,7 +127,7 @@ stop_all() {
 }
 trap stop_all INT TERM
 
-"$bin/learner" --config "$dir/config.toml" --run-dir "$dir" --device "$device" >"$dir/learner.log" 2>&1 &
+"$bin/learner" --config "$dir/config.toml" --run-dir "$dir" --device "$device" --threads "$threads" >"$dir/learner.log" 2>&1 &
 learner=$!; pids+=("$learner")
 # The learner's first line names its device, dtype and threads: show it here, not only in
 # the log.

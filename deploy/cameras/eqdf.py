@@ -1,6 +1,6 @@
 """EQDF depth frames, as `robot-worker camera-bridge` reads them from a camera source's stdout.
 
-The format (robot-worker/src/sidecar.rs): a 48-byte little-endian header, then the depths.
+The format (robot-worker/src/camera/sidecar.rs): a 48-byte little-endian header, then the depths.
 
     magic b"EQDF", version u32 (1), width u32, height u32, fx fy cx cy f32 (pixels),
     capture time u64 (ns since the Unix epoch on this host; 0: the bridge stamps the receipt),

@@ -12,10 +12,10 @@ use anyhow::Context;
 use clap::Parser;
 use fake_ur5::{SimFakeConfig, point_at, start};
 use robot_worker::config::{MAX_TOOL_SPEED_M_S, RobotConfig};
-use robot_worker::env::RobotEnv;
 use robot_worker::fake::cameras::FakeCameras;
-use robot_worker::recovery::RecoveryConfig;
-use robot_worker::robot::Robot;
+use robot_worker::safety::recovery::RecoveryConfig;
+use robot_worker::task::env::RobotEnv;
+use robot_worker::task::motion::Robot;
 use schemas::Task;
 
 #[derive(Parser, Debug)]
@@ -41,10 +41,10 @@ fn episode(task: Task, seed: u64, trace: bool) -> anyhow::Result<(bool, u32)> {
     base.env.task = task;
     let fake = start(&SimFakeConfig::for_robot(&base, task, seed)).context("starting the fake")?;
     let cfg = point_at(base, &fake);
-    let arm = robot_worker::arm::Arm::connect(cfg.arm_config()?).context("arm")?;
+    let arm = robot_worker::ur::arm::Arm::connect(cfg.arm_config()?).context("arm")?;
     let gripper = robot_worker::gripper::Gripper::connect(cfg.gripper_config()?)?;
     let dashboard =
-        robot_worker::dashboard::Dashboard::connect(cfg.dashboard_addr()?, cfg.timeout())?;
+        robot_worker::ur::dashboard::Dashboard::connect(cfg.dashboard_addr()?, cfg.timeout())?;
     let fast = RecoveryConfig {
         unlock_wait: Duration::from_millis(350),
         unlock_retry: Duration::from_millis(100),
@@ -69,7 +69,7 @@ fn episode(task: Task, seed: u64, trace: bool) -> anyhow::Result<(bool, u32)> {
                         .collect::<Vec<_>>()
                 });
                 let map = env.bin_map()?;
-                let bowl = map.as_ref().and_then(robot_worker::reward::bowl);
+                let bowl = map.as_ref().and_then(robot_worker::task::reward::bowl);
                 eprintln!("no expert action at step {t}: objects {objs:?}, bowl seen {bowl:?}");
                 if let Some(m) = map {
                     let top: Vec<_> = m.pixels(|_, h| h > 0.035);

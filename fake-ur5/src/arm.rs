@@ -26,8 +26,8 @@ use std::any::Any;
 use heightmap::Camera;
 use nalgebra::{Rotation3, Vector3};
 use robot_worker::fake::physics::{FingerCommand, Physics, PhysicsState};
-use robot_worker::kinematics::{wrap_to_pi, yaw_of};
-use robot_worker::safety::rotation_vector;
+use robot_worker::safety::limits::rotation_vector;
+use robot_worker::ur::kinematics::{wrap_to_pi, yaw_of};
 use sim_worker::scene::{ARM_MAX_FORCE_N, ARM_STIFFNESS_N_M, DT, FINGER_TRAVEL_M, Scene};
 
 /// The default force above which the fake stops the arm, newtons. The sim's arm drive

@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use std::sync::atomic::AtomicBool;
 
 use anyhow::Context;
-use robot_worker::bridge::run_bridge;
+use robot_worker::camera::bridge::run_bridge;
 use robot_worker::config::RobotConfig;
 use robot_worker::fake::cameras::FakeCameras;
 use robot_worker::fake::cli::{FakeArgs, banner};

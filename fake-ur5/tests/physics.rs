@@ -17,9 +17,9 @@ use std::time::{Duration, Instant};
 
 use actor::Env;
 use common::{env, fake, object, robot, with_timeout};
-use robot_worker::arm::ArmError;
 use robot_worker::gripper::ObjectStatus;
-use robot_worker::status::SafetyStatus;
+use robot_worker::ur::arm::ArmError;
+use robot_worker::ur::status::SafetyStatus;
 use schemas::{Action, Task};
 
 /// The block's centre above the floor when it rests, metres.
@@ -257,7 +257,7 @@ fn block_in_bowl_rewards_the_simulated_block_resting_in_the_bowl() {
 /// Runs the expert until the episode ends; the steps taken and the last step.
 fn expert_episode(
     fake: &robot_worker::fake::FakeUr5,
-    env: &mut robot_worker::env::RobotEnv<robot_worker::fake::cameras::FakeCameras>,
+    env: &mut robot_worker::task::env::RobotEnv<robot_worker::fake::cameras::FakeCameras>,
 ) -> (u32, actor::Step) {
     for t in 1..=50 {
         let Some(a) = env.expert_action() else {
@@ -377,10 +377,10 @@ fn the_fake_ur5_binary_serves_a_physics_backed_robot_and_stops_by_itself() {
             .unwrap()
             .parse()
             .unwrap();
-        let client = robot_worker::rtde::RtdeClient::connect(
+        let client = robot_worker::ur::rtde::RtdeClient::connect(
             robot_worker::fake::FakePorts::addr(port),
-            robot_worker::rtde::RtdeConfig::default(),
-            robot_worker::arm::recipes(robot_worker::script::RegisterMap::default()),
+            robot_worker::ur::rtde::RtdeConfig::default(),
+            robot_worker::ur::arm::recipes(robot_worker::ur::script::RegisterMap::default()),
         )
         .unwrap();
         assert!(client.next_sample(0).is_ok());

@@ -14,10 +14,10 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use clap::Parser;
-use robot_worker::bridge::BusCameras;
 use robot_worker::camera::CameraSource;
+use robot_worker::camera::bridge::BusCameras;
+use robot_worker::camera::sidecar::run_sidecar_bridge;
 use robot_worker::config::RobotConfig;
-use robot_worker::sidecar::run_sidecar_bridge;
 
 #[derive(Parser)]
 struct Args {

@@ -7,13 +7,13 @@
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
-use robot_worker::arm::{self, Arm, ArmConfig, ArmError};
-use robot_worker::dashboard::Dashboard;
 use robot_worker::fake::{FakeConfig, FakePorts, FakeUr5};
-use robot_worker::recovery::{Recovery, RecoveryConfig};
-use robot_worker::rtde::{RtdeClient, RtdeConfig};
-use robot_worker::safety::WorkspaceBox;
-use robot_worker::script::RegisterMap;
+use robot_worker::safety::limits::WorkspaceBox;
+use robot_worker::safety::recovery::{Recovery, RecoveryConfig};
+use robot_worker::ur::arm::{self, Arm, ArmConfig, ArmError};
+use robot_worker::ur::dashboard::Dashboard;
+use robot_worker::ur::rtde::{RtdeClient, RtdeConfig};
+use robot_worker::ur::script::RegisterMap;
 
 fn stats(mut v: Vec<f64>) -> (f64, f64, f64) {
     v.sort_by(f64::total_cmp);

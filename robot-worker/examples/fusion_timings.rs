@@ -10,9 +10,9 @@ use anyhow::Context;
 use heightmap::View;
 use robot_worker::camera::{CameraSource, Crop, GripperView, fuse_observation};
 use robot_worker::config::RobotConfig;
-use robot_worker::env::{FINGERS, SIDE};
 use robot_worker::fake::cameras::FakeCameras;
 use robot_worker::fake::{FakeBlock, FakeConfig, FakeUr5};
+use robot_worker::task::env::{FINGERS, SIDE};
 
 fn median_ms(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);

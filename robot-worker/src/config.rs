@@ -17,13 +17,13 @@ use serde::{Deserialize, Serialize};
 
 use schemas::Task;
 
-use crate::arm::ArmConfig;
 use crate::camera::Extrinsics;
 use crate::gripper::GripperConfig;
-use crate::recovery::RecoveryConfig;
-use crate::rtde::RtdeConfig;
-use crate::safety::WorkspaceBox;
-use crate::script::RegisterMap;
+use crate::safety::limits::WorkspaceBox;
+use crate::safety::recovery::RecoveryConfig;
+use crate::ur::arm::ArmConfig;
+use crate::ur::rtde::RtdeConfig;
+use crate::ur::script::RegisterMap;
 
 /// The lab's limit on tool speed for learning moves, m/s.
 pub const MAX_TOOL_SPEED_M_S: f64 = 0.25;
@@ -143,7 +143,7 @@ pub struct CameraConfig {
     /// The command that produces this camera's depth frames for `robot-worker camera-bridge`
     /// (run with `sh -c` in the bridge's working directory, the repository root under
     /// `deploy/run-robot.sh`; it writes EQDF frames to its stdout:
-    /// [`crate::sidecar`], `deploy/cameras/`). Not needed with another bridge.
+    /// [`crate::camera::sidecar`], `deploy/cameras/`). Not needed with another bridge.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub source: Option<String>,
 }

@@ -13,7 +13,7 @@
 
 use std::io::{self, Write};
 
-use crate::reply::{ReplyError, ReplyReader};
+use crate::ur::reply::{ReplyError, ReplyReader};
 use std::net::{SocketAddr, TcpStream};
 use std::thread;
 use std::time::{Duration, Instant};

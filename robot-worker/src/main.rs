@@ -4,10 +4,10 @@ use std::path::PathBuf;
 
 use anyhow::{Context, bail};
 use clap::{Parser, Subcommand};
-use robot_worker::bridge::BusCameras;
+use robot_worker::camera::bridge::BusCameras;
 use robot_worker::config::RobotConfig;
-use robot_worker::env::RobotEnv;
 use robot_worker::fake::cli::FakeArgs;
+use robot_worker::task::env::RobotEnv;
 
 /// The on-robot equiloop actor worker (UR5 + Robotiq 2F-85 + two depth cameras).
 #[derive(Parser, Debug)]
@@ -178,7 +178,7 @@ fn act(args: &Args) -> anyhow::Result<()> {
 fn camera_bridge(args: &Args, check: bool) -> anyhow::Result<()> {
     let robot = RobotConfig::load(&args.config)
         .with_context(|| format!("loading {}", args.config.display()))?;
-    let sources = robot_worker::bridge::sources(&robot.cameras)?;
+    let sources = robot_worker::camera::bridge::sources(&robot.cameras)?;
     for (cam, source) in robot.cameras.iter().zip(sources) {
         println!(
             "camera {} (id {}) on {}: {source}",
@@ -192,7 +192,7 @@ fn camera_bridge(args: &Args, check: bool) -> anyhow::Result<()> {
         bail!("which run's bus? pass --run NAME (deploy/run-robot.sh passes it)")
     };
     let stop = bus::stop_on_signals();
-    let frames = robot_worker::sidecar::run_sidecar_bridge(run, &robot.cameras, stop)
+    let frames = robot_worker::camera::sidecar::run_sidecar_bridge(run, &robot.cameras, stop)
         .context("camera bridge")?;
     println!("camera bridge done: {frames} frames published");
     Ok(())
@@ -252,11 +252,11 @@ fn check(path: &std::path::Path, moves: bool) -> anyhow::Result<()> {
     let cfg =
         RobotConfig::from_toml_str(&text).with_context(|| format!("parsing {}", path.display()))?;
     let moves = if moves {
-        robot_worker::check::Moves::Allowed
+        robot_worker::safety::check::Moves::Allowed
     } else {
-        robot_worker::check::Moves::Forbidden
+        robot_worker::safety::check::Moves::Forbidden
     };
-    let list = robot_worker::check::preflight(&cfg, moves);
+    let list = robot_worker::safety::check::preflight(&cfg, moves);
     print!("{list}");
     if list.passed() {
         println!("all checks passed");
@@ -268,7 +268,8 @@ fn check(path: &std::path::Path, moves: bool) -> anyhow::Result<()> {
 
 fn self_test(path: &std::path::Path) -> anyhow::Result<()> {
     let cfg = RobotConfig::load(path).with_context(|| format!("loading {}", path.display()))?;
-    let report = robot_worker::selftest::run(&cfg).context("Env self-test against the fake UR5")?;
+    let report =
+        robot_worker::safety::selftest::run(&cfg).context("Env self-test against the fake UR5")?;
     print!("{report}");
     println!("Env self-test passed (in-process fake UR5, nothing real moved)");
     Ok(())

@@ -8,12 +8,12 @@ use std::thread;
 use std::time::{Duration, Instant};
 
 use common::{arm_config, fake, with_timeout};
-use robot_worker::arm::{self, Arm, ArmError, RobotState};
-use robot_worker::dashboard::Dashboard;
 use robot_worker::fake::{FakePorts, Fault};
-use robot_worker::rtde::wire::Value;
-use robot_worker::rtde::{RtdeClient, RtdeConfig};
-use robot_worker::script::{self, RegisterMap, ScriptParams, ScriptState};
+use robot_worker::ur::arm::{self, Arm, ArmError, RobotState};
+use robot_worker::ur::dashboard::Dashboard;
+use robot_worker::ur::rtde::wire::Value;
+use robot_worker::ur::rtde::{RtdeClient, RtdeConfig};
+use robot_worker::ur::script::{self, RegisterMap, ScriptParams, ScriptState};
 
 fn dist3(a: &[f64; 6], b: &[f64; 6]) -> f64 {
     ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()

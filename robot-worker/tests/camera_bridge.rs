@@ -15,10 +15,10 @@ use std::time::Duration;
 
 use common::with_timeout;
 use heightmap::View;
-use robot_worker::bridge::{BridgeError, BusCameras};
+use robot_worker::camera::bridge::{BridgeError, BusCameras};
+use robot_worker::camera::sidecar::{SidecarError, SourceFailure, read_frame, run_sidecar_bridge};
 use robot_worker::camera::{CameraSource, Crop, fuse_scene};
 use robot_worker::config::RobotConfig;
-use robot_worker::sidecar::{SidecarError, SourceFailure, read_frame, run_sidecar_bridge};
 
 fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")
@@ -166,7 +166,7 @@ fn a_source_that_writes_no_frames_stops_the_bridge_with_the_reason() {
                 failure,
             } => {
                 assert_eq!(camera, "kinect");
-                assert_eq!(*failures, robot_worker::sidecar::MAX_FAILURES);
+                assert_eq!(*failures, robot_worker::camera::sidecar::MAX_FAILURES);
                 assert!(
                     matches!(failure.as_ref(), SourceFailure::Output { error: SidecarError::Magic { got }, .. } if got == b"came"),
                     "{failure}"

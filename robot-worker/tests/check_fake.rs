@@ -7,10 +7,10 @@ use std::process::Command;
 use std::time::Duration;
 
 use common::{fake, fake_with, with_timeout};
-use robot_worker::check::{Moves, preflight};
 use robot_worker::config::RobotConfig;
-use robot_worker::dashboard::{Dashboard, DashboardError};
 use robot_worker::fake::{FakeConfig, FakePorts, FakeUr5, Fault};
+use robot_worker::safety::check::{Moves, preflight};
+use robot_worker::ur::dashboard::{Dashboard, DashboardError};
 
 fn config_for(fake: &FakeUr5) -> RobotConfig {
     let mut cfg = RobotConfig::from_toml_str(include_str!("../../deploy/robot.toml")).unwrap();
@@ -168,7 +168,7 @@ fn the_dashboard_reports_modes_and_a_hang_as_a_timeout() {
         let mut d = Dashboard::connect(addr, Duration::from_millis(300)).unwrap();
         assert_eq!(
             d.robot_mode().unwrap(),
-            robot_worker::status::RobotMode::Running
+            robot_worker::ur::status::RobotMode::Running
         );
         assert!(!d.running().unwrap());
         assert_eq!(d.program_state().unwrap().0, "STOPPED");
@@ -220,10 +220,10 @@ fn the_fake_ur5_subcommand_serves_loopback_and_stops_by_itself() {
             .unwrap()
             .parse()
             .unwrap();
-        let client = robot_worker::rtde::RtdeClient::connect(
+        let client = robot_worker::ur::rtde::RtdeClient::connect(
             FakePorts::addr(port),
-            robot_worker::rtde::RtdeConfig::default(),
-            robot_worker::arm::recipes(robot_worker::script::RegisterMap::default()),
+            robot_worker::ur::rtde::RtdeConfig::default(),
+            robot_worker::ur::arm::recipes(robot_worker::ur::script::RegisterMap::default()),
         )
         .unwrap();
         assert!(client.next_sample(0).is_ok());

@@ -12,16 +12,16 @@ use std::time::Duration;
 
 use actor::Env;
 use common::{fake_with, robot_config, with_timeout};
-use robot_worker::arm::Arm;
 use robot_worker::camera::CameraError;
 use robot_worker::config::RobotConfig;
-use robot_worker::dashboard::Dashboard;
-use robot_worker::env::{EnvError, RobotEnv, SIDE};
 use robot_worker::fake::cameras::FakeCameras;
 use robot_worker::fake::{FakeBlock, FakeConfig, FakeUr5, Fault};
 use robot_worker::gripper::Gripper;
-use robot_worker::recovery::RecoveryConfig;
-use robot_worker::robot::Robot;
+use robot_worker::safety::recovery::RecoveryConfig;
+use robot_worker::task::env::{EnvError, RobotEnv, SIDE};
+use robot_worker::task::motion::Robot;
+use robot_worker::ur::arm::Arm;
+use robot_worker::ur::dashboard::Dashboard;
 use schemas::{Action, Task};
 
 /// Fake camera images are this many pixels square.

@@ -9,9 +9,9 @@ use std::path::PathBuf;
 use std::thread::{self, JoinHandle};
 use std::time::Duration;
 
-use robot_worker::dashboard::{Dashboard, UnlockReply};
 use robot_worker::gripper::{Gripper, GripperConfig, ObjectStatus};
-use robot_worker::status::{RobotMode, SafetyStatus};
+use robot_worker::ur::dashboard::{Dashboard, UnlockReply};
+use robot_worker::ur::status::{RobotMode, SafetyStatus};
 
 enum Step {
     /// The client sends this line.

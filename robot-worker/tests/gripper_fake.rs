@@ -7,9 +7,9 @@ mod common;
 use std::time::Duration;
 
 use common::{arm_config, fake_with, with_timeout};
-use robot_worker::arm::Arm;
 use robot_worker::fake::{FakeConfig, FakeObject, FakePorts, FakeUr5, Fault};
 use robot_worker::gripper::{Gripper, GripperConfig, GripperError, ObjectStatus};
+use robot_worker::ur::arm::Arm;
 
 /// A block between the fingers, reachable from z ≤ 0.15 m.
 const BLOCK: FakeObject = FakeObject {

@@ -7,12 +7,12 @@ mod common;
 use std::time::Duration;
 
 use common::{arm_config, fake_with, with_timeout};
-use robot_worker::arm::{Arm, ArmError};
-use robot_worker::dashboard::Dashboard;
 use robot_worker::fake::{FakeConfig, FakePorts, FakeUr5, Fault};
-use robot_worker::recovery::{Recovery, RecoveryConfig, RecoveryError};
-use robot_worker::safety::WorkspaceBox;
-use robot_worker::status::SafetyStatus;
+use robot_worker::safety::limits::WorkspaceBox;
+use robot_worker::safety::recovery::{Recovery, RecoveryConfig, RecoveryError};
+use robot_worker::ur::arm::{Arm, ArmError};
+use robot_worker::ur::dashboard::Dashboard;
+use robot_worker::ur::status::SafetyStatus;
 
 const WS: WorkspaceBox = WorkspaceBox {
     min: [-0.75, -0.40, -0.10],

@@ -7,13 +7,13 @@ mod common;
 use std::time::Duration;
 
 use common::{arm_config, fake_with, with_timeout};
-use robot_worker::arm::Arm;
-use robot_worker::dashboard::Dashboard;
 use robot_worker::fake::{FakeConfig, FakeObject, FakePorts, FakeUr5};
 use robot_worker::gripper::{Gripper, GripperConfig};
-use robot_worker::recovery::RecoveryConfig;
-use robot_worker::robot::Robot;
-use robot_worker::safety::WorkspaceBox;
+use robot_worker::safety::limits::WorkspaceBox;
+use robot_worker::safety::recovery::RecoveryConfig;
+use robot_worker::task::motion::Robot;
+use robot_worker::ur::arm::Arm;
+use robot_worker::ur::dashboard::Dashboard;
 use schemas::Action;
 
 /// Reaches below the fake's floor (z = −0.10) so that a collision can happen.
@@ -148,7 +148,9 @@ fn an_emergency_stop_during_a_step_ends_it_without_recovery() {
         assert!(
             matches!(
                 err,
-                robot_worker::robot::RobotError::Arm(robot_worker::arm::ArmError::EmergencyStop)
+                robot_worker::task::motion::RobotError::Arm(
+                    robot_worker::ur::arm::ArmError::EmergencyStop
+                )
             ),
             "{err}"
         );

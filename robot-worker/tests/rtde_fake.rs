@@ -6,11 +6,11 @@ mod common;
 use std::time::Duration;
 
 use common::{fake, fake_with, with_timeout};
-use robot_worker::arm::{self, RobotState};
 use robot_worker::fake::{Controller, FakeConfig, FakePorts, Fault};
-use robot_worker::rtde::wire::{FrameBuffer, Packet, PacketType, Value};
-use robot_worker::rtde::{Recipes, RtdeClient, RtdeConfig, RtdeError};
-use robot_worker::script::RegisterMap;
+use robot_worker::ur::arm::{self, RobotState};
+use robot_worker::ur::rtde::wire::{FrameBuffer, Packet, PacketType, Value};
+use robot_worker::ur::rtde::{Recipes, RtdeClient, RtdeConfig, RtdeError};
+use robot_worker::ur::script::RegisterMap;
 
 fn connect(fake: &robot_worker::fake::FakeUr5) -> Result<RtdeClient, RtdeError> {
     RtdeClient::connect(
@@ -30,7 +30,10 @@ fn handshake_reads_the_controller_version_and_the_state() {
         let s = client.next_sample(0).unwrap();
         let state = RobotState::from_sample(&s, RegisterMap::default()).unwrap();
         assert_eq!(state.tcp_pose, FakeConfig::for_tests().start_pose);
-        assert_eq!(state.robot_mode, robot_worker::status::RobotMode::Running);
+        assert_eq!(
+            state.robot_mode,
+            robot_worker::ur::status::RobotMode::Running
+        );
         assert!(!state.program_running);
     });
 }

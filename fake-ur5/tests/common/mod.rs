@@ -7,15 +7,15 @@ use std::thread;
 use std::time::Duration;
 
 use fake_ur5::{SimFakeConfig, point_at, start};
-use robot_worker::arm::Arm;
 use robot_worker::config::{MAX_TOOL_SPEED_M_S, RobotConfig};
-use robot_worker::dashboard::Dashboard;
-use robot_worker::env::RobotEnv;
 use robot_worker::fake::FakeUr5;
 use robot_worker::fake::cameras::FakeCameras;
 use robot_worker::gripper::Gripper;
-use robot_worker::recovery::RecoveryConfig;
-use robot_worker::robot::Robot;
+use robot_worker::safety::recovery::RecoveryConfig;
+use robot_worker::task::env::RobotEnv;
+use robot_worker::task::motion::Robot;
+use robot_worker::ur::arm::Arm;
+use robot_worker::ur::dashboard::Dashboard;
 use schemas::Task;
 
 /// Fake camera images are this many pixels square.

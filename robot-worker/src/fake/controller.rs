@@ -7,9 +7,9 @@
 //!
 //! Both carry a Robotiq 2F-85 with the Robotiq Grippers URCap 1.8 socket on port 63352.
 
-use crate::kinematics::ArmModel;
-use crate::rtde::ControllerVersion;
-use crate::rtde::fields::Series;
+use crate::ur::kinematics::ArmModel;
+use crate::ur::rtde::ControllerVersion;
+use crate::ur::rtde::fields::Series;
 
 /// A named controller.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

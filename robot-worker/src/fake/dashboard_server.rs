@@ -8,9 +8,9 @@ use std::net::TcpStream;
 use std::sync::Arc;
 
 use super::{Conn, Controller, Shared, World, serve_lines};
-use crate::rtde::fields::Series;
-use crate::script::PROGRAM_NAME;
-use crate::status::{RobotMode, RuntimeState, SafetyStatus};
+use crate::ur::rtde::fields::Series;
+use crate::ur::script::PROGRAM_NAME;
+use crate::ur::status::{RobotMode, RuntimeState, SafetyStatus};
 
 /// The welcome line a dashboard client reads first.
 pub const WELCOME: &str = "Connected: Universal Robots Dashboard Server";

@@ -19,7 +19,7 @@
 //!   sim-worker's rapier scene; a move is acknowledged once the arm has come to rest.
 //!
 //! The fake does not interpret URScript: it checks that an uploaded program is ours
-//! ([`crate::script::ScriptParams::parse`]) and then emulates that program's protocol with the
+//! ([`crate::ur::script::ScriptParams::parse`]) and then emulates that program's protocol with the
 //! parameters it reads from it (registers, speed, watchdog ticks).
 //!
 //! Faults on demand ([`Fault`]): hang, drop every connection, answer out of range, protective
@@ -54,8 +54,8 @@ use nalgebra::{Rotation3, Vector3};
 pub use self::controller::Controller;
 use self::physics::{FingerCommand, Physics};
 use crate::gripper::STROKE_M;
-use crate::script::{ScriptParams, ScriptState};
-use crate::status::{RobotMode, RuntimeState, SafetyBits, SafetyStatus};
+use crate::ur::script::{ScriptParams, ScriptState};
+use crate::ur::status::{RobotMode, RuntimeState, SafetyBits, SafetyStatus};
 
 /// The physical world's step, seconds (125 Hz): on a 500 Hz controller it steps every
 /// fourth tick and holds the arm's set-point in between.
@@ -308,7 +308,7 @@ impl Motion {
                     rotation(&self.to)
                 }
             });
-        let v = crate::safety::rotation_vector(&r);
+        let v = crate::safety::limits::rotation_vector(&r);
         let lerp = |i: usize| self.from[i] + s * (self.to[i] - self.from[i]);
         [lerp(0), lerp(1), lerp(2), v[0], v[1], v[2]]
     }
@@ -1106,7 +1106,7 @@ impl LineReader {
             match stream.read(&mut chunk) {
                 Ok(0) => return LineEvent::Closed,
                 Ok(n) => self.buf.extend_from_slice(&chunk[..n]),
-                Err(e) if crate::reply::is_timeout(&e) => {
+                Err(e) if crate::ur::reply::is_timeout(&e) => {
                     return LineEvent::Idle;
                 }
                 Err(_) => return LineEvent::Closed,

@@ -17,7 +17,7 @@
 //!   speed fraction limit, and on the e-Series one reserved `u8` (47 bytes; 46 on CB3).
 
 use super::Controller;
-use crate::status::{RobotMode, SafetyStatus};
+use crate::ur::status::{RobotMode, SafetyStatus};
 
 /// Robot message type of a version message, and its message type.
 const ROBOT_MESSAGE: u8 = 20;

@@ -1,6 +1,6 @@
 //! The fake's RTDE server: protocols 1 and 2, V/v/O/I/S/P and input packages, output packages
 //! streamed at the asked frequency from the controller clock, every field of the controller's
-//! table ([`crate::rtde::fields`]), `NOT_FOUND` for the rest and `IN_USE` for inputs another
+//! table ([`crate::ur::rtde::fields`]), `NOT_FOUND` for the rest and `IN_USE` for inputs another
 //! connection (or, when configured, a fieldbus on registers 0..=23) owns.
 
 use std::io::{Read, Write};
@@ -11,9 +11,11 @@ use std::thread::{self, JoinHandle};
 use std::time::Duration;
 
 use super::{Conn, Gate, Shared, World, gate};
-use crate::rtde::fields::{self, Register};
-use crate::rtde::wire::{self, FieldType, FrameBuffer, Packet, PacketType, PayloadReader, Value};
-use crate::status::{POWER_ON_BIT, PROGRAM_RUNNING_BIT, RobotMode};
+use crate::ur::rtde::fields::{self, Register};
+use crate::ur::rtde::wire::{
+    self, FieldType, FrameBuffer, Packet, PacketType, PayloadReader, Value,
+};
+use crate::ur::status::{POWER_ON_BIT, PROGRAM_RUNNING_BIT, RobotMode};
 
 type Writer = Arc<Mutex<TcpStream>>;
 
@@ -90,7 +92,7 @@ pub(super) fn serve(mut stream: TcpStream, shared: Arc<Shared>, conn: Conn) {
         match stream.read(&mut buf) {
             Ok(0) => break,
             Ok(n) => frames.push(&buf[..n]),
-            Err(e) if crate::reply::is_timeout(&e) => {
+            Err(e) if crate::ur::reply::is_timeout(&e) => {
                 continue;
             }
             Err(_) => break,

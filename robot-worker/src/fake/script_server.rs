@@ -11,8 +11,8 @@ use std::time::{Duration, Instant};
 
 use super::primary::{ModeData, robot_state, version_message};
 use super::{Conn, Shared};
-use crate::script::ScriptParams;
-use crate::status::{RobotMode, RuntimeState, SafetyStatus};
+use crate::ur::script::ScriptParams;
+use crate::ur::status::{RobotMode, RuntimeState, SafetyStatus};
 
 /// Longest a client may take to send its program.
 const RECEIVE_TIMEOUT: Duration = Duration::from_secs(2);
@@ -89,7 +89,7 @@ fn serve_with(mut stream: TcpStream, shared: Arc<Shared>, _conn: Conn, streams: 
             Ok(0) => eof = true,
             Ok(n) if !taken => text.extend_from_slice(&chunk[..n]),
             Ok(_) => {}
-            Err(e) if crate::reply::is_timeout(&e) => {}
+            Err(e) if crate::ur::reply::is_timeout(&e) => {}
             // A connection that breaks before its program is complete runs nothing.
             Err(_) => return,
         }

@@ -5,8 +5,8 @@ use std::sync::mpsc;
 use std::thread;
 use std::time::Duration;
 
-use robot_worker::arm::ArmConfig;
 use robot_worker::fake::{FakeConfig, FakePorts, FakeUr5};
+use robot_worker::ur::arm::ArmConfig;
 
 /// Runs `f` on its own thread and fails the test if it takes longer than `secs`.
 pub fn with_timeout(secs: u64, f: impl FnOnce() + Send + 'static) {

@@ -13,7 +13,7 @@
 //!
 //! ```
 //! use heightmap::View;
-//! use robot_worker::grasp::{clearest_yaw, top_face};
+//! use robot_worker::task::grasp::{clearest_yaw, top_face};
 //!
 //! // A 4 cm cube under the gripper and a 6 cm one 6 cm away along +y.
 //! let view = View::new(0.3, 128);
@@ -41,8 +41,8 @@ use std::f64::consts::PI;
 
 use heightmap::View;
 
-use crate::env::FINGERS;
 use crate::gripper::STROKE_M;
+use crate::task::env::FINGERS;
 
 /// A pixel under a finger is in the way when it stands within this of the fingertips' lowest
 /// point, metres.

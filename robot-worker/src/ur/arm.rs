@@ -8,11 +8,13 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::thread::{self, JoinHandle};
 use std::time::{Duration, Instant};
 
-use crate::rtde::fields::Series;
-use crate::rtde::wire::Value;
-use crate::rtde::{Recipes, RtdeClient, RtdeConfig, RtdeError, Sample};
-use crate::script::{self, RegisterMap, ScriptParams, ScriptState, UploadError};
-use crate::status::{PROGRAM_RUNNING_BIT, RobotMode, RuntimeState, SafetyBits, SafetyCondition};
+use crate::ur::rtde::fields::Series;
+use crate::ur::rtde::wire::Value;
+use crate::ur::rtde::{Recipes, RtdeClient, RtdeConfig, RtdeError, Sample};
+use crate::ur::script::{self, RegisterMap, ScriptParams, ScriptState, UploadError};
+use crate::ur::status::{
+    PROGRAM_RUNNING_BIT, RobotMode, RuntimeState, SafetyBits, SafetyCondition,
+};
 
 /// Index of the command recipe (sequence + pose) in [`Recipes::inputs`].
 pub const COMMAND_RECIPE: usize = 0;

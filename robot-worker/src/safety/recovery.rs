@@ -6,10 +6,10 @@
 use std::thread;
 use std::time::{Duration, Instant};
 
-use crate::arm::{Arm, ArmError};
-use crate::dashboard::{Dashboard, DashboardError, UnlockReply};
-use crate::safety::WorkspaceBox;
-use crate::status::{SafetyCondition, SafetyStatus};
+use crate::safety::limits::WorkspaceBox;
+use crate::ur::arm::{Arm, ArmError};
+use crate::ur::dashboard::{Dashboard, DashboardError, UnlockReply};
+use crate::ur::status::{SafetyCondition, SafetyStatus};
 
 /// Recovery timing and limits.
 #[derive(Clone, Debug, PartialEq)]

@@ -60,6 +60,9 @@
 //! assert_eq!(points, vec![[-0.5, 0.0, 1.0], [0.5, 0.0, 1.0]]);
 //! ```
 
+pub mod bridge;
+pub mod sidecar;
+
 use std::time::Duration;
 
 use heightmap::{Camera, DepthFrame, Fingers, HeightMapError, Intrinsics, View};

@@ -3,7 +3,7 @@
 //! fake UR5 uses to follow it, and the upload over the secondary interface (port 30002).
 //!
 //! ```
-//! use robot_worker::script::{RegisterMap, ScriptParams};
+//! use robot_worker::ur::script::{RegisterMap, ScriptParams};
 //! let params = ScriptParams::new(RegisterMap::default(), 0.1, 0.5, 0.5, 125.0);
 //! let program = params.render();
 //! assert!(program.starts_with("def equiloop_control():"));
@@ -15,7 +15,7 @@ use std::net::{Shutdown, SocketAddr, TcpStream};
 use std::time::Duration;
 
 /// The program text with `{{name}}` placeholders.
-pub const TEMPLATE: &str = include_str!("../scripts/control.script");
+pub const TEMPLATE: &str = include_str!("../../scripts/control.script");
 
 /// The program's name (its `def` line).
 pub const PROGRAM_NAME: &str = "equiloop_control";
@@ -294,7 +294,7 @@ fn drain(s: &mut TcpStream, at_least: usize, timeout: Duration) -> std::io::Resu
         match s.read(&mut buf) {
             Ok(0) => break,
             Ok(n) => got += n,
-            Err(e) if crate::reply::is_timeout(&e) => {
+            Err(e) if crate::ur::reply::is_timeout(&e) => {
                 break;
             }
             Err(e) => return Err(e),

@@ -30,7 +30,7 @@
 //! it from the rim would raise it to the rim's height.
 //!
 //! ```
-//! use robot_worker::reward::{BinMap, pushing_success};
+//! use robot_worker::task::reward::{BinMap, pushing_success};
 //! // A 0.3 m bin at the origin, 128 px, with a 5 cm block at (0.05, 0).
 //! let mut map = BinMap::flat([0.0, 0.0], 0.3, 128);
 //! map.add_box([0.05, 0.0], [0.025, 0.025], 0.05);

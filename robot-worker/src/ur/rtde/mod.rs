@@ -6,8 +6,8 @@
 //! turns a silent stream into [`RtdeError::Timeout`] after [`RtdeConfig::stale_after`].
 //!
 //! ```no_run
-//! use robot_worker::rtde::{Recipes, RtdeClient, RtdeConfig};
-//! # fn main() -> Result<(), robot_worker::rtde::RtdeError> {
+//! use robot_worker::ur::rtde::{Recipes, RtdeClient, RtdeConfig};
+//! # fn main() -> Result<(), robot_worker::ur::rtde::RtdeError> {
 //! let recipes = Recipes {
 //!     outputs: vec!["timestamp".into(), "actual_TCP_pose".into()],
 //!     inputs: vec![vec!["input_int_register_24".into()]],
@@ -29,7 +29,7 @@ use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::thread::{self, JoinHandle};
 use std::time::{Duration, Instant};
 
-use crate::reply::is_timeout;
+use crate::ur::reply::is_timeout;
 use fields::Series;
 use wire::{FieldType, FrameBuffer, Packet, PacketType, PayloadReader, TextMessage, Value};
 

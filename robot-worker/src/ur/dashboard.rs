@@ -2,8 +2,8 @@
 //! line. Replies are matched against the strings of the e-Series/CB3 ("G5") table.
 //!
 //! ```no_run
-//! use robot_worker::dashboard::Dashboard;
-//! # fn main() -> Result<(), robot_worker::dashboard::DashboardError> {
+//! use robot_worker::ur::dashboard::Dashboard;
+//! # fn main() -> Result<(), robot_worker::ur::dashboard::DashboardError> {
 //! let addr = "192.168.1.102:29999".parse().expect("literal address");
 //! let mut d = Dashboard::connect(addr, std::time::Duration::from_secs(2))?;
 //! println!("{:?} {:?}", d.robot_mode()?, d.safety_status()?);
@@ -12,11 +12,11 @@
 
 use std::io::{self, Write};
 
-use crate::reply::{ReplyError, ReplyReader};
+use crate::ur::reply::{ReplyError, ReplyReader};
 use std::net::{SocketAddr, TcpStream};
 use std::time::Duration;
 
-use crate::status::{RobotMode, SafetyStatus};
+use crate::ur::status::{RobotMode, SafetyStatus};
 
 /// A dashboard conversation that failed.
 #[derive(Debug, thiserror::Error)]

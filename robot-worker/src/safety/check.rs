@@ -8,15 +8,15 @@
 
 use std::fmt;
 
-use crate::arm::{self, Arm, RobotState};
 use crate::config::RobotConfig;
-use crate::dashboard::Dashboard;
 use crate::gripper::{Gripper, ObjectStatus};
-use crate::kinematics::ArmModel;
-use crate::rtde::fields::Series;
-use crate::rtde::wire::Value;
-use crate::rtde::{Recipes, RtdeClient};
-use crate::status::{RobotMode, SafetyCondition};
+use crate::ur::arm::{self, Arm, RobotState};
+use crate::ur::dashboard::Dashboard;
+use crate::ur::kinematics::ArmModel;
+use crate::ur::rtde::fields::Series;
+use crate::ur::rtde::wire::Value;
+use crate::ur::rtde::{Recipes, RtdeClient};
+use crate::ur::status::{RobotMode, SafetyCondition};
 
 /// One verified (or failed) item.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -251,7 +251,7 @@ fn check_kinematics(arm_cfg: &arm::ArmConfig, series: Series, list: &mut Checkli
     };
     let sample = RtdeClient::connect(arm_cfg.rtde_addr, arm_cfg.rtde.clone(), recipes)
         .and_then(|c| c.next_sample(0));
-    let vec6 = |s: &crate::rtde::Sample, f: &str| match s.get(f) {
+    let vec6 = |s: &crate::ur::rtde::Sample, f: &str| match s.get(f) {
         Some(Value::Vector6d(v)) => Some(v),
         _ => None,
     };

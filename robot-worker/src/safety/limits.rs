@@ -3,7 +3,7 @@
 //! last joint from winding past its range (docs/ROBOT.md §5.1, the lab's closed-loop env).
 //!
 //! ```
-//! use robot_worker::safety::{WorkspaceBox, target_pose};
+//! use robot_worker::safety::limits::{WorkspaceBox, target_pose};
 //! use schemas::PhysicalAction;
 //! let ws = WorkspaceBox { min: [-0.6, -0.15, -0.05], max: [-0.4, 0.05, 0.15] };
 //! let here = [-0.5, -0.05, 0.10, std::f64::consts::PI, 0.0, 0.0];

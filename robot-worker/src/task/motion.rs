@@ -3,16 +3,16 @@
 //! the gripper command started, the arm moved, a protective stop recovered and flagged (the
 //! step earns −0.1), then the fingers waited for and the holding signal read.
 //!
-//! Cameras, rewards and resets are not here: they are the `Env`'s ([`crate::env`]).
+//! Cameras, rewards and resets are not here: they are the `Env`'s ([`crate::task::env`]).
 
 use schemas::PhysicalAction;
 
-use crate::arm::{Arm, ArmError, RobotState};
 use crate::config::{ConfigError, RobotConfig};
-use crate::dashboard::{Dashboard, DashboardError};
 use crate::gripper::{Gripper, GripperError, ObjectStatus};
-use crate::recovery::{Recovery, RecoveryConfig, RecoveryError};
-use crate::safety::{SafetyError, Target, WorkspaceBox, target_pose};
+use crate::safety::limits::{SafetyError, Target, WorkspaceBox, target_pose};
+use crate::safety::recovery::{Recovery, RecoveryConfig, RecoveryError};
+use crate::ur::arm::{Arm, ArmError, RobotState};
+use crate::ur::dashboard::{Dashboard, DashboardError};
 
 /// What one step did.
 #[derive(Clone, Debug, PartialEq)]

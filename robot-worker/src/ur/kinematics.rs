@@ -46,7 +46,7 @@ pub fn pose_to_isometry(p: &[f64; 6]) -> Isometry3<f64> {
 
 /// The UR pose of an isometry.
 pub fn isometry_to_pose(t: &Isometry3<f64>) -> [f64; 6] {
-    let v = crate::safety::rotation_vector(&t.rotation.to_rotation_matrix());
+    let v = crate::safety::limits::rotation_vector(&t.rotation.to_rotation_matrix());
     [
         t.translation.x,
         t.translation.y,
@@ -76,10 +76,10 @@ pub fn wrap_to_pi(a: f64) -> f64 {
 
 impl ArmModel {
     /// The arm a controller of `series` drives here: the UR5 on CB3, the UR5e on the e-Series.
-    pub fn of(series: crate::rtde::fields::Series) -> ArmModel {
+    pub fn of(series: crate::ur::rtde::fields::Series) -> ArmModel {
         match series {
-            crate::rtde::fields::Series::Cb3 => UR5,
-            crate::rtde::fields::Series::ESeries => UR5E,
+            crate::ur::rtde::fields::Series::Cb3 => UR5,
+            crate::ur::rtde::fields::Series::ESeries => UR5E,
         }
     }
 

@@ -9,9 +9,9 @@ use std::fmt;
 use actor::Env;
 
 use crate::config::{ConfigError, RobotConfig};
-use crate::env::{EnvError, RobotEnv};
 use crate::fake::cameras::FakeCameras;
 use crate::fake::{FakeBlock, FakeConfig, FakeUr5};
+use crate::task::env::{EnvError, RobotEnv};
 
 /// Pixels per side of the fake cameras.
 const CAMERA_SIDE: usize = 200;

@@ -1,5 +1,5 @@
 //! Block Pushing's and Block in Bowl's scripted experts on the robot (docs/REFERENCE.md §4.4),
-//! planned from what the cameras see ([`crate::reward::BinMap`]).
+//! planned from what the cameras see ([`crate::task::reward::BinMap`]).
 //!
 //! A plan is a list of [`Waypoint`]s; each step moves toward the next one by at most 5 cm and
 //! π/4 per axis (the shared step rule), the gripper keeps its "moving" opening on the way and
@@ -14,8 +14,8 @@
 //!   symmetry) comes from its top face ([`square_yaw`]), so the open fingers clear its corners.
 //!
 //! ```
-//! use robot_worker::expert::{Plan, follow, push_plan};
-//! use robot_worker::safety::WorkspaceBox;
+//! use robot_worker::task::expert::{Plan, follow, push_plan};
+//! use robot_worker::safety::limits::WorkspaceBox;
 //! let ws = WorkspaceBox { min: [-1.0, -1.0, -0.09], max: [1.0, 1.0, 0.2] };
 //! let tcp = [-0.5, -0.2, 0.0, std::f64::consts::PI, 0.0, 0.0];
 //! let mut plan = Plan::Idle;
@@ -26,8 +26,8 @@
 
 use schemas::{Action, PhysicalAction};
 
-use crate::kinematics::{wrap_to_pi, yaw_of};
-use crate::safety::WorkspaceBox;
+use crate::safety::limits::WorkspaceBox;
+use crate::ur::kinematics::{wrap_to_pi, yaw_of};
 
 /// How far behind the block the push starts, metres (reference 0.08).
 pub const PRE_PUSH_M: f32 = 0.08;

@@ -5,7 +5,7 @@
 //! - **Step**: the action is decoded as in the sim ([`schemas::Action::decode`]: 0.05 m,
 //!   π/4, open ratio); target = current pose + delta, clipped to the configured workspace box
 //!   ∩ the active bin (never outside the configured box, whatever the action), with the
-//!   wrist-3 limit ([`crate::robot::Robot::step`]); the gripper command runs while the arm
+//!   wrist-3 limit ([`crate::task::motion::Robot::step`]); the gripper command runs while the arm
 //!   moves; a protective stop is recovered (dashboard, re-upload, lift) and the step earns
 //!   −0.1 (the paper's penalty, subtracted from the task reward), and the episode goes on. An
 //!   episode lasts at most `env.max_steps` (50) steps.
@@ -13,7 +13,7 @@
 //!   gripper holds an object (`OBJ 2`, read again after the lift) with the TCP above
 //!   `env.pick_success_z`. Block Pushing and Block in Bowl decide from the cameras: each
 //!   step's frames are fused once more into a bin-centred map with the gripper cut out
-//!   ([`crate::reward`]), and the block must rest within 5 cm of the goal (pushing) or
+//!   ([`crate::task::reward`]), and the block must rest within 5 cm of the goal (pushing) or
 //!   within 3 cm of the centre of an upright bowl (bowl), not held. Block Pushing's goal is
 //!   drawn at reset in the active bin, at least 9 cm from the block (seeded), and shows in
 //!   the observation as in the sim: a 22-pixel patch 2 cm deeper ([`RobotEnv::goal`]).
@@ -27,11 +27,11 @@
 //!   [`HUMAN_WAIT`], warning every few seconds) for a human to put the objects back, then fails
 //!   with `BinsEmpty`.
 //! - **Experts** ([`actor::Env::expert_action`]): Block Picking and Clutter Grasping go over
-//!   the highest object's top face ([`crate::grasp::top_face`]), turned square with it (Block
+//!   the highest object's top face ([`crate::task::grasp::top_face`]), turned square with it (Block
 //!   Picking) or to the first yaw from a seeded random one whose open fingers clear the
-//!   neighbours (Clutter Grasping, [`crate::grasp::clearest_yaw`], redrawn after a protective
+//!   neighbours (Clutter Grasping, [`crate::task::grasp::clearest_yaw`], redrawn after a protective
 //!   stop), down with the fingers open, close and lift; Block Pushing and Block in Bowl follow
-//!   the reference's waypoints planned on the bin map ([`crate::expert`]).
+//!   the reference's waypoints planned on the bin map ([`crate::task::expert`]).
 //! - **Never waits on SGD**: the `Env` talks only to the robot and the cameras; the learner's
 //!   weights and transitions go through the actor's outbox (the bus), not through here.
 //!
@@ -39,7 +39,7 @@
 //! use actor::Env;
 //! use robot_worker::camera::CameraSource;
 //! use robot_worker::config::RobotConfig;
-//! use robot_worker::env::RobotEnv;
+//! use robot_worker::task::env::RobotEnv;
 //!
 //! fn one_step(cameras: impl CameraSource) -> Result<f32, Box<dyn std::error::Error>> {
 //!     let cfg = RobotConfig::load("deploy/robot.toml".as_ref())?;
@@ -60,13 +60,13 @@ use crate::camera::{
     CameraError, CameraFrame, CameraSource, Crop, FusionError, GripperView, fuse_scene,
 };
 use crate::config::RobotConfig;
-use crate::expert::{self, Plan, Waypoint};
-use crate::grasp;
 use crate::gripper::{GripperError, STROKE_M};
-use crate::kinematics::yaw_of;
-use crate::reward::{self, BinMap, GripperPose};
-use crate::robot::{Robot, RobotError};
-use crate::safety::WorkspaceBox;
+use crate::safety::limits::WorkspaceBox;
+use crate::task::expert::{self, Plan, Waypoint};
+use crate::task::grasp;
+use crate::task::motion::{Robot, RobotError};
+use crate::task::reward::{self, BinMap, GripperPose};
+use crate::ur::kinematics::yaw_of;
 
 /// Side of the observation, pixels (the paper's 128).
 pub const SIDE: usize = 128;
@@ -245,7 +245,7 @@ impl<C: CameraSource> RobotEnv<C> {
     }
 
     /// The active bin's height map from the last observation's frames, gripper cut out
-    /// (what the Block Pushing and Block in Bowl rewards read; [`crate::reward`]).
+    /// (what the Block Pushing and Block in Bowl rewards read; [`crate::task::reward`]).
     pub fn bin_map(&self) -> Result<Option<BinMap>, EnvError> {
         let Some(seen) = &self.seen else {
             return Ok(None);
@@ -627,7 +627,7 @@ impl<C: CameraSource> Env for RobotEnv<C> {
     /// Grasping: go over the centre of the highest object's top face turning to the grasp
     /// yaw, go down to 2 cm below its top with the fingers open, close, lift; after closing
     /// on nothing or pressing on something, go up open and look again. Block Pushing and
-    /// Block in Bowl: [`crate::expert`].
+    /// Block in Bowl: [`crate::task::expert`].
     fn expert_action(&mut self) -> Option<Action> {
         match self.cfg.env.task {
             Task::BlockPushing | Task::BlockInBowl => self.planned_expert_action(),

@@ -2,7 +2,7 @@
 //! of `deploy/robot.toml` names a `source`, a command run with `sh -c` that talks to the
 //! camera's driver (a vendor SDK, a ROS topic) and writes **EQDF frames** to its stdout; the
 //! bridge reads them, stamps the camera's id and configured extrinsics, and publishes every
-//! frame on the camera's bus stream as soon as it arrives ([`crate::bridge`]). No vendor SDK is
+//! frame on the camera's bus stream as soon as it arrives ([`crate::camera::bridge`]). No vendor SDK is
 //! linked into Rust, and a source is a few lines of Python (`deploy/cameras/`).
 //!
 //! An EQDF frame is a 48-byte little-endian header, then `width × height` depths, row-major:
@@ -11,7 +11,7 @@
 //! |---|---|---|
 //! | 0 | 4 bytes | magic `EQDF` |
 //! | 4 | u32 | format version, [`EQDF_VERSION`] |
-//! | 8, 12 | u32 | width, height (pixels; at most [`MAX_PIXELS`](crate::bridge::MAX_PIXELS) in all) |
+//! | 8, 12 | u32 | width, height (pixels; at most [`MAX_PIXELS`](crate::camera::bridge::MAX_PIXELS) in all) |
 //! | 16, 20, 24, 28 | f32 | fx, fy, cx, cy (pixels) |
 //! | 32 | u64 | capture time, ns since the Unix epoch on this host (0: the bridge stamps the receipt) |
 //! | 40 | u32 | encoding: 1 = u16 depths × scale, 2 = f32 depths in metres |
@@ -26,7 +26,7 @@
 //! the bridge stops with the reason.
 //!
 //! ```
-//! use robot_worker::sidecar::{EqdfHeader, Encoding, read_frame};
+//! use robot_worker::camera::sidecar::{EqdfHeader, Encoding, read_frame};
 //! use schemas::camera::FrameIntrinsics;
 //! let intrinsics = FrameIntrinsics { width: 2, height: 1, fx: 100.0, fy: 100.0, cx: 1.0, cy: 0.5 };
 //! let h = EqdfHeader { intrinsics, capture_ns: 0, encoding: Encoding::U16, scale: 0.001 };
@@ -48,7 +48,7 @@ use std::time::{Duration, Instant};
 use bus::{Bus, CameraPublisher, Role};
 use schemas::camera::{DepthFrameHeader, FrameIntrinsics};
 
-use crate::bridge::{BridgeError, MAX_PIXELS, sources};
+use crate::camera::bridge::{BridgeError, MAX_PIXELS, sources};
 use crate::camera::{CameraError, CameraFrame};
 use crate::config::CameraConfig;
 
@@ -526,7 +526,7 @@ mod tests {
     }
 
     fn camera() -> CameraConfig {
-        let cfg = RobotConfig::from_toml_str(include_str!("../../deploy/robot.toml")).unwrap();
+        let cfg = RobotConfig::from_toml_str(include_str!("../../../deploy/robot.toml")).unwrap();
         cfg.cameras[1].clone()
     }
 

@@ -10,7 +10,7 @@
 //! frame (history 1) and overwrites when a reader is slow, so the bridge never waits.
 //!
 //! ```no_run
-//! use robot_worker::bridge::BusCameras;
+//! use robot_worker::camera::bridge::BusCameras;
 //! use robot_worker::camera::CameraSource;
 //! use robot_worker::config::RobotConfig;
 //! let cfg = RobotConfig::load("deploy/robot.toml".as_ref()).unwrap();
@@ -102,7 +102,7 @@ pub enum BridgeError {
     Source {
         camera: String,
         failures: u32,
-        failure: Box<crate::sidecar::SourceFailure>,
+        failure: Box<crate::camera::sidecar::SourceFailure>,
     },
 }
 
@@ -160,7 +160,7 @@ mod tests {
     /// silent stream times out with its name.
     #[test]
     fn frames_cross_the_bus_intact_and_a_silent_stream_times_out() {
-        let cfg = RobotConfig::from_toml_str(include_str!("../../deploy/robot.toml")).unwrap();
+        let cfg = RobotConfig::from_toml_str(include_str!("../../../deploy/robot.toml")).unwrap();
         let run = format!("bridge-test-{}", std::process::id());
         let fake = FakeUr5::start(FakeConfig::for_tests()).unwrap();
         let stop = Arc::new(AtomicBool::new(false));
