@@ -24,6 +24,8 @@
 //!   moving;
 //! - [`camera`]: the camera bridge's depth frames, [`camera::DepthFrameHeader`] (+ the depth slice).
 //!
+//! The scripted experts' shared step rule and push geometry: [`expert`].
+//!
 //! Run files that one process writes and another reads: [`EvalResult`] (`eval.json`).
 //!
 //! Every message starts with a [`Stamp`]: [`SCHEMA_VERSION`], the [`RunId`], the send time.
@@ -44,6 +46,7 @@ pub mod config;
 pub mod control;
 pub mod env;
 pub mod eval;
+pub mod expert;
 pub mod files;
 pub mod learner_to_actor;
 pub mod stall;

@@ -9,6 +9,7 @@ use std::f32::consts::{FRAC_PI_2, PI};
 
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
+use schemas::expert::{PRE_PUSH_M, PUSH_SHORT_M, step_toward};
 use schemas::{Action, PhysicalAction};
 
 use crate::objects::Kind;
@@ -47,43 +48,26 @@ pub(crate) enum BowlPhase {
     Release,
 }
 
-/// One clipped step from the gripper at `(pos, yaw)` toward `(target, target_yaw)`, and whether
-/// the step arrives (every |Δ| within one step).
+/// One expert step from the gripper toward `(target, target_yaw)` (the target clipped to the
+/// workspace): the fingers at `moving` on the way, `arrive` on the step that lands; and
+/// whether it lands ([`schemas::expert::step_toward`]).
 fn toward(
     scene: &Scene,
     target: [f32; 3],
     target_yaw: f32,
-    open_ratio: f32,
-) -> (PhysicalAction, bool) {
+    moving: f32,
+    arrive: f32,
+) -> (Action, bool) {
     let (pos, yaw) = scene.gripper_pose();
     let target = scene.workspace().clip(target);
     let d: [f32; 3] = std::array::from_fn(|i| target[i] - pos[i]);
-    let dyaw = target_yaw - yaw;
-    let reached = d.iter().all(|v| v.abs() <= PhysicalAction::DPOS_M)
-        && dyaw.abs() <= PhysicalAction::DROT_RAD;
-    let c = |v: f32| v.clamp(-PhysicalAction::DPOS_M, PhysicalAction::DPOS_M);
-    (
-        PhysicalAction {
-            open_ratio,
-            dx_m: c(d[0]),
-            dy_m: c(d[1]),
-            dz_m: c(d[2]),
-            dtheta_rad: dyaw.clamp(-PhysicalAction::DROT_RAD, PhysicalAction::DROT_RAD),
-        },
-        reached,
-    )
+    let (step, lands) = step_toward(d, target_yaw - yaw, moving, arrive);
+    (step.encode(), lands)
 }
 
 /// The angle `a + k·period` nearest to `near`.
 fn nearest_equivalent(a: f32, period: f32, near: f32) -> f32 {
     a + ((near - a) / period).round() * period
-}
-
-fn finish(mut a: PhysicalAction, reached: bool, on_arrival: f32) -> Action {
-    if reached {
-        a.open_ratio = on_arrival;
-    }
-    a.encode()
 }
 
 /// Block Picking: to the block's centre open, close on arrival; once holding, straight up.
@@ -101,8 +85,7 @@ pub(crate) fn block_picking(scene: &Scene) -> Option<Action> {
     let block = scene.object_pose(0)?;
     let (_, yaw) = scene.gripper_pose();
     let yaw_t = nearest_equivalent(block.yaw, FRAC_PI_2, yaw);
-    let (a, reached) = toward(scene, block.position, yaw_t, 1.0);
-    Some(finish(a, reached, 0.0))
+    Some(toward(scene, block.position, yaw_t, 1.0, 0.0).0)
 }
 
 /// Block Pushing: pre-push 8 cm behind the block at z_min + 0.10, down to z_min + 0.02, push to
@@ -125,7 +108,7 @@ pub(crate) fn block_pushing(scene: &Scene, goal: [f32; 2], plan: &mut Plan) -> O
         let behind = |d: f32| [bx - d * ux, by - d * uy];
         let inside =
             |p: [f32; 2]| (p[0] - centre[0]).abs() <= 0.09 && (p[1] - centre[1]).abs() <= 0.09;
-        let mut d = 0.08;
+        let mut d = PRE_PUSH_M;
         while d > 0.05 && !inside(behind(d)) {
             d -= 0.005;
         }
@@ -134,7 +117,7 @@ pub(crate) fn block_pushing(scene: &Scene, goal: [f32; 2], plan: &mut Plan) -> O
             waypoints: [
                 [pre[0], pre[1], z_min + 0.10],
                 [pre[0], pre[1], z_min + 0.02],
-                [goal[0] - 0.035 * ux, goal[1] - 0.035 * uy, z_min + 0.02],
+                [goal[0] - PUSH_SHORT_M * ux, goal[1] - PUSH_SHORT_M * uy, z_min + 0.02],
             ],
             yaw: nearest_equivalent(uy.atan2(ux) + FRAC_PI_2, PI, yaw),
             next: 0,
@@ -162,12 +145,12 @@ pub(crate) fn block_pushing(scene: &Scene, goal: [f32; 2], plan: &mut Plan) -> O
         }
     }
     *last = Some(pos);
-    let (a, reached) = toward(scene, waypoints[*next], *yaw_t, 0.5);
+    let (a, reached) = toward(scene, waypoints[*next], *yaw_t, 0.5, 0.5);
     if reached {
         *next += 1;
         *last = None;
     }
-    Some(a.encode())
+    Some(a)
 }
 
 /// Block in Bowl: pre-grasp 10 cm above the block, grasp, lift 10 cm, to 10 cm above the bowl,
@@ -193,34 +176,34 @@ pub(crate) fn block_in_bowl(scene: &Scene, plan: &mut Plan) -> Option<Action> {
     let [bx, by, bz] = block.position;
     let action = match *phase {
         BowlPhase::PreGrasp => {
-            let (a, reached) = toward(scene, [bx, by, bz + 0.10], yaw_t, 1.0);
+            let (a, reached) = toward(scene, [bx, by, bz + 0.10], yaw_t, 1.0, 1.0);
             if reached {
                 *phase = BowlPhase::Grasp;
             }
-            a.encode()
+            a
         }
         BowlPhase::Grasp => {
-            let (a, reached) = toward(scene, block.position, yaw_t, 1.0);
+            let (a, reached) = toward(scene, block.position, yaw_t, 1.0, 0.0);
             if reached {
                 *phase = BowlPhase::Lift;
                 *lift = [bx, by, bz + 0.10];
             }
-            finish(a, reached, 0.0)
+            a
         }
         BowlPhase::Lift => {
-            let (a, reached) = toward(scene, *lift, yaw, 0.0);
+            let (a, reached) = toward(scene, *lift, yaw, 0.0, 0.0);
             if reached {
                 *phase = BowlPhase::Release;
             }
-            a.encode()
+            a
         }
         BowlPhase::Release => {
             let [cx, cy, cz] = bowl.position;
-            let (a, reached) = toward(scene, [cx, cy, cz + 0.10], yaw, 0.0);
+            let (a, reached) = toward(scene, [cx, cy, cz + 0.10], yaw, 0.0, 1.0);
             if reached {
                 *phase = BowlPhase::PreGrasp;
             }
-            finish(a, reached, 1.0)
+            a
         }
     };
     Some(action)
@@ -262,19 +245,19 @@ pub(crate) fn clutter_grasping(
     let pose = scene.object_pose(*object)?;
     if let Some(lift) = *lifting {
         let (_, g_yaw) = scene.gripper_pose();
-        let (a, reached) = toward(scene, lift, g_yaw, 0.0);
+        let (a, reached) = toward(scene, lift, g_yaw, 0.0, 0.0);
         if reached {
             // The attempt is over (a success ends the episode first): choose again next step.
             *plan = Plan::Idle;
         }
-        return Some(a.encode());
+        return Some(a);
     }
     let [x, y, z] = pose.position;
-    let (a, reached) = toward(scene, [x, y, z + *dz], *yaw, 1.0);
+    let (a, reached) = toward(scene, [x, y, z + *dz], *yaw, 1.0, 0.0);
     if reached {
         *lifting = Some([x, y, 0.2]);
     }
-    Some(finish(a, reached, 0.0))
+    Some(a)
 }
 
 /// Objects with nothing above them: a ray down at their centre meets them first.

@@ -24,15 +24,12 @@
 //! assert!(a.unwrap().decode().dx_m < 0.0);
 //! ```
 
+use schemas::expert::{self, PRE_PUSH_M, PUSH_SHORT_M};
 use schemas::{Action, PhysicalAction};
 
 use crate::safety::limits::WorkspaceBox;
 use crate::ur::kinematics::{wrap_to_pi, yaw_of};
 
-/// How far behind the block the push starts, metres (reference 0.08).
-pub const PRE_PUSH_M: f32 = 0.08;
-/// The push ends this far short of the goal, metres (reference 0.035).
-pub const PUSH_SHORT_M: f32 = 0.035;
 /// TCP heights above the floor: approach, pushing, carrying, metres.
 pub const APPROACH_Z_M: f64 = 0.11;
 pub const PUSH_Z_M: f64 = 0.03;
@@ -62,22 +59,13 @@ pub enum Plan {
     },
 }
 
-/// One step from the TCP toward `w` (its position clipped to `ws`), and whether it lands there.
+/// One step from the TCP toward `w` (its position clipped to `ws`), and whether it lands there
+/// ([`schemas::expert::step_toward`]).
 pub fn step_toward(tcp: &[f64; 6], w: &Waypoint, ws: &WorkspaceBox) -> (PhysicalAction, bool) {
     let target = ws.clip([w.pose[0], w.pose[1], w.pose[2]]);
-    let dpos = f64::from(PhysicalAction::DPOS_M);
-    let drot = f64::from(PhysicalAction::DROT_RAD);
-    let d: [f64; 3] = std::array::from_fn(|i| target[i] - tcp[i]);
-    let dyaw = wrap_to_pi(w.pose[3] - yaw_of(tcp));
-    let reached = d.iter().all(|v| v.abs() <= dpos + 1e-9) && dyaw.abs() <= drot + 1e-9;
-    let a = PhysicalAction {
-        open_ratio: if reached { w.arrive } else { w.moving },
-        dx_m: d[0].clamp(-dpos, dpos) as f32,
-        dy_m: d[1].clamp(-dpos, dpos) as f32,
-        dz_m: d[2].clamp(-dpos, dpos) as f32,
-        dtheta_rad: dyaw.clamp(-drot, drot) as f32,
-    };
-    (a, reached)
+    let d: [f32; 3] = std::array::from_fn(|i| (target[i] - tcp[i]) as f32);
+    let dyaw = wrap_to_pi(w.pose[3] - yaw_of(tcp)) as f32;
+    expert::step_toward(d, dyaw, w.moving, w.arrive)
 }
 
 /// The next action of `plan`, planning with `make` when it is idle; `None` when there is
