@@ -108,6 +108,68 @@ pub fn run_episode<E: Env, P: Policy>(
     })
 }
 
+/// What an evaluation runs: `episodes` episodes, episode e resetting with `first_seed + e`,
+/// each of at most `max_steps` steps, greedy or sampled.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct EvalPlan {
+    pub episodes: u32,
+    pub first_seed: u64,
+    pub max_steps: u32,
+    pub gamma: f64,
+    pub greedy: bool,
+}
+
+impl EvalPlan {
+    /// `episodes` greedy episodes of `cfg`'s task from [`EVAL_SEED`] on.
+    pub fn greedy(cfg: &schemas::RunConfig, episodes: u32) -> Self {
+        EvalPlan {
+            episodes,
+            first_seed: EVAL_SEED,
+            max_steps: cfg.env.max_episode_steps,
+            gamma: cfg.sac.gamma,
+            greedy: true,
+        }
+    }
+}
+
+/// An evaluation episode that stopped early.
+#[derive(Debug, thiserror::Error)]
+#[error("evaluation episode {episode}")]
+pub struct EvalError<E: std::error::Error + 'static> {
+    pub episode: u32,
+    #[source]
+    pub source: EpisodeError<E>,
+}
+
+/// Runs `plan`'s episodes and tallies them; `after` sees each episode's index and summary,
+/// and returns false to stop before the next one (Ctrl-C on the robot).
+pub fn evaluate<E: Env, P: Policy>(
+    env: &mut E,
+    policy: &mut P,
+    plan: &EvalPlan,
+    mut after: impl FnMut(u32, &EpisodeSummary) -> bool,
+) -> Result<Evaluation, EvalError<E::Error>> {
+    let mut tally = Evaluation::default();
+    for episode in 0..plan.episodes {
+        let seed = plan.first_seed.wrapping_add(u64::from(episode));
+        let s = run_episode(
+            env,
+            policy,
+            seed,
+            plan.max_steps,
+            plan.gamma,
+            plan.greedy,
+            |_, _, _| {},
+        )
+        .map_err(|source| EvalError { episode, source })?;
+        tally.add(&s);
+        if !after(episode, &s) {
+            break;
+        }
+    }
+    Ok(tally)
+}
+
 /// The first evaluation episode's reset seed: episode E resets with this + E. It is the
 /// upper half of the seeds, and [`training_seed`] keeps every training episode in the lower
 /// half, so no evaluation replays a training scene, whatever the run seed, worker or length.
@@ -275,5 +337,48 @@ mod tests {
         .unwrap();
         assert_eq!((s.steps, s.success), (7, false));
         assert_eq!(s.discounted_return, 0.0);
+    }
+
+    /// Succeeds when its reset seed is even; records the seeds it was reset with.
+    struct EvenSeeds(Vec<u64>);
+
+    impl Env for EvenSeeds {
+        type Error = std::convert::Infallible;
+        fn reset(&mut self, seed: u64) -> Result<Observation, Self::Error> {
+            self.0.push(seed);
+            Ok(Observation::new(1, vec![0.0], false).expect("1x1"))
+        }
+        fn step(&mut self, _: Action) -> Result<Step, Self::Error> {
+            let success = self.0.last().is_some_and(|s| s % 2 == 0);
+            Ok(Step {
+                obs: Observation::new(1, vec![0.0], false).expect("1x1"),
+                reward: f32::from(u8::from(success)),
+                done: true,
+                timeout: false,
+                success,
+            })
+        }
+        fn expert_action(&mut self) -> Option<Action> {
+            None
+        }
+    }
+
+    #[test]
+    fn an_evaluation_runs_its_seeds_in_order_and_stops_when_told() {
+        let plan = EvalPlan {
+            episodes: 5,
+            first_seed: 10,
+            max_steps: 50,
+            gamma: 0.99,
+            greedy: true,
+        };
+        let mut env = EvenSeeds(Vec::new());
+        let mut policy = Constant(Action::from_array([0.0; 5]));
+        let all = evaluate(&mut env, &mut policy, &plan, |_, _| true).unwrap();
+        assert_eq!(env.0, [10, 11, 12, 13, 14]);
+        assert_eq!((all.episodes, all.successes), (5, 3));
+        let mut env = EvenSeeds(Vec::new());
+        let two = evaluate(&mut env, &mut policy, &plan, |e, _| e < 1).unwrap();
+        assert_eq!((env.0.len(), two.episodes, two.successes), (2, 2, 1));
     }
 }

@@ -214,28 +214,15 @@ fn eval(
         .with_context(|| format!("loading {}", weights.display()))?;
     let mut env = connect(&robot, &cfg.run.name)?;
     let stop = bus::stop_on_signals();
-    let mut tally = actor::Evaluation::default();
-    for e in 0..episodes {
-        if stop.load(std::sync::atomic::Ordering::Relaxed) {
-            break;
-        }
-        // Evaluation seeds are disjoint from training's, as in the sim.
-        let s = actor::run_episode(
-            &mut env,
-            &mut policy,
-            actor::EVAL_SEED + u64::from(e),
-            cfg.env.max_episode_steps,
-            cfg.sac.gamma,
-            true,
-            |_, _, _| {},
-        )
-        .with_context(|| format!("evaluation episode {e}"))?;
-        tally.add(&s);
+    // Evaluation seeds are disjoint from training's, as in the sim.
+    let plan = actor::EvalPlan::greedy(&cfg, episodes);
+    let tally = actor::evaluate(&mut env, &mut policy, &plan, |e, s| {
         println!(
             "evaluation episode {e}: success {} after {} steps",
             s.success, s.steps
         );
-    }
+        !stop.load(std::sync::atomic::Ordering::Relaxed)
+    })?;
     println!("evaluation of {} on the robot: {tally}", weights.display());
     if let Some(out) = out {
         tally

@@ -117,7 +117,11 @@ pub(crate) fn block_pushing(scene: &Scene, goal: [f32; 2], plan: &mut Plan) -> O
             waypoints: [
                 [pre[0], pre[1], z_min + 0.10],
                 [pre[0], pre[1], z_min + 0.02],
-                [goal[0] - PUSH_SHORT_M * ux, goal[1] - PUSH_SHORT_M * uy, z_min + 0.02],
+                [
+                    goal[0] - PUSH_SHORT_M * ux,
+                    goal[1] - PUSH_SHORT_M * uy,
+                    z_min + 0.02,
+                ],
             ],
             yaw: nearest_equivalent(uy.atan2(ux) + FRAC_PI_2, PI, yaw),
             next: 0,

@@ -184,28 +184,18 @@ fn eval(
     policy
         .load_file(weights)
         .with_context(|| format!("loading {}", weights.display()))?;
-    let mut env = SimEnv::new(SimConfig::for_run(cfg));
-    let mut tally = actor::Evaluation::default();
-    for e in 0..episodes {
-        let mut traced = Traced {
-            env: &mut env,
-            show: e < show,
-        };
-        if traced.show {
-            println!("episode {e} (seed {}):", seed + u64::from(e));
-        }
-        let s = actor::run_episode(
-            &mut traced,
-            &mut policy,
-            seed + u64::from(e),
-            cfg.env.max_episode_steps,
-            cfg.sac.gamma,
-            !stochastic,
-            |_, _, _| {},
-        )
-        .with_context(|| format!("evaluation episode {e}"))?;
-        tally.add(&s);
-    }
+    let mut env = Traced {
+        env: &mut SimEnv::new(SimConfig::for_run(cfg)),
+        show,
+        episode: 0,
+        printing: false,
+    };
+    let plan = actor::EvalPlan {
+        first_seed: seed,
+        greedy: !stochastic,
+        ..actor::EvalPlan::greedy(cfg, episodes)
+    };
+    let tally = actor::evaluate(&mut env, &mut policy, &plan, |_, _| true)?;
     println!("evaluation of {}: {tally}", weights.display());
     if let Some(out) = out {
         tally
@@ -216,22 +206,31 @@ fn eval(
     Ok(())
 }
 
-/// An env that prints each step when `show` is set.
+/// An env that prints each step of its first `show` episodes.
 struct Traced<'a> {
     env: &'a mut SimEnv,
-    show: bool,
+    show: u32,
+    /// Episodes reset so far.
+    episode: u32,
+    /// Whether this episode is printed.
+    printing: bool,
 }
 
 impl Env for Traced<'_> {
     type Error = sim_worker::SimError;
 
     fn reset(&mut self, seed: u64) -> Result<schemas::Observation, Self::Error> {
+        self.printing = self.episode < self.show;
+        if self.printing {
+            println!("episode {} (seed {seed}):", self.episode);
+        }
+        self.episode += 1;
         self.env.reset(seed)
     }
 
     fn step(&mut self, a: schemas::Action) -> Result<actor::Step, Self::Error> {
         let step = self.env.step(a)?;
-        if self.show {
+        if self.printing {
             let scene = self.env.scene();
             let (g, yaw) = scene.gripper_pose();
             let object = scene.object_pose(0);

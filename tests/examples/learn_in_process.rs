@@ -11,7 +11,7 @@
 
 use std::time::Instant;
 
-use actor::{Env, Policy, run_episode};
+use actor::{Env, Policy};
 use anyhow::Context;
 use clap::Parser;
 use equi::models::{NetConfig, SacActor};
@@ -71,20 +71,15 @@ fn demo_gap(policy: &dyn SacActor, demos: &[(Observation, Action)]) -> anyhow::R
 /// Greedy success rate of `policy` over `episodes` fixed evaluation seeds.
 fn evaluate(task: Task, policy: &dyn SacActor, episodes: u32) -> anyhow::Result<u32> {
     let mut env = SimEnv::new(SimConfig::new(task));
-    let mut successes = 0;
-    for e in 0..episodes {
-        let s = run_episode(
-            &mut env,
-            &mut Acting(policy),
-            9_000_000 + u64::from(e),
-            50,
-            0.99,
-            true,
-            |_, _, _| {},
-        )?;
-        successes += u32::from(s.success);
-    }
-    Ok(successes)
+    let plan = actor::EvalPlan {
+        episodes,
+        first_seed: 9_000_000,
+        max_steps: 50,
+        gamma: 0.99,
+        greedy: true,
+    };
+    let tally = actor::evaluate(&mut env, &mut Acting(policy), &plan, |_, _| true)?;
+    Ok(tally.successes)
 }
 
 /// The SAC actor as a policy, without copying weights.
