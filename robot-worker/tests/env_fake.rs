@@ -129,7 +129,7 @@ fn seeded_random_actions_never_leave_the_active_bin() {
                 let off = (p[axis] - bin.center[axis]).abs();
                 assert!(off <= bin.size[axis] / 2.0 + 1e-9, "{p:?}");
             }
-            assert!(ws.contains([p[0], p[1], p[2]]), "{p:?}");
+            assert!(ws.contains([p[0], p[1], p[2]], 0.0), "{p:?}");
         }
     });
 }

@@ -119,9 +119,9 @@ fn seeded_random_actions_keep_the_arm_inside_the_box() {
                 Action::from_array([next(), next() * 3.0, next() * 3.0, next().max(-0.5), next()]);
             let m = robot.step(&a.decode()).unwrap();
             let p = m.state.tcp_pose;
-            assert!(WS.contains([p[0], p[1], p[2]]), "{p:?}");
+            assert!(WS.contains([p[0], p[1], p[2]], 0.0), "{p:?}");
             let f = fake.snapshot().pose;
-            assert!(WS.contains([f[0], f[1], f[2]]), "{f:?}");
+            assert!(WS.contains([f[0], f[1], f[2]], 0.0), "{f:?}");
         }
     });
 }

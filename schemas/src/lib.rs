@@ -51,6 +51,7 @@ pub mod files;
 pub mod learner_to_actor;
 pub mod stall;
 pub mod stamp;
+pub mod workspace;
 
 pub use actor_to_learner::{
     EpisodeStats, MAX_WORKERS, TransitionError, TransitionFlags, TransitionHeader, TransitionView,
@@ -68,6 +69,7 @@ pub use learner_to_actor::{
 };
 pub use stall::{Stall, Waiting, WorkerView};
 pub use stamp::{RunId, Stamp, StampError, is_valid_run_name, unix_ns_now};
+pub use workspace::Workspace;
 
 /// Version of every wire type in this crate. Bump it whenever a message layout changes, so
 /// that a process built from older code refuses to talk instead of misreading bytes.

@@ -44,42 +44,9 @@ use crate::expert::Plan;
 pub use crate::render::Renderer;
 use crate::scene::Scene;
 
-/// The reference workspace (docs/REFERENCE.md §4.1): x ∈ [0.30, 0.60], y ∈ [−0.15, 0.15],
-/// z ∈ [0.01, 0.25], metres, world frame.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Workspace {
-    pub min: [f32; 3],
-    pub max: [f32; 3],
-}
-
-impl Default for Workspace {
-    fn default() -> Self {
-        Workspace {
-            min: [0.30, -0.15, 0.01],
-            max: [0.60, 0.15, 0.25],
-        }
-    }
-}
-
-impl Workspace {
-    /// The nearest point of the box: where a target outside it is sent.
-    pub fn clip(&self, p: [f32; 3]) -> [f32; 3] {
-        std::array::from_fn(|i| p[i].clamp(self.min[i], self.max[i]))
-    }
-
-    /// The (x, y) centre, metres.
-    pub fn centre(&self) -> [f32; 2] {
-        [
-            (self.min[0] + self.max[0]) / 2.0,
-            (self.min[1] + self.max[1]) / 2.0,
-        ]
-    }
-
-    /// True when `p` lies inside the box grown by `margin` on every side.
-    pub fn contains(&self, p: [f32; 3], margin: f32) -> bool {
-        (0..3).all(|i| p[i] > self.min[i] - margin && p[i] < self.max[i] + margin)
-    }
-}
+/// Where the gripper may go, world frame ([`schemas::Workspace`]; its default is the
+/// reference's).
+pub type Workspace = schemas::Workspace<f32>;
 
 /// Episode length limit (docs/REFERENCE.md §4.3).
 pub const MAX_STEPS: u32 = 50;

@@ -215,7 +215,7 @@ fn check_rtde(cfg: &RobotConfig, list: &mut Checklist) -> bool {
             let p = [s.tcp_pose[0], s.tcp_pose[1], s.tcp_pose[2]];
             list.push(
                 "TCP inside the workspace box",
-                cfg.workspace.contains(p),
+                cfg.workspace.contains(p, 0.0),
                 format!(
                     "TCP at ({:.3}, {:.3}, {:.3}) m, box {:?}..{:?}",
                     p[0], p[1], p[2], cfg.workspace.min, cfg.workspace.max

@@ -14,40 +14,9 @@
 
 use nalgebra::{Rotation3, UnitQuaternion, Vector3};
 use schemas::PhysicalAction;
-use serde::{Deserialize, Serialize};
 
-/// An axis-aligned box in the robot base frame, metres.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct WorkspaceBox {
-    /// Lowest x, y, z of the TCP.
-    pub min: [f64; 3],
-    /// Highest x, y, z of the TCP.
-    pub max: [f64; 3],
-}
-
-impl WorkspaceBox {
-    /// Clamps a position into the box.
-    pub fn clip(&self, p: [f64; 3]) -> [f64; 3] {
-        let mut out = [0.0; 3];
-        for i in 0..3 {
-            out[i] = p[i].clamp(self.min[i], self.max[i]);
-        }
-        out
-    }
-
-    /// True when the position is inside (boundary included).
-    pub fn contains(&self, p: [f64; 3]) -> bool {
-        (0..3).all(|i| p[i] >= self.min[i] && p[i] <= self.max[i])
-    }
-
-    /// True when the box is well formed (finite, min < max on every axis).
-    pub fn is_valid(&self) -> bool {
-        (0..3).all(|i| {
-            self.min[i].is_finite() && self.max[i].is_finite() && self.min[i] < self.max[i]
-        })
-    }
-}
+/// Where the TCP may go: an axis-aligned box in the robot base frame, metres.
+pub type WorkspaceBox = schemas::Workspace<f64>;
 
 /// The next target and what the safety layer changed.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -177,7 +146,7 @@ mod tests {
             dx in any_f32(), dy in any_f32(), dz in any_f32(), dth in any_f32(),
         ) {
             let t = target_pose(&[x, y, z, rx, ry, rz], q6, &act(dx, dy, dz, dth), &WS, 300f64.to_radians()).unwrap();
-            prop_assert!(WS.contains([t.pose[0], t.pose[1], t.pose[2]]), "{:?}", t);
+            prop_assert!(WS.contains([t.pose[0], t.pose[1], t.pose[2]], 0.0), "{:?}", t);
             prop_assert!(t.pose.iter().all(|v| v.is_finite()));
         }
     }
