@@ -7,6 +7,8 @@ use equi::nn::{
     Compute, EquivariantModule, GatedNonLinearity, GroupPooling, NormMaxPool, NormPool,
     PointwiseMaxPool, R2Conv, R2ConvConfig, ReLU, to_onednn,
 };
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
 use tch::nn::VarStore;
 use tch::{Device, Kind, Tensor};
 
@@ -114,21 +116,12 @@ fn r2conv_is_equivariant_to_90_degree_turns_and_flips() {
     }
 }
 
-/// Deterministic uniform values in [−√3, √3) (unit variance) from SplitMix64, so the
+/// Deterministic uniform values in [−√3, √3) (unit variance) from a seeded ChaCha8, so the
 /// tolerance tests do not depend on how parallel tests share torch's global generator.
 fn seeded(seed: u64, n: usize) -> Vec<f32> {
-    let mut state = seed;
-    (0..n)
-        .map(|_| {
-            state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
-            let mut z = state;
-            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-            z ^= z >> 31;
-            let u = (z >> 11) as f64 / (1u64 << 53) as f64;
-            ((2.0 * u - 1.0) * 3f64.sqrt()) as f32
-        })
-        .collect()
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let half = 3f32.sqrt();
+    (0..n).map(|_| rng.random_range(-half..half)).collect()
 }
 
 /// Overwrites every parameter of `vs` with seeded values.
