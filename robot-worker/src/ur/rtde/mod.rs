@@ -365,56 +365,119 @@ struct Handshake {
     inputs: Vec<(u8, Vec<(String, FieldType)>)>,
 }
 
-fn request(
-    stream: &mut TcpStream,
-    frames: &mut FrameBuffer,
-    packet: Packet,
-    expect: PacketType,
+/// The handshake's connection: one request, one reply of the same type, within `timeout`.
+struct HandshakeConn {
+    stream: TcpStream,
+    frames: FrameBuffer,
     timeout: Duration,
-) -> Result<Packet, RtdeError> {
-    let bytes = packet.encode()?;
-    stream
-        .write_all(&bytes)
-        .map_err(|e| RtdeError::io(format!("send '{}'", packet.kind_char()), e))?;
-    let deadline = Instant::now() + timeout;
-    let mut buf = [0u8; 4096];
-    loop {
-        while let Some(p) = frames.pop()? {
-            if p.kind == expect.byte() {
+}
+
+impl HandshakeConn {
+    fn open(addr: SocketAddr, cfg: &RtdeConfig) -> Result<Self, RtdeError> {
+        let stream = TcpStream::connect_timeout(&addr, cfg.connect_timeout).map_err(|e| {
+            RtdeError::Connect {
+                addr,
+                source: Arc::new(e),
+            }
+        })?;
+        stream
+            .set_nodelay(true)
+            .map_err(|e| RtdeError::io("set TCP_NODELAY", e))?;
+        stream
+            .set_write_timeout(Some(cfg.reply_timeout))
+            .map_err(|e| RtdeError::io("set write timeout", e))?;
+        Ok(HandshakeConn {
+            stream,
+            frames: FrameBuffer::default(),
+            timeout: cfg.reply_timeout,
+        })
+    }
+
+    /// Sends a `kind` packet and waits for the controller's `kind` reply (text messages in
+    /// between are logged).
+    fn ask(&mut self, kind: PacketType, payload: Vec<u8>) -> Result<Packet, RtdeError> {
+        let packet = Packet::new(kind, payload);
+        let bytes = packet.encode()?;
+        self.stream
+            .write_all(&bytes)
+            .map_err(|e| RtdeError::io(format!("send '{}'", packet.kind_char()), e))?;
+        let deadline = Instant::now() + self.timeout;
+        loop {
+            if let Some(p) = self.reply(kind)? {
                 return Ok(p);
+            }
+            let left = deadline.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                return Err(RtdeError::Timeout {
+                    what: format!("'{}' reply", char::from(kind.byte())),
+                    after: self.timeout,
+                });
+            }
+            self.read_some(kind, left)?;
+        }
+    }
+
+    /// The `kind` reply if one has arrived; an error for any other packet but text.
+    fn reply(&mut self, kind: PacketType) -> Result<Option<Packet>, RtdeError> {
+        while let Some(p) = self.frames.pop()? {
+            if p.kind == kind.byte() {
+                return Ok(Some(p));
             }
             if p.kind == PacketType::TextMessage.byte() {
                 log_text(&p);
                 continue;
             }
             return Err(RtdeError::UnexpectedPacket {
-                expected: char::from(expect.byte()),
+                expected: char::from(kind.byte()),
                 got: p.kind_char(),
             });
         }
-        let left = deadline.saturating_duration_since(Instant::now());
-        if left.is_zero() {
-            return Err(RtdeError::Timeout {
-                what: format!("'{}' reply", char::from(expect.byte())),
-                after: timeout,
-            });
-        }
-        stream
+        Ok(None)
+    }
+
+    /// Reads what arrives within `left` into the frame buffer.
+    fn read_some(&mut self, kind: PacketType, left: Duration) -> Result<(), RtdeError> {
+        let mut buf = [0u8; 4096];
+        self.stream
             .set_read_timeout(Some(left))
             .map_err(|e| RtdeError::io("set read timeout", e))?;
-        match stream.read(&mut buf) {
-            Ok(0) => {
-                return Err(RtdeError::StreamLost {
-                    reason: format!(
-                        "controller closed the connection while we waited for '{}'",
-                        char::from(expect.byte())
-                    ),
-                });
+        match self.stream.read(&mut buf) {
+            Ok(0) => Err(RtdeError::StreamLost {
+                reason: format!(
+                    "controller closed the connection while we waited for '{}'",
+                    char::from(kind.byte())
+                ),
+            }),
+            Ok(n) => {
+                self.frames.push(&buf[..n]);
+                Ok(())
             }
-            Ok(n) => frames.push(&buf[..n]),
-            Err(e) if is_timeout(&e) => {}
-            Err(e) => return Err(RtdeError::io("read handshake reply", e)),
+            Err(e) if is_timeout(&e) => Ok(()),
+            Err(e) => Err(RtdeError::io("read handshake reply", e)),
         }
+    }
+
+    /// Requests protocol 2 and the controller's version.
+    fn version(&mut self) -> Result<ControllerVersion, RtdeError> {
+        let reply = self.ask(
+            PacketType::RequestProtocolVersion,
+            wire::PROTOCOL_VERSION.to_be_bytes().to_vec(),
+        )?;
+        if PayloadReader::new(&reply).u8("accepted")? != 1 {
+            return Err(RtdeError::ProtocolVersionRefused {
+                version: wire::PROTOCOL_VERSION,
+            });
+        }
+        let reply = self.ask(PacketType::GetUrcontrolVersion, Vec::new())?;
+        let mut r = PayloadReader::new(&reply);
+        let version = ControllerVersion {
+            major: r.u32("major")?,
+            minor: r.u32("minor")?,
+            bugfix: r.u32("bugfix")?,
+            build: r.u32("build")?,
+        };
+        r.finish("the controller version")?;
+        Ok(version)
     }
 }
 
@@ -494,52 +557,8 @@ fn handshake(
     cfg: &RtdeConfig,
     recipes: &Recipes,
 ) -> Result<Handshake, RtdeError> {
-    let mut stream =
-        TcpStream::connect_timeout(&addr, cfg.connect_timeout).map_err(|e| RtdeError::Connect {
-            addr,
-            source: Arc::new(e),
-        })?;
-    stream
-        .set_nodelay(true)
-        .map_err(|e| RtdeError::io("set TCP_NODELAY", e))?;
-    stream
-        .set_write_timeout(Some(cfg.reply_timeout))
-        .map_err(|e| RtdeError::io("set write timeout", e))?;
-    let mut frames = FrameBuffer::default();
-    let t = cfg.reply_timeout;
-
-    let reply = request(
-        &mut stream,
-        &mut frames,
-        Packet::new(
-            PacketType::RequestProtocolVersion,
-            wire::PROTOCOL_VERSION.to_be_bytes().to_vec(),
-        ),
-        PacketType::RequestProtocolVersion,
-        t,
-    )?;
-    let mut r = PayloadReader::new(&reply);
-    if r.u8("accepted")? != 1 {
-        return Err(RtdeError::ProtocolVersionRefused {
-            version: wire::PROTOCOL_VERSION,
-        });
-    }
-
-    let reply = request(
-        &mut stream,
-        &mut frames,
-        Packet::new(PacketType::GetUrcontrolVersion, Vec::new()),
-        PacketType::GetUrcontrolVersion,
-        t,
-    )?;
-    let mut r = PayloadReader::new(&reply);
-    let version = ControllerVersion {
-        major: r.u32("major")?,
-        minor: r.u32("minor")?,
-        bugfix: r.u32("bugfix")?,
-        build: r.u32("build")?,
-    };
-    r.finish("the controller version")?;
+    let mut session = HandshakeConn::open(addr, cfg)?;
+    let version = session.version()?;
     let series = Series::of(&version);
     if cfg.frequency_hz > series.max_frequency_hz() {
         return Err(RtdeError::FrequencyTooHigh {
@@ -551,46 +570,27 @@ fn handshake(
 
     let mut payload = cfg.frequency_hz.to_be_bytes().to_vec();
     payload.extend_from_slice(recipes.outputs.join(",").as_bytes());
-    let reply = request(
-        &mut stream,
-        &mut frames,
-        Packet::new(PacketType::SetupOutputs, payload),
-        PacketType::SetupOutputs,
-        t,
-    )?;
+    let reply = session.ask(PacketType::SetupOutputs, payload)?;
     let (output_id, output) = parse_setup_reply("output", &recipes.outputs, &reply, |n| {
         fields::output_field_type(n, series)
     })?;
-
     let mut inputs = Vec::with_capacity(recipes.inputs.len());
     for names in &recipes.inputs {
-        let reply = request(
-            &mut stream,
-            &mut frames,
-            Packet::new(PacketType::SetupInputs, names.join(",").into_bytes()),
-            PacketType::SetupInputs,
-            t,
-        )?;
+        let reply = session.ask(PacketType::SetupInputs, names.join(",").into_bytes())?;
         inputs.push(parse_setup_reply("input", names, &reply, |n| {
             fields::input_field_type(n, series)
         })?);
     }
 
-    let reply = request(
-        &mut stream,
-        &mut frames,
-        Packet::new(PacketType::Start, Vec::new()),
-        PacketType::Start,
-        t,
-    )?;
+    let reply = session.ask(PacketType::Start, Vec::new())?;
     if PayloadReader::new(&reply).u8("accepted")? != 1 {
         return Err(RtdeError::Refused {
             what: "start streaming",
         });
     }
     Ok(Handshake {
-        stream,
-        frames,
+        stream: session.stream,
+        frames: session.frames,
         version,
         output,
         output_id,
