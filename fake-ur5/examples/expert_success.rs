@@ -10,7 +10,7 @@ use std::time::{Duration, Instant};
 use actor::Env;
 use anyhow::Context;
 use clap::Parser;
-use fake_ur5::{SimFakeConfig, point_at, start};
+use fake_ur5::{SimFakeConfig, start};
 use robot_worker::config::{MAX_TOOL_SPEED_M_S, RobotConfig};
 use robot_worker::fake::cameras::FakeCameras;
 use robot_worker::safety::recovery::RecoveryConfig;
@@ -40,7 +40,7 @@ fn episode(task: Task, seed: u64, trace: bool) -> anyhow::Result<(bool, u32)> {
     base.motion.tool_speed_m_s = MAX_TOOL_SPEED_M_S;
     base.env.task = task;
     let fake = start(&SimFakeConfig::for_robot(&base, task, seed)).context("starting the fake")?;
-    let cfg = point_at(base, &fake);
+    let cfg = fake.point_at(base);
     let arm = robot_worker::ur::arm::Arm::connect(cfg.arm_config()?).context("arm")?;
     let gripper = robot_worker::gripper::Gripper::connect(cfg.gripper_config()?)?;
     let dashboard =

@@ -11,7 +11,7 @@ use robot_worker::fake::cameras::FakeCameras;
 use robot_worker::fake::cli::{FakeArgs, banner};
 use schemas::Task;
 
-use crate::{SimFakeConfig, point_at, start, with_arm};
+use crate::{SimFakeConfig, start, with_arm};
 
 /// Run a physics-backed fake UR5 (RTDE, script port, dashboard, Robotiq socket) on 127.0.0.1;
 /// it stops by itself after `--seconds`.
@@ -114,7 +114,7 @@ pub fn run(args: &SimFakeArgs) -> anyhow::Result<()> {
         });
     }
     if let Some(path) = &args.write_config {
-        let text = toml::to_string(&point_at(robot.clone(), &fake))
+        let text = toml::to_string(&fake.point_at(robot.clone()))
             .context("writing the robot configuration as TOML")?;
         // Atomically: a reader waiting for the file never sees half of it.
         schemas::files::replace_file(path, text.as_bytes())

@@ -33,7 +33,7 @@ pub mod layout;
 use std::io;
 
 use robot_worker::config::RobotConfig;
-use robot_worker::fake::{FakeConfig, FakePorts, FakeUr5};
+use robot_worker::fake::{FakeConfig, FakeUr5};
 use schemas::Task;
 use sim_worker::Workspace;
 use sim_worker::scene::Scene;
@@ -116,15 +116,4 @@ pub fn start(cfg: &SimFakeConfig) -> io::Result<FakeUr5> {
 pub fn with_arm<R>(fake: &FakeUr5, f: impl FnOnce(&mut SimArm) -> R) -> Option<R> {
     fake.with_physics(|p| p.as_any_mut().downcast_mut::<SimArm>().map(f))
         .flatten()
-}
-
-/// `robot` with its addresses pointed at `fake`'s loopback ports.
-pub fn point_at(mut robot: RobotConfig, fake: &FakeUr5) -> RobotConfig {
-    let p: FakePorts = fake.ports();
-    robot.robot.host = fake.host().to_string();
-    robot.robot.rtde_port = p.rtde;
-    robot.robot.script_port = p.script;
-    robot.robot.dashboard_port = p.dashboard;
-    robot.robot.gripper_port = p.gripper;
-    robot
 }

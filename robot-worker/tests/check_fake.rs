@@ -13,14 +13,7 @@ use robot_worker::safety::check::{Moves, preflight};
 use robot_worker::ur::dashboard::{Dashboard, DashboardError};
 
 fn config_for(fake: &FakeUr5) -> RobotConfig {
-    let mut cfg = RobotConfig::from_toml_str(include_str!("../../deploy/robot.toml")).unwrap();
-    let p = fake.ports();
-    cfg.robot.host = fake.host().to_string();
-    cfg.robot.rtde_port = p.rtde;
-    cfg.robot.script_port = p.script;
-    cfg.robot.dashboard_port = p.dashboard;
-    cfg.robot.gripper_port = p.gripper;
-    cfg
+    fake.point_at(RobotConfig::from_toml_str(include_str!("../../deploy/robot.toml")).unwrap())
 }
 
 #[test]

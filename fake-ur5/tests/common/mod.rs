@@ -6,7 +6,7 @@ use std::sync::mpsc;
 use std::thread;
 use std::time::Duration;
 
-use fake_ur5::{SimFakeConfig, point_at, start};
+use fake_ur5::{SimFakeConfig, start};
 use robot_worker::config::{MAX_TOOL_SPEED_M_S, RobotConfig};
 use robot_worker::fake::FakeUr5;
 use robot_worker::fake::cameras::FakeCameras;
@@ -51,7 +51,7 @@ pub fn robot_config(task: Task) -> RobotConfig {
 pub fn fake(task: Task, seed: u64) -> (FakeUr5, RobotConfig) {
     let base = robot_config(task);
     let fake = start(&SimFakeConfig::for_robot(&base, task, seed)).unwrap();
-    let cfg = point_at(base, &fake);
+    let cfg = fake.point_at(base);
     (fake, cfg)
 }
 

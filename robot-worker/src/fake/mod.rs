@@ -901,6 +901,18 @@ impl FakeUr5 {
     }
 
     /// The bound ports.
+    /// `robot` with its controller and gripper addresses replaced by this fake's (host and
+    /// ports); everything else stays as configured.
+    pub fn point_at(&self, mut robot: crate::config::RobotConfig) -> crate::config::RobotConfig {
+        let p = self.ports();
+        robot.robot.host = self.host().to_string();
+        robot.robot.rtde_port = p.rtde;
+        robot.robot.script_port = p.script;
+        robot.robot.dashboard_port = p.dashboard;
+        robot.robot.gripper_port = p.gripper;
+        robot
+    }
+
     pub fn ports(&self) -> FakePorts {
         self.ports
     }

@@ -88,13 +88,7 @@ pub fn run(cfg: &RobotConfig) -> Result<SelfTestReport, SelfTestError> {
         start_pose: [start[0], start[1], start[2], std::f64::consts::PI, 0.0, 0.0],
         ..FakeConfig::for_tests()
     })?;
-    let mut cfg = cfg.clone();
-    let p = fake.ports();
-    cfg.robot.host = "127.0.0.1".into();
-    cfg.robot.rtde_port = p.rtde;
-    cfg.robot.script_port = p.script;
-    cfg.robot.dashboard_port = p.dashboard;
-    cfg.robot.gripper_port = p.gripper;
+    let cfg = fake.point_at(cfg.clone());
     let mut env = RobotEnv::connect(cfg.clone(), FakeCameras::new(fake.scene(), CAMERA_SIDE))?;
     env.reset(0)?;
     let from = env.active_bin();

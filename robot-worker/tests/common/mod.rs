@@ -46,16 +46,12 @@ pub fn arm_config(fake: &FakeUr5) -> ArmConfig {
 
 /// deploy/robot.toml pointed at the fake, with the lab's fastest tool speed.
 pub fn robot_config(fake: &FakeUr5) -> robot_worker::config::RobotConfig {
-    let mut cfg = robot_worker::config::RobotConfig::from_toml_str(include_str!(
-        "../../../deploy/robot.toml"
-    ))
-    .unwrap();
-    let p = fake.ports();
-    cfg.robot.host = "127.0.0.1".into();
-    cfg.robot.rtde_port = p.rtde;
-    cfg.robot.script_port = p.script;
-    cfg.robot.dashboard_port = p.dashboard;
-    cfg.robot.gripper_port = p.gripper;
+    let mut cfg = fake.point_at(
+        robot_worker::config::RobotConfig::from_toml_str(include_str!(
+            "../../../deploy/robot.toml"
+        ))
+        .unwrap(),
+    );
     cfg.motion.tool_speed_m_s = robot_worker::config::MAX_TOOL_SPEED_M_S;
     cfg
 }
