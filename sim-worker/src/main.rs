@@ -185,7 +185,7 @@ fn eval(
         .load_file(weights)
         .with_context(|| format!("loading {}", weights.display()))?;
     let mut env = Traced {
-        env: &mut SimEnv::new(SimConfig::for_run(cfg)),
+        env: SimEnv::new(SimConfig::for_run(cfg)),
         show,
         episode: 0,
         printing: false,
@@ -207,8 +207,8 @@ fn eval(
 }
 
 /// An env that prints each step of its first `show` episodes.
-struct Traced<'a> {
-    env: &'a mut SimEnv,
+struct Traced {
+    env: SimEnv,
     show: u32,
     /// Episodes reset so far.
     episode: u32,
@@ -216,7 +216,7 @@ struct Traced<'a> {
     printing: bool,
 }
 
-impl Env for Traced<'_> {
+impl Env for Traced {
     type Error = sim_worker::SimError;
 
     fn reset(&mut self, seed: u64) -> Result<schemas::Observation, Self::Error> {
