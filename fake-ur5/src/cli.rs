@@ -129,7 +129,7 @@ pub fn run(args: &SimFakeArgs) -> anyhow::Result<()> {
                 let moved = scene.with_physics(|p| {
                     p.as_any_mut()
                         .downcast_mut::<crate::arm::SimArm>()
-                        .map_or(0, |arm| put_back(arm, &bins))
+                        .map(|arm| put_back(arm, &bins))
                 });
                 match moved {
                     None => break,

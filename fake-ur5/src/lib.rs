@@ -115,5 +115,4 @@ pub fn start(cfg: &SimFakeConfig) -> io::Result<FakeUr5> {
 /// not physics-backed.
 pub fn with_arm<R>(fake: &FakeUr5, f: impl FnOnce(&mut SimArm) -> R) -> Option<R> {
     fake.with_physics(|p| p.as_any_mut().downcast_mut::<SimArm>().map(f))
-        .flatten()
 }

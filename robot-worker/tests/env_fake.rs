@@ -338,10 +338,10 @@ fn block_pushing_draws_a_goal_away_from_the_block_and_rewards_the_block_on_it() 
         let s = env.step(still).unwrap();
         assert!(!s.success && s.reward == 0.0, "the block is 9 cm away");
         // The block moved onto the goal (by hand): the next step sees it there.
-        fake.set_block(Some(FakeBlock {
+        assert!(fake.set_block(Some(FakeBlock {
             center: [f64::from(goal[0]) + 0.01, f64::from(goal[1]) - 0.01],
             size: BLOCK.size,
-        }));
+        })));
         let s = env.step(still).unwrap();
         assert!(
             s.success && s.done && s.reward == 1.0,

@@ -1,9 +1,7 @@
 //! Fake depth cameras for the fake UR5: a [`CameraSource`] that renders each configured
 //! camera's z-depth image of the fake's scene from the configured extrinsics, exactly (no
-//! noise), on every call. With the kinematic arm the scene is the floor plane at `floor_z`,
-//! the block, and the gripper as a box above the TCP; with a physical world
-//! ([`super::physics::Physics`]) the world renders itself. A camera can be stopped to test the
-//! timeout.
+//! noise), on every call: the fake's world ([`super::physics::Physics`]) renders itself. A
+//! camera can be stopped to test the timeout.
 //!
 //! ```
 //! use robot_worker::camera::CameraSource;
@@ -32,12 +30,6 @@ use crate::config::CameraConfig;
 
 /// Vertical (and horizontal) field of view of the fake cameras, radians (the sim's).
 pub const FOV_RAD: f32 = 1.15;
-/// Half the side of the gripper's box around the TCP, metres.
-const GRIPPER_HALF_M: f64 = 0.045;
-/// Height of the gripper's box above the TCP, metres.
-const GRIPPER_HEIGHT_M: f64 = 0.15;
-/// Rays that meet nothing within this distance see nothing, metres.
-const MAX_RANGE_M: f64 = 3.0;
 
 /// Streams stopped on purpose: their frames stop coming.
 #[derive(Clone, Default)]
@@ -115,59 +107,8 @@ impl FakeCameras {
             rotation: extrinsics.rotation,
             position: extrinsics.position,
         };
-        if let Some(depth) = self.scene.render(&camera) {
-            return depth;
-        }
-        let snap = self.scene.snapshot();
-        let floor = self.scene.floor_z();
-        let tcp = snap.pose;
-        let gripper = (
-            [tcp[0] - GRIPPER_HALF_M, tcp[1] - GRIPPER_HALF_M, tcp[2]],
-            [
-                tcp[0] + GRIPPER_HALF_M,
-                tcp[1] + GRIPPER_HALF_M,
-                tcp[2] + GRIPPER_HEIGHT_M,
-            ],
-        );
-        let mut boxes = vec![gripper];
-        boxes.extend(snap.block.map(|b| b.aabb()));
-        let o = extrinsics.position.map(f64::from);
-        let mut depth = Vec::with_capacity(self.side * self.side);
-        for v in 0..self.side {
-            for u in 0..self.side {
-                // Camera-frame z of `ray` is 1, so the hit's ray parameter is its z-depth.
-                let ray = camera.ray(u, v).map(f64::from);
-                let mut t = MAX_RANGE_M;
-                if ray[2] < 0.0 {
-                    t = t.min((floor - o[2]) / ray[2]);
-                }
-                for (lo, hi) in &boxes {
-                    if let Some(hit) = slab(o, ray, *lo, *hi) {
-                        t = t.min(hit);
-                    }
-                }
-                depth.push(if t < MAX_RANGE_M { t as f32 } else { f32::NAN });
-            }
-        }
-        depth
+        self.scene.render(&camera)
     }
-}
-
-/// The entry parameter of a ray into an axis-aligned box, if it enters ahead of the origin.
-fn slab(o: [f64; 3], d: [f64; 3], lo: [f64; 3], hi: [f64; 3]) -> Option<f64> {
-    let (mut t0, mut t1) = (0.0f64, f64::INFINITY);
-    for i in 0..3 {
-        if d[i].abs() < 1e-12 {
-            if o[i] < lo[i] || o[i] > hi[i] {
-                return None;
-            }
-            continue;
-        }
-        let (a, b) = ((lo[i] - o[i]) / d[i], (hi[i] - o[i]) / d[i]);
-        t0 = t0.max(a.min(b));
-        t1 = t1.min(a.max(b));
-    }
-    (t0 <= t1 && t0 > 0.0).then_some(t0)
 }
 
 impl CameraSource for FakeCameras {

@@ -1,5 +1,6 @@
 //! The fake's Robotiq URCap socket: `GET <VAR>` → `<VAR> <n>`, `SET <VAR> <n> …` → `ack`,
-//! byte for byte as the Robotiq Grippers URCap sends them: no newline (docs/ROBOT.md §6). Finger motion and object contact live in `World::step_gripper`.
+//! byte for byte as the Robotiq Grippers URCap sends them: no newline (docs/ROBOT.md §6).
+//! Finger motion and object contact are the world's ([`super::physics::Physics`]).
 
 use std::net::TcpStream;
 use std::sync::Arc;

@@ -5,18 +5,17 @@
 //! (29999) and the Robotiq URCap socket (63352), on 127.0.0.1 or another loopback address.
 //!
 //! The controller's `movel` path runs in a straight line at the program's `TOOL_SPEED`
-//! (orientation slerped); wrist 3 follows the yaw. What the path drives is either
-//! - **a kinematic arm** ([`FakeUr5::start`]): the TCP is exactly on the path, and nothing is
-//!   in the way except a floor (going below `floor_z` is a protective stop, as a collision
-//!   with the table would be). The gripper closes onto one configurable object when the TCP
-//!   is low enough, or onto a [`FakeBlock`] lying on the floor when the TCP is between its
-//!   faces; the block follows the TCP while held and drops when released. [`cameras`] renders
-//!   depth frames of this scene. Fast and exact: what the protocol tests use.
-//! - **a physical world** ([`FakeUr5::start_with`] and a [`physics::Physics`]): the arm
-//!   follows the path through a force-limited drive, the fingers and objects are simulated,
-//!   `OBJ` comes from where the fingers stopped, pushing too hard is a protective stop, and
-//!   [`cameras`] asks the world to render. The `fake-ur5` crate backs it with the
-//!   sim-worker's rapier scene; a move is acknowledged once the arm has come to rest.
+//! (orientation slerped); wrist 3 follows the yaw. The path drives a [`physics::Physics`]
+//! world, which [`cameras`] asks for depth frames:
+//! - **the kinematic arm** ([`FakeUr5::start`], [`kinematic`]): the TCP is exactly on the
+//!   path, over a floor, with an optional [`FakeObject`] or [`FakeBlock`]. Fast and exact:
+//!   what the protocol tests use.
+//! - **a physical world** ([`FakeUr5::start_with`]): the arm follows the path through a
+//!   force-limited drive, the fingers and objects are simulated, `OBJ` comes from where the
+//!   fingers stopped, pushing too hard is a protective stop. The `fake-ur5` crate backs it
+//!   with the sim-worker's rapier scene.
+//!
+//! Either way, a move is acknowledged once its path is done and the arm has come to rest.
 //!
 //! The fake does not interpret URScript: it checks that an uploaded program is ours
 //! ([`crate::ur::script::ScriptParams::parse`]) and then emulates that program's protocol with the
@@ -37,10 +36,13 @@ pub mod cli;
 pub mod controller;
 mod dashboard_server;
 mod gripper_server;
+pub mod kinematic;
+mod lines;
 pub mod physics;
 mod primary;
 mod rtde_server;
 mod script_server;
+mod world;
 
 use std::io;
 use std::net::{Ipv4Addr, SocketAddr, TcpListener, TcpStream};
@@ -49,13 +51,13 @@ use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::thread::{self, JoinHandle};
 use std::time::{Duration, Instant};
 
-use nalgebra::{Rotation3, Vector3};
-
 pub use self::controller::Controller;
-use self::physics::{FingerCommand, Physics};
-use crate::gripper::STROKE_M;
-use crate::ur::script::{ScriptParams, ScriptState};
-use crate::ur::status::{RobotMode, RuntimeState, SafetyBits, SafetyStatus};
+use self::kinematic::Kinematic;
+pub use self::kinematic::{BlockState, FakeBlock, FakeObject};
+use self::lines::serve_lines;
+use self::physics::Physics;
+use self::world::{GripperSim, World};
+use crate::ur::status::{RobotMode, RuntimeState, SafetyStatus};
 
 /// The physical world's step, seconds (125 Hz): on a 500 Hz controller it steps every
 /// fourth tick and holds the arm's set-point in between.
@@ -65,45 +67,6 @@ pub const PHYSICS_TICK_S: f64 = 0.008;
 pub const SETTLE_TICKS: u32 = 60;
 /// The shortest move, seconds.
 const MIN_MOVE_S: f64 = 0.002;
-
-/// An object the gripper closes on when the TCP is at or below `max_tcp_z`.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct FakeObject {
-    /// Finger position (0 open … 255 closed) at which the fingers touch it.
-    pub contact_pos: u8,
-    /// Highest TCP z, metres, from which the fingers reach it.
-    pub max_tcp_z: f64,
-}
-
-/// A cube resting on the floor (`floor_z`) that the fingers can grasp: closing with the TCP
-/// between its faces (TCP x, y within half its side of its centre, TCP z between its bottom
-/// and 5 mm below its top) stops the fingers on it (`OBJ 2`); while held it follows the TCP,
-/// and when the fingers open it drops to the floor where it is.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct FakeBlock {
-    /// Centre x, y on the floor, base frame, metres.
-    pub center: [f64; 2],
-    /// Side, metres (≤ 0.085, the 2F-85's stroke).
-    pub size: f64,
-}
-
-/// Where the block is now.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct BlockState {
-    /// Centre of its bottom face, base frame, metres.
-    pub bottom_center: [f64; 3],
-    pub size: f64,
-    pub held: bool,
-}
-
-impl BlockState {
-    /// Its axis-aligned box, `(min, max)` corners, metres.
-    pub fn aabb(&self) -> ([f64; 3], [f64; 3]) {
-        let [x, y, z] = self.bottom_center;
-        let h = self.size / 2.0;
-        ([x - h, y - h, z], [x + h, y + h, z + self.size])
-    }
-}
 
 /// The fake's settings.
 #[derive(Clone, Debug, PartialEq)]
@@ -269,419 +232,6 @@ pub struct FakeSnapshot {
     pub block: Option<BlockState>,
 }
 
-struct Motion {
-    from: [f64; 6],
-    to: [f64; 6],
-    elapsed: f64,
-    duration: f64,
-}
-
-fn rotation(p: &[f64; 6]) -> Rotation3<f64> {
-    Rotation3::from_scaled_axis(Vector3::new(p[3], p[4], p[5]))
-}
-
-impl Motion {
-    fn new(from: [f64; 6], to: [f64; 6], speed: f64, angular_speed: f64) -> Self {
-        let dist =
-            ((to[0] - from[0]).powi(2) + (to[1] - from[1]).powi(2) + (to[2] - from[2]).powi(2))
-                .sqrt();
-        let angle = rotation(&from).rotation_to(&rotation(&to)).angle();
-        let duration = (dist / speed.max(1e-6))
-            .max(angle / angular_speed.max(1e-6))
-            .max(MIN_MOVE_S);
-        Motion {
-            from,
-            to,
-            elapsed: 0.0,
-            duration,
-        }
-    }
-
-    fn pose_at(&self, s: f64) -> [f64; 6] {
-        let s = s.clamp(0.0, 1.0);
-        let r = rotation(&self.from)
-            .try_slerp(&rotation(&self.to), s, 1e-9)
-            .unwrap_or_else(|| {
-                if s < 0.5 {
-                    rotation(&self.from)
-                } else {
-                    rotation(&self.to)
-                }
-            });
-        let v = crate::safety::limits::rotation_vector(&r);
-        let lerp = |i: usize| self.from[i] + s * (self.to[i] - self.from[i]);
-        [lerp(0), lerp(1), lerp(2), v[0], v[1], v[2]]
-    }
-}
-
-struct Program {
-    params: ScriptParams,
-    last_seq: i32,
-    last_beat: i32,
-    quiet_ticks: u32,
-    pending_ack: i32,
-    moving: bool,
-}
-
-#[derive(Default)]
-struct GripperSim {
-    act: u8,
-    sta: u8,
-    gto: u8,
-    pre: u8,
-    pos: f64,
-    spe: u8,
-    force: u8,
-    obj: u8,
-    flt: u8,
-    active_at: Option<f64>,
-    holding: bool,
-}
-
-struct World {
-    time: f64,
-    ticks: u64,
-    pose: [f64; 6],
-    q: [f64; 6],
-    force: [f64; 6],
-    motion: Option<Motion>,
-    robot_mode: RobotMode,
-    safety: SafetyStatus,
-    stopped_at: Option<Instant>,
-    popup_open: bool,
-    program: Option<Program>,
-    runtime: RuntimeState,
-    loaded_urp: Option<String>,
-    /// `get operational mode` (e-Series): `none`, `manual` or `automatic`.
-    operational_mode: String,
-    /// `getUserRole` (CB3).
-    user_role: String,
-    in_int: [i32; 48],
-    in_double: [f64; 48],
-    out_int: [i32; 48],
-    out_double: [f64; 48],
-    gripper: GripperSim,
-    object: Option<FakeObject>,
-    block: Option<BlockState>,
-    hang: bool,
-    out_of_range: bool,
-    drop_generation: u64,
-    input_owners: Vec<(String, u64)>,
-    script_uploads: u32,
-    last_script_error: Option<String>,
-    dashboard_log: Vec<String>,
-    /// The physical world, if the fake is not kinematic.
-    physics: Option<Box<dyn Physics>>,
-    /// The set-point the arm holds when no path runs (physical world), base frame.
-    hold: [f64; 6],
-    /// Ticks a finished path has waited for the arm to come to rest.
-    settle_ticks: u32,
-    /// The controller's tick, seconds.
-    tick_s: f64,
-    /// Controller time up to which the physical world has stepped.
-    physics_time: f64,
-    /// The inverse kinematics has failed once (warned once).
-    ik_failed: bool,
-    /// What the RTDE inputs set beside the registers.
-    io: rtde_server::Io,
-}
-
-impl World {
-    fn safety_bits(&self) -> u32 {
-        let safety = SafetyBits::STOPPED_DUE_TO_SAFETY;
-        match self.safety {
-            SafetyStatus::Normal => SafetyBits::NORMAL,
-            SafetyStatus::Reduced => SafetyBits::REDUCED,
-            SafetyStatus::ProtectiveStop => SafetyBits::PROTECTIVE_STOPPED | safety,
-            SafetyStatus::Recovery => SafetyBits::RECOVERY | safety,
-            SafetyStatus::SafeguardStop
-            | SafetyStatus::AutomaticModeSafeguardStop
-            | SafetyStatus::SystemThreePositionEnablingStop => {
-                SafetyBits::SAFEGUARD_STOPPED | safety
-            }
-            SafetyStatus::SystemEmergencyStop => {
-                SafetyBits::SYSTEM_EMERGENCY_STOPPED | SafetyBits::EMERGENCY_STOPPED | safety
-            }
-            SafetyStatus::RobotEmergencyStop => {
-                SafetyBits::ROBOT_EMERGENCY_STOPPED | SafetyBits::EMERGENCY_STOPPED | safety
-            }
-            SafetyStatus::Violation => SafetyBits::VIOLATION | safety,
-            SafetyStatus::Fault | SafetyStatus::ValidateJointId | SafetyStatus::Undefined => {
-                SafetyBits::FAULT | safety
-            }
-        }
-    }
-
-    fn program_running(&self) -> bool {
-        self.runtime == RuntimeState::Playing
-    }
-
-    /// The move is over: stop following it and acknowledge it to the control program.
-    fn finish_move(&mut self) {
-        self.motion = None;
-        if let Some(p) = self.program.as_mut()
-            && p.moving
-        {
-            p.moving = false;
-            let regs = p.params.registers;
-            self.out_int[usize::from(regs.ack())] = p.pending_ack;
-            self.out_int[usize::from(regs.state())] = ScriptState::Ready.register();
-        }
-    }
-
-    /// A protective stop, e-stop or fault halts motion and the program.
-    fn safety_stop(&mut self, status: SafetyStatus) {
-        self.safety = status;
-        self.motion = None;
-        self.program = None;
-        self.runtime = RuntimeState::Stopped;
-        self.popup_open = true;
-        self.stopped_at = Some(Instant::now());
-        // The arm halts where it is.
-        if let Some(p) = self.physics.as_mut() {
-            p.halt();
-        }
-        self.hold = self.pose;
-        self.settle_ticks = 0;
-        if status != SafetyStatus::ProtectiveStop {
-            self.robot_mode = RobotMode::PowerOff;
-        }
-    }
-
-    fn load_program(&mut self, params: ScriptParams) {
-        let regs = params.registers;
-        let last_seq = self.in_int[usize::from(regs.seq())];
-        self.out_int[usize::from(regs.ack())] = last_seq;
-        self.out_int[usize::from(regs.state())] = ScriptState::Ready.register();
-        self.program = Some(Program {
-            params,
-            last_seq,
-            last_beat: self.in_int[usize::from(regs.heartbeat())],
-            quiet_ticks: 0,
-            pending_ack: last_seq,
-            moving: false,
-        });
-        self.motion = None;
-        self.runtime = RuntimeState::Playing;
-    }
-
-    fn tick(&mut self, cfg: &FakeConfig) {
-        self.ticks += 1;
-        self.time = self.ticks as f64 * self.tick_s;
-        self.step_program(cfg);
-        if self.physics.is_some() {
-            if self.time - self.physics_time >= PHYSICS_TICK_S - 1e-9 {
-                self.physics_time += PHYSICS_TICK_S;
-                self.step_physics();
-            }
-        } else {
-            self.step_motion(cfg);
-            self.step_gripper();
-            self.step_block(cfg);
-        }
-        self.follow_joints(cfg);
-    }
-
-    /// The joint angles of the TCP pose now, sought from the last ones so that the arm stays
-    /// on its branch.
-    fn follow_joints(&mut self, cfg: &FakeConfig) {
-        let arm = cfg.controller.arm();
-        match arm.inverse(&self.pose, &cfg.tcp_offset, &self.q) {
-            Some(q) => self.q = q,
-            None if !self.ik_failed => {
-                self.ik_failed = true;
-                tracing::warn!(pose = ?self.pose, "fake-ur5: the TCP pose has no joint angles near the last ones: actual_q holds");
-            }
-            None => {}
-        }
-    }
-
-    /// One tick against the physical world: the path's set-point and the finger command go
-    /// in, the measured state comes out; a finished path is acknowledged once the arm rests.
-    fn step_physics(&mut self) {
-        let mut path_done = false;
-        if let Some(m) = self.motion.as_mut() {
-            m.elapsed += PHYSICS_TICK_S;
-            path_done = m.elapsed >= m.duration;
-            self.hold = m.pose_at(m.elapsed / m.duration);
-        }
-        let g = &mut self.gripper;
-        if let Some(t) = g.active_at
-            && self.time >= t
-        {
-            g.sta = 3;
-            g.active_at = None;
-        }
-        let fingers = (g.sta == 3 && g.gto == 1).then_some(FingerCommand {
-            pos: g.pre,
-            speed: g.spe,
-            force: g.force,
-        });
-        let Some(physics) = self.physics.as_mut() else {
-            return;
-        };
-        let s = physics.step(PHYSICS_TICK_S, &self.hold, fingers);
-        self.pose = s.tcp;
-        self.force = s.tcp_force;
-        let g = &mut self.gripper;
-        g.pos = s.finger_pos.clamp(0.0, 255.0);
-        if fingers.is_some() {
-            g.obj = s.obj;
-            g.holding = s.obj == 2;
-        }
-        if s.overload {
-            tracing::info!(force = ?s.tcp_force, "fake-ur5: excessive force: protective stop");
-            self.safety_stop(SafetyStatus::ProtectiveStop);
-            return;
-        }
-        if !path_done {
-            return;
-        }
-        self.settle_ticks += 1;
-        if !s.at_rest && self.settle_ticks < SETTLE_TICKS {
-            return;
-        }
-        self.settle_ticks = 0;
-        self.finish_move();
-    }
-
-    /// The object the closing fingers meet now: the configured one, or the block when the
-    /// TCP is between its faces.
-    fn contact_object(&self) -> Option<FakeObject> {
-        if self.object.is_some() {
-            return self.object;
-        }
-        let b = self.block.filter(|b| !b.held)?;
-        let (lo, hi) = b.aabb();
-        let h = b.size / 2.0;
-        let [x, y, z] = [self.pose[0], self.pose[1], self.pose[2]];
-        let between = (x - b.bottom_center[0]).abs() <= h
-            && (y - b.bottom_center[1]).abs() <= h
-            && z >= lo[2]
-            && z <= hi[2] - 0.005;
-        between.then(|| FakeObject {
-            contact_pos: ((1.0 - (b.size / STROKE_M).clamp(0.0, 1.0)) * 255.0).round() as u8,
-            max_tcp_z: hi[2],
-        })
-    }
-
-    /// A held block follows the TCP; a released one drops to the floor.
-    fn step_block(&mut self, cfg: &FakeConfig) {
-        let holding = self.gripper.holding;
-        let pose = self.pose;
-        let Some(b) = self.block.as_mut() else {
-            return;
-        };
-        if b.held && holding {
-            b.bottom_center = [pose[0], pose[1], pose[2] - b.size / 2.0];
-        } else if b.held {
-            b.held = false;
-            b.bottom_center[2] = cfg.floor_z;
-        }
-    }
-
-    /// The control program's main loop, one `sync()` per tick (scripts/control.script).
-    fn step_program(&mut self, cfg: &FakeConfig) {
-        let Some(p) = self.program.as_mut() else {
-            return;
-        };
-        let regs = p.params.registers;
-        let beat = self.in_int[usize::from(regs.heartbeat())];
-        if beat != p.last_beat {
-            p.last_beat = beat;
-            p.quiet_ticks = 0;
-        } else {
-            p.quiet_ticks += 1;
-        }
-        if p.quiet_ticks > p.params.watchdog_ticks {
-            tracing::info!("fake-ur5: watchdog: no heartbeat, arm stopped, program halted");
-            self.motion = None;
-            self.out_int[usize::from(regs.state())] = ScriptState::WatchdogStopped.register();
-            self.program = None;
-            self.runtime = RuntimeState::Stopped;
-            return;
-        }
-        let seq = self.in_int[usize::from(regs.seq())];
-        if seq != p.last_seq {
-            p.last_seq = seq;
-            let base = usize::from(regs.pose());
-            let mut target = [0.0; 6];
-            target.copy_from_slice(&self.in_double[base..base + 6]);
-            p.pending_ack = seq;
-            p.moving = true;
-            let speed = p.params.tool_speed_m_s;
-            self.out_int[usize::from(regs.state())] = ScriptState::Moving.register();
-            // The path starts where the arm is (a stalled push of the last move is released).
-            self.hold = self.pose;
-            self.settle_ticks = 0;
-            self.motion = Some(Motion::new(self.pose, target, speed, cfg.angular_speed));
-        }
-    }
-
-    fn step_motion(&mut self, cfg: &FakeConfig) {
-        let Some(m) = self.motion.as_mut() else {
-            return;
-        };
-        m.elapsed += self.tick_s;
-        let done = m.elapsed >= m.duration;
-        self.pose = m.pose_at(m.elapsed / m.duration);
-        if self.pose[2] < cfg.floor_z {
-            tracing::info!("fake-ur5: the TCP hit the floor: protective stop");
-            self.pose[2] = cfg.floor_z;
-            self.force = [0.0, 0.0, 150.0, 0.0, 0.0, 0.0];
-            self.safety_stop(SafetyStatus::ProtectiveStop);
-            return;
-        }
-        if done {
-            self.finish_move();
-        }
-    }
-
-    fn step_gripper(&mut self) {
-        let tcp_z = self.pose[2];
-        let object = self.contact_object();
-        let block_contact = self.object.is_none() && object.is_some();
-        let g = &mut self.gripper;
-        if let Some(t) = g.active_at
-            && self.time >= t
-        {
-            g.sta = 3;
-            g.active_at = None;
-        }
-        if g.sta != 3 || g.gto != 1 {
-            return;
-        }
-        let target = f64::from(g.pre);
-        // Finger travel per 8 ms at the commanded speed, scaled to this controller's tick.
-        let step = (0.2 + f64::from(g.spe) / 255.0 * 3.2) * self.tick_s / PHYSICS_TICK_S;
-        if g.holding {
-            return;
-        }
-        if g.pos < target {
-            let next = (g.pos + step).min(target);
-            match object {
-                Some(o) if tcp_z <= o.max_tcp_z && next >= f64::from(o.contact_pos) => {
-                    g.pos = f64::from(o.contact_pos);
-                    g.obj = 2;
-                    g.holding = true;
-                    if block_contact && let Some(b) = self.block.as_mut() {
-                        b.held = true;
-                    }
-                }
-                _ => {
-                    g.pos = next;
-                    g.obj = if next >= target { 3 } else { 0 };
-                }
-            }
-        } else if g.pos > target {
-            g.pos = (g.pos - step).max(target);
-            g.obj = if g.pos <= target { 3 } else { 0 };
-        } else if g.obj == 0 {
-            g.obj = 3;
-        }
-    }
-}
-
 struct Shared {
     cfg: FakeConfig,
     world: Mutex<World>,
@@ -757,19 +307,18 @@ type Handler = fn(TcpStream, Arc<Shared>, Conn);
 
 impl FakeUr5 {
     /// Binds the four ports on 127.0.0.1 and starts the controller clock, with the kinematic
-    /// arm.
+    /// arm over `cfg.floor_z` and `cfg.object` or `cfg.block`.
     pub fn start(cfg: FakeConfig) -> io::Result<Self> {
-        Self::start_inner(cfg, None)
+        let mut arm = Kinematic::new(cfg.start_pose, cfg.floor_z, cfg.controller.tick_s());
+        arm.set_object(cfg.object);
+        arm.set_block(cfg.block);
+        Self::start_with(cfg, Box::new(arm))
     }
 
-    /// [`FakeUr5::start`] with a physical world behind the controller instead of the
-    /// kinematic arm (`cfg.object` and `cfg.block` are ignored: the world has its own
-    /// objects). `physics` must start with the TCP at `cfg.start_pose`.
+    /// [`FakeUr5::start`] with another world behind the controller (`cfg.object` and
+    /// `cfg.block` are not used: the world has its own objects). `physics` must start with
+    /// the TCP at `cfg.start_pose`.
     pub fn start_with(cfg: FakeConfig, physics: Box<dyn Physics>) -> io::Result<Self> {
-        Self::start_inner(cfg, Some(physics))
-    }
-
-    fn start_inner(cfg: FakeConfig, physics: Option<Box<dyn Physics>>) -> io::Result<Self> {
         if !cfg.host.is_loopback() {
             return Err(io::Error::new(
                 io::ErrorKind::InvalidInput,
@@ -840,12 +389,6 @@ impl FakeUr5 {
             out_int: [0; 48],
             out_double: [0.0; 48],
             gripper: GripperSim::default(),
-            object: cfg.object.filter(|_| physics.is_none()),
-            block: cfg.block.filter(|_| physics.is_none()).map(|b| BlockState {
-                bottom_center: [b.center[0], b.center[1], cfg.floor_z],
-                size: b.size,
-                held: false,
-            }),
             hang: false,
             out_of_range: false,
             drop_generation: 0,
@@ -938,12 +481,10 @@ impl FakeUr5 {
             Fault::EmergencyStop => w.safety_stop(SafetyStatus::RobotEmergencyStop),
             Fault::SafetyFault => w.safety_stop(SafetyStatus::Fault),
             Fault::Slip => {
-                if let Some(p) = w.physics.as_mut() {
-                    p.slip();
-                } else if w.gripper.holding {
+                // The fingers are free to move on at once.
+                if w.physics.slip() {
                     w.gripper.holding = false;
                     w.gripper.obj = 0;
-                    w.object = None;
                 }
             }
         }
@@ -957,26 +498,25 @@ impl FakeUr5 {
         w.out_of_range = false;
     }
 
-    /// Places (or removes) the object between the fingers (kinematic arm only).
-    pub fn set_object(&self, object: Option<FakeObject>) {
-        self.shared.world().object = object;
+    /// Places (or removes) the object between the fingers; false (nothing done) when the
+    /// world is not the kinematic arm.
+    pub fn set_object(&self, object: Option<FakeObject>) -> bool {
+        self.with_kinematic(|k| k.set_object(object)).is_some()
     }
 
-    /// Places (or removes) the block on the floor (kinematic arm only).
-    pub fn set_block(&self, block: Option<FakeBlock>) {
-        let floor = self.shared.cfg.floor_z;
-        self.shared.world().block = block.map(|b| BlockState {
-            bottom_center: [b.center[0], b.center[1], floor],
-            size: b.size,
-            held: false,
-        });
+    /// Places (or removes) the block on the floor; false (nothing done) when the world is
+    /// not the kinematic arm.
+    pub fn set_block(&self, block: Option<FakeBlock>) -> bool {
+        self.with_kinematic(|k| k.set_block(block)).is_some()
     }
 
-    /// Runs `f` on the physical world (staging objects in tests), between two controller
-    /// ticks; `None` for the kinematic arm.
-    pub fn with_physics<R>(&self, f: impl FnOnce(&mut dyn Physics) -> R) -> Option<R> {
-        let mut w = self.shared.world();
-        w.physics.as_mut().map(|p| f(p.as_mut()))
+    fn with_kinematic<R>(&self, f: impl FnOnce(&mut Kinematic) -> R) -> Option<R> {
+        self.with_physics(|p| p.as_any_mut().downcast_mut::<Kinematic>().map(f))
+    }
+
+    /// Runs `f` on the world (staging objects in tests), between two controller ticks.
+    pub fn with_physics<R>(&self, f: impl FnOnce(&mut dyn Physics) -> R) -> R {
+        f(self.shared.world().physics.as_mut())
     }
 
     /// A handle that reads the fake's state from other threads (the fake cameras).
@@ -1087,103 +627,6 @@ fn accept_loop(listener: TcpListener, shared: Arc<Shared>, name: &'static str, h
     }
 }
 
-/// Reads `\n`-terminated lines with a short timeout so that faults and shutdown are seen.
-struct LineReader {
-    buf: Vec<u8>,
-}
-
-/// One step of a line-protocol connection.
-enum LineEvent {
-    Line(String),
-    Idle,
-    Closed,
-}
-
-impl LineReader {
-    fn new() -> Self {
-        LineReader { buf: Vec::new() }
-    }
-
-    fn next(&mut self, stream: &mut TcpStream) -> LineEvent {
-        use std::io::Read;
-        loop {
-            if let Some(i) = self.buf.iter().position(|b| *b == b'\n') {
-                let line: Vec<u8> = self.buf.drain(..=i).collect();
-                return LineEvent::Line(String::from_utf8_lossy(&line).trim().to_owned());
-            }
-            if self.buf.len() > 64 * 1024 {
-                return LineEvent::Closed;
-            }
-            let mut chunk = [0u8; 1024];
-            match stream.read(&mut chunk) {
-                Ok(0) => return LineEvent::Closed,
-                Ok(n) => self.buf.extend_from_slice(&chunk[..n]),
-                Err(e) if crate::ur::reply::is_timeout(&e) => {
-                    return LineEvent::Idle;
-                }
-                Err(_) => return LineEvent::Closed,
-            }
-        }
-    }
-}
-
-/// A line-protocol server loop shared by the dashboard and the gripper: `answer` returns the
-/// reply (without its end) and whether to close afterwards; `end` follows each reply.
-fn serve_lines(
-    mut stream: TcpStream,
-    shared: &Shared,
-    conn: Conn,
-    greeting: Option<&str>,
-    end: &str,
-    mut answer: impl FnMut(&Shared, &str) -> (String, bool),
-) {
-    use std::io::Write;
-    if stream
-        .set_read_timeout(Some(Duration::from_millis(20)))
-        .is_err()
-    {
-        return;
-    }
-    if let Some(g) = greeting
-        && stream.write_all(format!("{g}\n").as_bytes()).is_err()
-    {
-        return;
-    }
-    let mut lines = LineReader::new();
-    loop {
-        match gate(shared, conn.generation) {
-            Gate::Close => break,
-            Gate::Hang => {
-                thread::sleep(Duration::from_millis(20));
-                continue;
-            }
-            Gate::Open => {}
-        }
-        match lines.next(&mut stream) {
-            LineEvent::Line(line) if line.is_empty() => {}
-            LineEvent::Line(line) => {
-                // A hang that began while this line was in flight swallows it.
-                match gate(shared, conn.generation) {
-                    Gate::Close => break,
-                    Gate::Hang => continue,
-                    Gate::Open => {}
-                }
-                let (reply, close) = answer(shared, &line);
-                if stream
-                    .write_all(format!("{reply}{end}").as_bytes())
-                    .is_err()
-                    || close
-                {
-                    break;
-                }
-            }
-            LineEvent::Idle => {}
-            LineEvent::Closed => break,
-        }
-    }
-    let _ = stream.shutdown(std::net::Shutdown::Both);
-}
-
 /// Reads a running fake's state (it does not keep the fake alive: once the fake is dropped the
 /// state stays frozen).
 #[derive(Clone)]
@@ -1195,14 +638,8 @@ impl FakeScene {
         snapshot(&self.0)
     }
 
-    /// The floor's height (the fake's `floor_z`), metres.
-    pub fn floor_z(&self) -> f64 {
-        self.0.cfg.floor_z
-    }
-
-    /// What `camera` (base frame) sees of the physical world now; `None` for the kinematic
-    /// arm, whose scene [`cameras::FakeCameras`] renders itself.
-    pub fn render(&self, camera: &heightmap::Camera) -> Option<Vec<f32>> {
+    /// What `camera` (base frame) sees of the world now.
+    pub fn render(&self, camera: &heightmap::Camera) -> Vec<f32> {
         // Bands of rows, each under the lock on its own, so that RTDE and the controller's
         // ticks are never held up by a whole frame.
         const BAND_ROWS: usize = 8;
@@ -1211,20 +648,21 @@ impl FakeScene {
         let mut depth = Vec::with_capacity(camera.intrinsics.width * height);
         for start in (0..height).step_by(BAND_ROWS) {
             let w = self.0.world();
-            let p = w.physics.as_ref()?;
-            depth.extend(p.render(camera, start..(start + BAND_ROWS).min(height)));
+            depth.extend(
+                w.physics
+                    .render(camera, start..(start + BAND_ROWS).min(height)),
+            );
         }
         let took = t0.elapsed();
         if took > Duration::from_millis(50) {
             tracing::warn!(?took, "fake-ur5: one camera frame took longer than 50 ms");
         }
-        Some(depth)
+        depth
     }
 
-    /// Runs `f` on the physical world between two ticks (see [`FakeUr5::with_physics`]).
-    pub fn with_physics<R>(&self, f: impl FnOnce(&mut dyn Physics) -> R) -> Option<R> {
-        let mut w = self.0.world();
-        w.physics.as_mut().map(|p| f(p.as_mut()))
+    /// Runs `f` on the world between two ticks (see [`FakeUr5::with_physics`]).
+    pub fn with_physics<R>(&self, f: impl FnOnce(&mut dyn Physics) -> R) -> R {
+        f(self.0.world().physics.as_mut())
     }
 }
 
@@ -1243,6 +681,10 @@ fn snapshot(shared: &Shared) -> FakeSnapshot {
         dashboard_log: w.dashboard_log.clone(),
         gripper_pos: w.gripper.pos.round().clamp(0.0, 255.0) as u8,
         gripper_obj: w.gripper.obj,
-        block: w.block,
+        block: w
+            .physics
+            .as_any()
+            .downcast_ref::<Kinematic>()
+            .and_then(Kinematic::block),
     }
 }

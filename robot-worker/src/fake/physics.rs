@@ -2,9 +2,9 @@
 //! what the depth cameras see.
 //!
 //! The fake's controller (RTDE, the program's registers, `movel` paths, safety, the dashboard,
-//! the Robotiq protocol) lives in [`super`]. Without a [`Physics`] it moves a kinematic arm
-//! over a floor with an optional [`super::FakeBlock`]. With one ([`super::FakeUr5::start_with`])
-//! it hands every controller tick to it: the path's set-point and the finger command go in;
+//! the Robotiq protocol) lives in [`super`]. It hands every step of its world to a [`Physics`]
+//! (the [`super::kinematic::Kinematic`] arm of [`super::FakeUr5::start`], or the one given to
+//! [`super::FakeUr5::start_with`]): the path's set-point and the finger command go in;
 //! the measured TCP pose and wrench, whether the arm has come to rest, whether it pushes too
 //! hard (a protective stop), the finger position and `OBJ` come out. The `fake-ur5` crate
 //! implements it on the sim-worker's rapier scene, so that this crate never links a physics
@@ -86,6 +86,12 @@ impl PhysicsState {
 
 /// The physical world behind the fake's controller (see the module doc).
 pub trait Physics: Send {
+    /// How often the controller steps this world, seconds (every
+    /// [`super::PHYSICS_TICK_S`] unless it says otherwise).
+    fn tick_s(&self) -> f64 {
+        super::PHYSICS_TICK_S
+    }
+
     /// Advances the world by `dt` seconds (one controller tick) with the arm driven toward
     /// the set-point `tcp` and, when `Some`, the fingers toward `fingers.pos`.
     fn step(&mut self, dt: f64, tcp: &[f64; 6], fingers: Option<FingerCommand>) -> PhysicsState;
