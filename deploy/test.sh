@@ -20,6 +20,11 @@ fi
 export EQUILOOP_UR_RTDE_PYTHON="$ur_rtde_py"
 step "cargo fmt --check"
 cargo fmt --all -- --check || { echo "test.sh: formatting differs: run 'cargo fmt --all'" >&2; exit 1; }
+step "fake-ur5 needs no libtorch (cargo tree)"
+if cargo tree -p fake-ur5 -e normal,build -i torch-sys >/dev/null 2>&1; then
+  echo "test.sh: fake-ur5 depends on torch-sys: keep robot-worker's and sim-worker's libraries free of actor, equi and tch (their 'policy' feature)" >&2
+  exit 1
+fi
 step "cargo clippy --workspace --all-targets -- -D warnings"
 cargo clippy --workspace --all-targets -- -D warnings
 step "cargo build --workspace --bins (the system tests start the real binaries)"

@@ -1,42 +1,14 @@
 //! # actor
 //!
-//! Owns what every worker shares: the [`Env`] and [`Policy`] traits, the rollout loop and
-//! episode bookkeeping, and the worker loop over the bus with its expert phase, weight
-//! hot-swap and the outbox of unacknowledged transitions ([`worker`]).
+//! Owns what every worker shares: the [`Policy`] trait, the rollout loop over a
+//! [`schemas::Env`] and episode bookkeeping, and the worker loop over the bus with its expert
+//! phase, weight hot-swap and the outbox of unacknowledged transitions ([`worker`]).
 //!
 //! Must not know: physics, robot protocols, the learner's internals.
 
 pub mod worker;
 
-use schemas::{Action, Observation};
-
-/// The result of one environment step.
-#[derive(Clone, Debug, PartialEq)]
-pub struct Step {
-    pub obs: Observation,
-    /// Sparse task reward: 1 on the success step, else 0 (−0.1 on a robot protective stop).
-    pub reward: f32,
-    /// The episode is over (success, time-out or an invalid state).
-    pub done: bool,
-    /// The episode ended because it reached the step limit.
-    pub timeout: bool,
-    /// The task's success test held after this step.
-    pub success: bool,
-}
-
-/// One environment: the simulator's scenes or the real robot.
-pub trait Env {
-    type Error: std::error::Error + Send + Sync + 'static;
-
-    /// Start a new episode; every random choice of the reset flows from `seed`.
-    fn reset(&mut self, seed: u64) -> Result<Observation, Self::Error>;
-
-    /// Apply one normalised action `[p, dx, dy, dz, dθ]`.
-    fn step(&mut self, action: Action) -> Result<Step, Self::Error>;
-
-    /// The scripted expert's next action for the current state, if the task has an expert.
-    fn expert_action(&mut self) -> Option<Action>;
-}
+use schemas::{Action, Env, Observation, Step};
 
 /// Maps observations to actions.
 pub trait Policy {

@@ -28,13 +28,13 @@ use bus::rate::Pace;
 use bus::{Bus, BusError, Role};
 use equi::models::{NetConfig, SacActor};
 use schemas::{
-    Ack, Action, EpisodeStats, Observation, RunId, TransitionFlags, TransitionHeader, Waiting,
-    WorkerKind, WorkerState, WorkerStatus,
+    Ack, Action, Env, EpisodeStats, Observation, RunId, Step, TransitionFlags, TransitionHeader,
+    Waiting, WorkerKind, WorkerState, WorkerStatus,
 };
 use tch::nn::VarStore;
 use tch::{Kind, Tensor};
 
-use crate::{Env, Policy, PolicyError, Step};
+use crate::{Policy, PolicyError};
 
 /// How one worker runs.
 #[derive(Clone, Debug)]

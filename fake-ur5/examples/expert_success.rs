@@ -7,7 +7,6 @@
 
 use std::time::{Duration, Instant};
 
-use actor::Env;
 use anyhow::Context;
 use clap::Parser;
 use fake_ur5::{SimFakeConfig, start};
@@ -16,6 +15,7 @@ use robot_worker::fake::cameras::FakeCameras;
 use robot_worker::safety::recovery::RecoveryConfig;
 use robot_worker::task::env::RobotEnv;
 use robot_worker::task::motion::Robot;
+use schemas::Env;
 use schemas::Task;
 
 #[derive(Parser, Debug)]

@@ -15,11 +15,11 @@ use std::process::{Command, Stdio};
 use std::thread;
 use std::time::{Duration, Instant};
 
-use actor::Env;
 use common::{env, fake, object, robot, with_timeout};
 use robot_worker::gripper::ObjectStatus;
 use robot_worker::ur::arm::ArmError;
 use robot_worker::ur::status::SafetyStatus;
+use schemas::Env;
 use schemas::{Action, Task};
 
 /// The block's centre above the floor when it rests, metres.
@@ -258,7 +258,7 @@ fn block_in_bowl_rewards_the_simulated_block_resting_in_the_bowl() {
 fn expert_episode(
     fake: &robot_worker::fake::FakeUr5,
     env: &mut robot_worker::task::env::RobotEnv<robot_worker::fake::cameras::FakeCameras>,
-) -> (u32, actor::Step) {
+) -> (u32, schemas::Step) {
     for t in 1..=50 {
         let Some(a) = env.expert_action() else {
             panic!(

@@ -15,7 +15,7 @@
 //! - [`gripper`]: the Robotiq 2F-85 over its URCap socket;
 //! - [`camera`]: depth frames, extrinsics and their fusion into the observation, the frames
 //!   over the bus ([`camera::bridge`]) and the bridge for real cameras ([`camera::sidecar`]);
-//! - [`task`]: the robot as an `actor::Env` ([`task::env`]), one RL step of motion
+//! - [`task`]: the robot as an `schemas::Env` ([`task::env`]), one RL step of motion
 //!   ([`task::motion`]), the success tests from the cameras ([`task::reward`]), the scripted
 //!   experts ([`task::expert`]) and where the picking experts grasp ([`task::grasp`]);
 //! - [`safety`]: where the arm may go ([`safety::limits`]), protective-stop recovery

@@ -10,7 +10,6 @@ mod common;
 use std::thread;
 use std::time::Duration;
 
-use actor::Env;
 use common::{fake_with, robot_config, with_timeout};
 use robot_worker::camera::CameraError;
 use robot_worker::config::RobotConfig;
@@ -22,6 +21,7 @@ use robot_worker::task::env::{EnvError, RobotEnv, SIDE};
 use robot_worker::task::motion::Robot;
 use robot_worker::ur::arm::Arm;
 use robot_worker::ur::dashboard::Dashboard;
+use schemas::Env;
 use schemas::{Action, Task};
 
 /// Fake camera images are this many pixels square.

@@ -1,4 +1,5 @@
-//! Environment-facing data: tasks, actions and observations.
+//! Environment-facing data and the environment itself: tasks, actions, observations, and the
+//! [`Env`] trait the simulator and the robot implement (here, so that neither needs libtorch).
 
 use std::fmt;
 use std::str::FromStr;
@@ -216,6 +217,34 @@ impl Observation {
     pub fn at(&self, row: usize, col: usize) -> f32 {
         self.depth[row * self.side + col]
     }
+}
+
+/// The result of one environment step.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Step {
+    pub obs: Observation,
+    /// Sparse task reward: 1 on the success step, else 0 (−0.1 on a robot protective stop).
+    pub reward: f32,
+    /// The episode is over (success, time-out or an invalid state).
+    pub done: bool,
+    /// The episode ended because it reached the step limit.
+    pub timeout: bool,
+    /// The task's success test held after this step.
+    pub success: bool,
+}
+
+/// One environment: the simulator's scenes or the real robot.
+pub trait Env {
+    type Error: std::error::Error + Send + Sync + 'static;
+
+    /// Start a new episode; every random choice of the reset flows from `seed`.
+    fn reset(&mut self, seed: u64) -> Result<Observation, Self::Error>;
+
+    /// Apply one normalised action `[p, dx, dy, dz, dθ]`.
+    fn step(&mut self, action: Action) -> Result<Step, Self::Error>;
+
+    /// The scripted expert's next action for the current state, if the task has an expert.
+    fn expert_action(&mut self) -> Option<Action>;
 }
 
 #[cfg(test)]

@@ -62,7 +62,9 @@ pub use config::{
     NetworkConfig, RunConfig, RunSection, SacConfig, SampleAugmentation, Sampling, toml_keys,
 };
 pub use control::{Command, Control, TARGET_ALL, TARGET_LEARNER};
-pub use env::{Action, Observation, ObservationError, PhysicalAction, Task, UnknownName};
+pub use env::{
+    Action, Env, Observation, ObservationError, PhysicalAction, Step, Task, UnknownName,
+};
 pub use eval::{EvalFileError, EvalResult};
 pub use learner_to_actor::{
     Ack, LearnerStats, NO_SEQ, RateCounter, WeightsError, WeightsHeader, params_checksum,

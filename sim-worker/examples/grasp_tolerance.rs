@@ -7,7 +7,7 @@
 //! cargo run --release -p sim-worker --example grasp_tolerance
 //! ```
 
-use actor::Env;
+use schemas::Env;
 use schemas::{Action, Task};
 use sim_worker::{SimConfig, SimEnv};
 

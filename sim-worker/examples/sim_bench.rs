@@ -5,9 +5,9 @@
 
 use std::time::Instant;
 
-use actor::Env;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use schemas::Env;
 use schemas::{Action, Task};
 use sim_worker::{Renderer, SimConfig, SimEnv};
 

@@ -3,7 +3,7 @@
 //! Owns the rapier3d scenes of the four tasks of the paper (Block Picking, Clutter Grasping,
 //! Block Pushing, Block in Bowl; docs/REFERENCE.md §4), the parallel-jaw gripper ([`scene`]), the
 //! height-map renderers ([`render`]), the expert planners and the `sim-worker` binary. [`SimEnv`]
-//! is the simulated [`actor::Env`].
+//! is the simulated [`schemas::Env`].
 //!
 //! Must not know: the learner's internals. The observation geometry itself (grid, projection,
 //! camera fusion, finger drawing) lives in the `heightmap` crate, shared with the robot.
@@ -12,7 +12,7 @@
 //! choice flows from the reset seed through ChaCha8, and rapier is deterministic on one machine.
 //!
 //! ```
-//! use actor::Env;
+//! use schemas::Env;
 //! use schemas::Task;
 //! use sim_worker::{SimConfig, SimEnv};
 //!
@@ -33,12 +33,12 @@ pub mod scene;
 
 mod expert;
 
-use actor::{Env, Step};
 use heightmap::{Fingers, View};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rapier3d::prelude::Rotation;
 use schemas::{Action, Observation, ObservationError, Task};
+use schemas::{Env, Step};
 
 use crate::expert::Plan;
 pub use crate::render::Renderer;

@@ -5,9 +5,9 @@ use std::fs::File;
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 
-use actor::Env;
 use anyhow::Context;
 use clap::{Parser, Subcommand};
+use schemas::Env;
 use schemas::Task;
 use sim_worker::{Renderer, SimConfig, SimEnv};
 
@@ -228,7 +228,7 @@ impl Env for Traced {
         self.env.reset(seed)
     }
 
-    fn step(&mut self, a: schemas::Action) -> Result<actor::Step, Self::Error> {
+    fn step(&mut self, a: schemas::Action) -> Result<schemas::Step, Self::Error> {
         let step = self.env.step(a)?;
         if self.printing {
             let scene = self.env.scene();

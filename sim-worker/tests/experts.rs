@@ -2,7 +2,7 @@
 //! Block Pushing and Block in Bowl, ≥ 85 % Clutter Grasping.
 #![allow(clippy::unwrap_used)]
 
-use actor::Env;
+use schemas::Env;
 use schemas::Task;
 use sim_worker::{MAX_STEPS, SimConfig, SimEnv};
 

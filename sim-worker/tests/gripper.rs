@@ -2,9 +2,9 @@
 //! pushes, clips targets to the workspace; and determinism.
 #![allow(clippy::unwrap_used)]
 
-use actor::Env;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use schemas::Env;
 use schemas::{Action, Task};
 use sim_worker::{SimConfig, SimEnv};
 

@@ -3,8 +3,8 @@
 //! ray-cast one.
 #![allow(clippy::unwrap_used)]
 
-use actor::Env;
 use heightmap::{Fingers, View};
+use schemas::Env;
 use schemas::{Action, Observation, Task};
 use sim_worker::{Renderer, SimConfig, SimEnv, scene};
 

@@ -2,7 +2,7 @@
 //! the tray's profile and its frictionless slopes, and friction combined as a product.
 #![allow(clippy::unwrap_used)]
 
-use actor::Env;
+use schemas::Env;
 use schemas::Task;
 use sim_worker::scene::{TRAY_FLOOR_HALF_M, TRAY_WALL_FOOT_M, tray_height_at};
 use sim_worker::{SimConfig, SimEnv};

@@ -30,11 +30,11 @@
 //! cargo run --release -p tests --example actor_fit -- --from <run>/checkpoint.eqlk
 //! ```
 
-use actor::Env;
 use anyhow::Context;
 use clap::Parser;
 use equi::models::{NetConfig, SacActor};
 use rand::{Rng, SeedableRng};
+use schemas::Env;
 use schemas::Task;
 use sim_worker::{SimConfig, SimEnv};
 use tch::{Kind, Tensor};

@@ -6,9 +6,9 @@
 //! cargo run --release -p tests --example check_policy -- runs/<run>/actor.safetensors 16
 //! ```
 
-use actor::Env;
 use anyhow::Context;
 use equi::models::NetConfig;
+use schemas::Env;
 use schemas::Task;
 use sim_worker::{SimConfig, SimEnv};
 

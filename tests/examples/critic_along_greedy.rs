@@ -10,9 +10,9 @@
 //! cargo run --release -p tests --example critic_along_greedy -- <run>/checkpoint.eqlk 49
 //! ```
 
-use actor::Env;
 use anyhow::Context;
 use schemas::Action;
+use schemas::Env;
 use sim_worker::{SimConfig, SimEnv};
 
 mod checkpoint;

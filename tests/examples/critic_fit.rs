@@ -7,9 +7,9 @@
 //! cargo run --release -p tests --example critic_fit -- --steps 300
 //! ```
 
-use actor::Env;
 use clap::Parser;
 use equi::models::NetConfig;
+use schemas::Env;
 use schemas::Task;
 use sim_worker::{SimConfig, SimEnv};
 use tch::{Kind, Tensor};

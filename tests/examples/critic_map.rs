@@ -9,8 +9,8 @@
 //! cargo run --release -p tests --example critic_map -- <run>/checkpoint.eqlk 1.5 0.3 3
 //! ```
 
-use actor::Env;
 use anyhow::Context;
+use schemas::Env;
 use schemas::{Action, Task};
 use sim_worker::{SimConfig, SimEnv};
 

@@ -7,8 +7,8 @@
 //! cargo run --release -p tests --example critic_on_demos -- <run>/checkpoint.eqlk 3
 //! ```
 
-use actor::Env;
 use anyhow::Context;
+use schemas::Env;
 use sim_worker::{SimConfig, SimEnv};
 
 mod checkpoint;

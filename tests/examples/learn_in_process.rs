@@ -11,7 +11,7 @@
 
 use std::time::Instant;
 
-use actor::{Env, Policy};
+use actor::Policy;
 use anyhow::Context;
 use clap::Parser;
 use equi::models::{NetConfig, SacActor};
@@ -20,6 +20,7 @@ use learner::priority::PerParams;
 use learner::sac::{BatchTensors, Sac, SacHyper};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
+use schemas::Env;
 use schemas::{Action, Observation, Task};
 use sim_worker::{SimConfig, SimEnv};
 
@@ -111,7 +112,7 @@ fn push(
     rng: &mut ChaCha8Rng,
     obs: &Observation,
     action: Action,
-    step: &actor::Step,
+    step: &schemas::Step,
     expert: bool,
 ) -> anyhow::Result<()> {
     buffer.push(

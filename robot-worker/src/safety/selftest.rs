@@ -6,7 +6,7 @@
 
 use std::fmt;
 
-use actor::Env;
+use schemas::Env;
 
 use crate::config::{ConfigError, RobotConfig};
 use crate::fake::cameras::FakeCameras;

@@ -1,4 +1,4 @@
-//! The robot as an [`actor::Env`] (docs/ROBOT.md §7, §8; paper §5): one action per step, the
+//! The robot as an [`schemas::Env`] (docs/ROBOT.md §7, §8; paper §5): one action per step, the
 //! observation fused from the depth cameras, the task's reward, and automatic resets between
 //! two bins.
 //!
@@ -26,7 +26,7 @@
 //!   docs/ROBOT.md §8, `isBinEmpty`), the bins swap; if both are empty the reset waits (up to
 //!   [`HUMAN_WAIT`], warning every few seconds) for a human to put the objects back, then fails
 //!   with `BinsEmpty`.
-//! - **Experts** ([`actor::Env::expert_action`]): Block Picking and Clutter Grasping go over
+//! - **Experts** ([`schemas::Env::expert_action`]): Block Picking and Clutter Grasping go over
 //!   the highest object's top face ([`crate::task::grasp::top_face`]), turned square with it (Block
 //!   Picking) or to the first yaw from a seeded random one whose open fingers clear the
 //!   neighbours (Clutter Grasping, [`crate::task::grasp::clearest_yaw`], redrawn after a protective
@@ -36,7 +36,7 @@
 //!   weights and transitions go through the actor's outbox (the bus), not through here.
 //!
 //! ```no_run
-//! use actor::Env;
+//! use schemas::Env;
 //! use robot_worker::camera::CameraSource;
 //! use robot_worker::config::RobotConfig;
 //! use robot_worker::task::env::RobotEnv;
@@ -50,11 +50,11 @@
 //! }
 //! ```
 
-use actor::{Env, Step};
 use heightmap::{Fingers, View};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use schemas::{Action, Observation, ObservationError, PhysicalAction, Task};
+use schemas::{Env, Step};
 
 use crate::camera::{
     CameraError, CameraFrame, CameraSource, Crop, FusionError, GripperView, fuse_scene,
