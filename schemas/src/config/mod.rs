@@ -2,7 +2,8 @@
 //!
 //! Every struct denies unknown fields and defaults to the paper's settings (CoRL 2022 command
 //! in `docs/REFERENCE.md` §2, §4.1), so an empty file reproduces the paper.
-//! Errors name the file and the key.
+//! Errors name the file and the key. The sections are defined here; reading them is in
+//! `load.rs`, their valid ranges in `validate.rs`.
 //!
 //! ```
 //! let cfg = schemas::RunConfig::from_toml_str("[sac]\nbatch_size = 32\n", "inline.toml").unwrap();
@@ -13,11 +14,14 @@
 //! ```
 
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use serde::{Deserialize, Serialize};
 
 use crate::env::Task;
+
+mod load;
+mod validate;
 
 macro_rules! coded_enum {
     ($(#[$m:meta])* $name:ident { $($(#[$vm:meta])* $v:ident = $code:literal => $s:literal,)+ }) => {
@@ -430,295 +434,6 @@ pub enum ConfigError {
     },
 }
 
-impl RunConfig {
-    /// Reads and validates a TOML file.
-    pub fn from_file(path: &Path) -> Result<Self, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
-            path: path.to_owned(),
-            source,
-        })?;
-        Self::from_toml_str(&text, path)
-    }
-
-    /// Parses and validates TOML text; `origin` names it in errors.
-    pub fn from_toml_str(text: &str, origin: impl AsRef<Path>) -> Result<Self, ConfigError> {
-        let path = origin.as_ref().to_owned();
-        let cfg: RunConfig = toml::from_str(text).map_err(|e| {
-            let key = key_at(text, &e);
-            ConfigError::Parse {
-                path: path.clone(),
-                key,
-                message: e.message().to_owned(),
-            }
-        })?;
-        cfg.validate()
-            .map_err(|(key, message)| ConfigError::Invalid { path, key, message })?;
-        Ok(cfg)
-    }
-
-    /// Reads `path` (or the defaults when `None`), then applies `sets`, each `section.key=value`
-    /// with a TOML value (`env.task=block_pushing`, `run.workers=2`, `sac.actor_lr=3e-4`);
-    /// a value that is not valid TOML is taken as a string. Errors name the key.
-    pub fn with_overrides(path: Option<&Path>, sets: &[String]) -> Result<Self, ConfigError> {
-        let origin = path.map_or_else(|| PathBuf::from("<defaults>"), Path::to_owned);
-        let text = match path {
-            Some(p) => std::fs::read_to_string(p).map_err(|source| ConfigError::Read {
-                path: p.to_owned(),
-                source,
-            })?,
-            None => String::new(),
-        };
-        let mut table: toml::Table =
-            text.parse()
-                .map_err(|e: toml::de::Error| ConfigError::Parse {
-                    path: origin.clone(),
-                    key: key_at(&text, &e),
-                    message: e.message().to_owned(),
-                })?;
-        for set in sets {
-            let bad = |message: &str| ConfigError::Parse {
-                path: origin.clone(),
-                key: set.clone(),
-                message: message.to_owned(),
-            };
-            let (key, value) = set
-                .split_once('=')
-                .ok_or_else(|| bad("an override is written section.key=value"))?;
-            let (section, field) = key
-                .trim()
-                .split_once('.')
-                .ok_or_else(|| bad("an override names section.key, e.g. env.task"))?;
-            let value = value.trim();
-            let value: toml::Value = format!("v = {value}")
-                .parse::<toml::Table>()
-                .ok()
-                .and_then(|mut t| t.remove("v"))
-                .unwrap_or_else(|| toml::Value::String(value.to_owned()));
-            table
-                .entry(section.to_owned())
-                .or_insert_with(|| toml::Value::Table(toml::Table::new()))
-                .as_table_mut()
-                .ok_or_else(|| bad("that section is not a table"))?
-                .insert(field.to_owned(), value);
-        }
-        let merged = toml::to_string(&table).map_err(|e| ConfigError::Parse {
-            path: origin.clone(),
-            key: String::new(),
-            message: e.to_string(),
-        })?;
-        let shown = if sets.is_empty() {
-            origin
-        } else {
-            PathBuf::from(format!(
-                "{} with --set {}",
-                origin.display(),
-                sets.join(" ")
-            ))
-        };
-        Self::from_toml_str(&merged, shown)
-    }
-
-    /// The configuration as TOML, e.g. to write the effective config into the run folder.
-    pub fn to_toml(&self) -> String {
-        // INVARIANT: every field is a plain number, string, enum or array: always serialisable.
-        toml::to_string(self).expect("RunConfig serialises to TOML")
-    }
-
-    /// Each section's own ranges, then the rules that tie two sections together.
-    fn validate(&self) -> Result<(), Invalid> {
-        self.run.validate()?;
-        self.env.validate()?;
-        self.network.validate()?;
-        self.sac.validate()?;
-        self.buffer.validate()?;
-        if self.sac.pretrain_steps > 0 && self.env.expert_episodes == 0 {
-            return Err((
-                "sac.pretrain_steps",
-                format!(
-                    "clones the demonstrations, but env.expert_episodes = 0: set it (20 in the \
-                     paper) or set sac.pretrain_steps = 0 (got {})",
-                    self.sac.pretrain_steps
-                ),
-            ));
-        }
-        Ok(())
-    }
-}
-
-/// A key that failed validation and why.
-type Invalid = (&'static str, String);
-
-fn positive(key: &'static str, v: f64) -> Result<(), Invalid> {
-    if v.is_finite() && v > 0.0 {
-        Ok(())
-    } else {
-        Err((key, format!("must be > 0, got {v}")))
-    }
-}
-
-fn at_least_1(key: &'static str, v: u64) -> Result<(), Invalid> {
-    if v >= 1 {
-        Ok(())
-    } else {
-        Err((key, "must be at least 1".to_owned()))
-    }
-}
-
-/// `v` in `(0, 1]`.
-fn unit_interval(key: &'static str, v: f64) -> Result<(), Invalid> {
-    if v > 0.0 && v <= 1.0 {
-        Ok(())
-    } else {
-        Err((key, format!("must be in (0, 1], got {v}")))
-    }
-}
-
-/// A finite `v >= 0`, described as `what`.
-fn non_negative(key: &'static str, v: f64, what: &str) -> Result<(), Invalid> {
-    if v.is_finite() && v >= 0.0 {
-        Ok(())
-    } else {
-        Err((key, format!("must be {what} >= 0, got {v}")))
-    }
-}
-
-impl RunSection {
-    fn validate(&self) -> Result<(), Invalid> {
-        if !crate::is_valid_run_name(&self.name) {
-            return Err((
-                "run.name",
-                format!(
-                    "'{}' is not a valid run name (1-64 of letters, digits, '-', '_', '.')",
-                    self.name
-                ),
-            ));
-        }
-        let workers = u64::from(self.workers);
-        if workers == 0 || workers > crate::MAX_WORKERS as u64 {
-            return Err((
-                "run.workers",
-                format!("must be in 1..={}, got {workers}", crate::MAX_WORKERS),
-            ));
-        }
-        at_least_1("run.weights_every", self.weights_every)?;
-        at_least_1("run.checkpoint_every", self.checkpoint_every)?;
-        at_least_1("run.outbox_capacity", self.outbox_capacity)?;
-        positive("run.stall_timeout_s", self.stall_timeout_s)
-    }
-}
-
-impl EnvConfig {
-    fn validate(&self) -> Result<(), Invalid> {
-        at_least_1("env.max_episode_steps", self.max_episode_steps.into())?;
-        if !matches!(self.heightmap_size, 128 | 142) {
-            return Err((
-                "env.heightmap_size",
-                format!("must be 128 or 142, got {}", self.heightmap_size),
-            ));
-        }
-        Ok(())
-    }
-}
-
-impl NetworkConfig {
-    fn validate(&self) -> Result<(), Invalid> {
-        at_least_1("network.n_hidden", self.n_hidden.into())?;
-        if !(self.depth_offset.is_finite() && self.depth_offset.abs() <= 1.0) {
-            return Err((
-                "network.depth_offset",
-                format!(
-                    "must be a depth in metres within [-1, 1] (0.1 centres the simulated \
-                     heightmaps), got {}",
-                    self.depth_offset
-                ),
-            ));
-        }
-        if self.depth_offset != 0.0 && self.model != Model::Equi {
-            return Err((
-                "network.depth_offset",
-                format!(
-                    "is implemented for model = \"equi\" only, not \"{}\": set it to 0",
-                    self.model.name()
-                ),
-            ));
-        }
-        Ok(())
-    }
-}
-
-impl SacConfig {
-    fn validate(&self) -> Result<(), Invalid> {
-        positive("sac.actor_lr", self.actor_lr)?;
-        positive("sac.critic_lr", self.critic_lr)?;
-        positive("sac.alpha_lr", self.alpha_lr)?;
-        positive("sac.init_alpha", self.init_alpha)?;
-        positive("sac.update_to_data", self.update_to_data)?;
-        unit_interval("sac.gamma", self.gamma)?;
-        unit_interval("sac.tau", self.tau)?;
-        if !(self.actor_average >= 0.0 && self.actor_average < 1.0) {
-            return Err((
-                "sac.actor_average",
-                format!(
-                    "must be in [0, 1) (0 = no average, 0.995 = about the last 200 steps), got {}",
-                    self.actor_average
-                ),
-            ));
-        }
-        if !self.target_entropy.is_finite() {
-            return Err(("sac.target_entropy", "must be finite".to_owned()));
-        }
-        at_least_1("sac.batch_size", self.batch_size.into())?;
-        non_negative("sac.demo_loss_weight", self.demo_loss_weight, "a weight")?;
-        non_negative(
-            "sac.demo_dtheta_weight",
-            self.demo_dtheta_weight,
-            "a weight",
-        )
-    }
-}
-
-impl BufferConfig {
-    fn validate(&self) -> Result<(), Invalid> {
-        at_least_1("buffer.capacity", self.capacity)?;
-        positive("buffer.per_alpha", self.per_alpha)?;
-        positive("buffer.per_eps", self.per_eps)?;
-        non_negative("buffer.per_expert_bonus", self.per_expert_bonus, "a bonus")
-    }
-}
-
-/// The dotted key (`section.key`) at the position of a TOML error, found from its span:
-/// the key on that line, prefixed with the nearest `[section]` above it.
-fn key_at(text: &str, err: &toml::de::Error) -> String {
-    let Some(span) = err.span() else {
-        return "<file>".to_owned();
-    };
-    let start = span.start.min(text.len());
-    let line_start = text[..start].rfind('\n').map_or(0, |i| i + 1);
-    let line_end = text[start..].find('\n').map_or(text.len(), |i| start + i);
-    let line = &text[line_start..line_end];
-    let section = text[..line_start]
-        .lines()
-        .rev()
-        .map(str::trim)
-        .find(|l| l.starts_with('[') && l.ends_with(']'))
-        .map(|l| l.trim_matches(|c| c == '[' || c == ']').trim().to_owned());
-    let trimmed = line.trim();
-    if trimmed.starts_with('[') {
-        return trimmed
-            .trim_matches(|c| c == '[' || c == ']')
-            .trim()
-            .to_owned();
-    }
-    let key = trimmed.split('=').next().unwrap_or("").trim();
-    // An unknown field is reported at its key; an unknown section's key at the section.
-    match (section, key.is_empty()) {
-        (Some(s), false) => format!("{s}.{key}"),
-        (Some(s), true) => s,
-        (None, false) => key.to_owned(),
-        (None, true) => "<file>".to_owned(),
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -850,7 +565,7 @@ mod tests {
 
     #[test]
     fn a_missing_file_names_the_path() {
-        let e = RunConfig::from_file(Path::new("/nonexistent/run.toml")).unwrap_err();
+        let e = RunConfig::from_file(std::path::Path::new("/nonexistent/run.toml")).unwrap_err();
         assert!(e.to_string().contains("/nonexistent/run.toml"), "{e}");
     }
 
