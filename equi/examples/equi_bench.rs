@@ -116,38 +116,11 @@ fn main() -> Result<()> {
     let kept = !args.default_malloc && equi::device::keep_freed_cpu_memory();
     tch::set_num_threads(args.threads);
     tch::manual_seed(0);
-    let nets: Vec<(String, NetConfig)> = [
-        (Architecture::Equivariant(Group::Dihedral(4)), 64),
-        (Architecture::Equivariant(Group::Dihedral(4)), 16),
-        (Architecture::Equivariant(Group::Dihedral(4)), 8),
-        (Architecture::Equivariant(Group::Cyclic(8)), 64),
-        (Architecture::Cnn, 64),
-    ]
-    .into_iter()
-    .map(|(arch, n)| {
-        let label = match arch {
-            Architecture::Equivariant(g) => format!("{g}/{n}"),
-            other => format!("{other:?}"),
-        };
-        (
-            label,
-            NetConfig {
-                arch,
-                n_hidden: n,
-                dtheta_sign: false,
-                compute: Compute::default(),
-                depth_offset: 0.0,
-            },
-        )
-    })
-    .filter(|(l, _)| args.only.as_ref().is_none_or(|o| l.contains(o.as_str())))
-    .collect();
     let modes: Vec<(&str, Compute)> = args
         .modes
         .split(',')
         .map(|m| mode(m).map(|c| (m, c)))
         .collect::<Result<_>>()?;
-
     println!(
         "threads {}, batch {}, minimum of {} round-robin reps (+1 warm-up), {}",
         args.threads,
@@ -163,96 +136,154 @@ fn main() -> Result<()> {
         "| network | params actor/critic | mode | actor fwd+bwd ms | critic fwd+bwd ms | critic dQ/da, encoder without graph ms | actor infer b1 ms (cached) | infer max abs diff vs fp32 | trains (loss ratio) |"
     );
     println!("|---|---|---|---|---|---|---|---|---|");
-    let s = obs(args.batch);
-    let a = Tensor::rand([args.batch, 5], (Kind::Float, Device::Cpu)) * 2.0 - 1.0;
-    let s1 = obs(1);
-    for (label, cfg) in &nets {
-        let actor_vs = VarStore::new(Device::Cpu);
-        let actor =
-            models::actor(&(actor_vs.root() / "actor"), cfg).context("building the actor")?;
-        let critic_vs = VarStore::new(Device::Cpu);
-        let critic =
-            models::critic(&(critic_vs.root() / "critic"), cfg).context("building the critic")?;
-        let counts = format!(
-            "{} / {}",
-            equi::params::num_parameters(&actor_vs),
-            equi::params::num_parameters(&critic_vs)
-        );
-        let equivariant = matches!(cfg.arch, Architecture::Equivariant(_));
-        let net_modes: Vec<(&str, Compute)> = modes
-            .iter()
-            .copied()
-            .filter(|(m, _)| equivariant || *m == "fp32")
-            .collect();
-        // What every mode's inference must reproduce: the plain fp32 training-mode path.
-        actor.set_compute(Compute::default());
-        let want = tch::no_grad(|| actor.greedy(&s1))?;
-        let mut diffs = vec![0f64; net_modes.len()];
-        // Round-robin over the modes, keeping each one's minimum: other processes on a shared
-        // machine then slow every mode alike instead of whichever ran during a burst.
-        let mut best = vec![[f64::INFINITY; 4]; net_modes.len()];
-        for rep in 0..=args.reps {
-            for (k, &(_, compute)) in net_modes.iter().enumerate() {
-                actor.set_compute(compute);
-                critic.set_compute(compute);
-                let actor_ms = time_ms(|| {
-                    let p = actor.sample(&s)?;
-                    (p.log_prob.mean(Kind::Float) + p.action.mean(Kind::Float)).backward();
-                    Ok(())
-                })?;
-                let critic_ms = time_ms(|| {
-                    let (q1, q2) = critic.forward(&s, &a)?;
-                    (q1 + q2).mean(Kind::Float).backward();
-                    Ok(())
-                })?;
-                // What the SAC actor step needs of the critic: Q's gradient in the action.
-                let action_grad_ms = time_ms(|| {
-                    let h = tch::no_grad(|| critic.encode(&s))?;
-                    let a = a.detach().set_requires_grad(true);
-                    let (q1, q2) = critic.q(&h, &a)?;
-                    (q1 + q2).mean(Kind::Float).backward();
-                    Ok(())
-                })?;
-                actor.set_inference(true);
-                let got = tch::no_grad(|| actor.greedy(&s1))?;
-                diffs[k] = diffs[k].max((got - &want).abs().max().double_value(&[]));
-                let mut infer_ms = f64::INFINITY;
-                for _ in 0..args.infer_reps {
-                    infer_ms = infer_ms.min(time_ms(|| {
-                        tch::no_grad(|| actor.greedy(&s1))
-                            .map(|_| ())
-                            .map_err(Into::into)
-                    })?);
-                }
-                actor.set_inference(false);
-                // Rep 0 is the warm-up.
-                if rep > 0 {
-                    let b = &mut best[k];
-                    *b = [
-                        b[0].min(actor_ms),
-                        b[1].min(critic_ms),
-                        b[2].min(action_grad_ms),
-                        b[3].min(infer_ms),
-                    ];
-                }
-            }
-        }
-        for ((&(mode_name, compute), [actor_ms, critic_ms, grad_ms, infer_ms]), diff) in
-            net_modes.iter().zip(best).zip(diffs)
-        {
-            let ratio = if args.no_train_check {
-                "-".to_owned()
-            } else {
-                let cfg8 = NetConfig {
-                    n_hidden: 8,
-                    ..*cfg
-                };
-                format!("{:.3}", trains(&cfg8, compute)?)
-            };
-            println!(
-                "| {label} | {counts} | {mode_name} | {actor_ms:.0} | {critic_ms:.0} | {grad_ms:.0} | {infer_ms:.2} | {diff:.1e} | {ratio} |"
-            );
-        }
+    let inputs = Inputs {
+        s: obs(args.batch),
+        a: Tensor::rand([args.batch, 5], (Kind::Float, Device::Cpu)) * 2.0 - 1.0,
+        s1: obs(1),
+    };
+    for (label, cfg) in networks(args.only.as_deref()) {
+        bench_network(&args, &label, &cfg, &modes, &inputs)?;
     }
     Ok(())
+}
+
+/// The networks compared, labelled, those whose label contains `only` (all without it).
+fn networks(only: Option<&str>) -> Vec<(String, NetConfig)> {
+    [
+        (Architecture::Equivariant(Group::Dihedral(4)), 64),
+        (Architecture::Equivariant(Group::Dihedral(4)), 16),
+        (Architecture::Equivariant(Group::Dihedral(4)), 8),
+        (Architecture::Equivariant(Group::Cyclic(8)), 64),
+        (Architecture::Cnn, 64),
+    ]
+    .into_iter()
+    .map(|(arch, n)| {
+        let label = match arch {
+            Architecture::Equivariant(g) => format!("{g}/{n}"),
+            other => format!("{other:?}"),
+        };
+        let cfg = NetConfig {
+            arch,
+            n_hidden: n,
+            dtheta_sign: false,
+            compute: Compute::default(),
+            depth_offset: 0.0,
+        };
+        (label, cfg)
+    })
+    .filter(|(l, _)| only.is_none_or(|o| l.contains(o)))
+    .collect()
+}
+
+/// The batch of observations and actions, and one observation for batch-1 inference.
+struct Inputs {
+    s: Tensor,
+    a: Tensor,
+    s1: Tensor,
+}
+
+/// One network's rows of the table: every mode, timed round-robin, each one's minimum.
+fn bench_network(
+    args: &Args,
+    label: &str,
+    cfg: &NetConfig,
+    modes: &[(&str, Compute)],
+    inputs: &Inputs,
+) -> Result<()> {
+    let actor_vs = VarStore::new(Device::Cpu);
+    let actor = models::actor(&(actor_vs.root() / "actor"), cfg).context("building the actor")?;
+    let critic_vs = VarStore::new(Device::Cpu);
+    let critic =
+        models::critic(&(critic_vs.root() / "critic"), cfg).context("building the critic")?;
+    let counts = format!(
+        "{} / {}",
+        equi::params::num_parameters(&actor_vs),
+        equi::params::num_parameters(&critic_vs)
+    );
+    let equivariant = matches!(cfg.arch, Architecture::Equivariant(_));
+    let net_modes: Vec<(&str, Compute)> = modes
+        .iter()
+        .copied()
+        .filter(|(m, _)| equivariant || *m == "fp32")
+        .collect();
+    // What every mode's inference must reproduce: the plain fp32 training-mode path.
+    actor.set_compute(Compute::default());
+    let want = tch::no_grad(|| actor.greedy(&inputs.s1))?;
+    let mut diffs = vec![0f64; net_modes.len()];
+    // Round-robin over the modes, keeping each one's minimum: other processes on a shared
+    // machine then slow every mode alike instead of whichever ran during a burst.
+    let mut best = vec![[f64::INFINITY; 4]; net_modes.len()];
+    for rep in 0..=args.reps {
+        for (k, &(_, compute)) in net_modes.iter().enumerate() {
+            actor.set_compute(compute);
+            critic.set_compute(compute);
+            let (ms, diff) = time_mode(actor.as_ref(), critic.as_ref(), inputs, &want, args)?;
+            diffs[k] = diffs[k].max(diff);
+            // Rep 0 is the warm-up.
+            if rep > 0 {
+                best[k] = std::array::from_fn(|i| best[k][i].min(ms[i]));
+            }
+        }
+    }
+    for ((&(mode_name, compute), [actor_ms, critic_ms, grad_ms, infer_ms]), diff) in
+        net_modes.iter().zip(best).zip(diffs)
+    {
+        let ratio = if args.no_train_check {
+            "-".to_owned()
+        } else {
+            let cfg8 = NetConfig {
+                n_hidden: 8,
+                ..*cfg
+            };
+            format!("{:.3}", trains(&cfg8, compute)?)
+        };
+        println!(
+            "| {label} | {counts} | {mode_name} | {actor_ms:.0} | {critic_ms:.0} | {grad_ms:.0} | {infer_ms:.2} | {diff:.1e} | {ratio} |"
+        );
+    }
+    Ok(())
+}
+
+/// One rep in the networks' current mode: actor and critic forward+backward, the critic's
+/// dQ/da on graph-free features, the fastest of `infer_reps` batch-1 inferences (ms); and how
+/// far inference is from `want`.
+fn time_mode(
+    actor: &dyn models::SacActor,
+    critic: &dyn models::SacCritic,
+    inputs: &Inputs,
+    want: &Tensor,
+    args: &Args,
+) -> Result<([f64; 4], f64)> {
+    let Inputs { s, a, s1 } = inputs;
+    let actor_ms = time_ms(|| {
+        let p = actor.sample(s)?;
+        (p.log_prob.mean(Kind::Float) + p.action.mean(Kind::Float)).backward();
+        Ok(())
+    })?;
+    let critic_ms = time_ms(|| {
+        let (q1, q2) = critic.forward(s, a)?;
+        (q1 + q2).mean(Kind::Float).backward();
+        Ok(())
+    })?;
+    // What the SAC actor step needs of the critic: Q's gradient in the action.
+    let action_grad_ms = time_ms(|| {
+        let h = tch::no_grad(|| critic.encode(s))?;
+        let a = a.detach().set_requires_grad(true);
+        let (q1, q2) = critic.q(&h, &a)?;
+        (q1 + q2).mean(Kind::Float).backward();
+        Ok(())
+    })?;
+    actor.set_inference(true);
+    let got = tch::no_grad(|| actor.greedy(s1))?;
+    let diff = (got - want).abs().max().double_value(&[]);
+    let mut infer_ms = f64::INFINITY;
+    for _ in 0..args.infer_reps {
+        infer_ms = infer_ms.min(time_ms(|| {
+            tch::no_grad(|| actor.greedy(s1))
+                .map(|_| ())
+                .map_err(Into::into)
+        })?);
+    }
+    actor.set_inference(false);
+    Ok(([actor_ms, critic_ms, action_grad_ms, infer_ms], diff))
 }

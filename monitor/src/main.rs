@@ -123,50 +123,8 @@ fn main() -> Result<()> {
         .init();
     let args = Args::parse();
     match args.cmd {
-        Some(Cmd::Plot { files, out, bins }) => {
-            let runs = files
-                .iter()
-                .map(|f| metrics::read(f))
-                .collect::<Result<Vec<_>, _>>()
-                .context("read metrics")?;
-            for f in plot::learning_curves(&runs, &out, bins).context("render learning curves")? {
-                println!("wrote {}", f.display());
-            }
-        }
-        Some(Cmd::EvalCurve { runs, out, x }) => {
-            let points = runs
-                .iter()
-                .map(|r| monitor::evals::read_run(r))
-                .collect::<Result<Vec<_>, _>>()
-                .context("read the snapshot evaluations")?;
-            let snapshots = runs
-                .iter()
-                .zip(points)
-                .map(|(r, p)| {
-                    let env_steps = match x {
-                        XAxis::Sgd => vec![None; p.len()],
-                        XAxis::Env => {
-                            let steps: Vec<u64> = p.iter().map(|(s, _)| *s).collect();
-                            monitor::evals::env_steps_at(r, &steps)?
-                                .into_iter()
-                                .map(Some)
-                                .collect()
-                        }
-                    };
-                    Ok(p.into_iter()
-                        .zip(env_steps)
-                        .map(|((sgd_step, success), env_step)| plot::Snapshot {
-                            sgd_step,
-                            success,
-                            env_step,
-                        })
-                        .collect())
-                })
-                .collect::<Result<Vec<Vec<_>>, monitor::evals::EvalsError>>()
-                .context("read the env steps at the snapshots (or plot with --x sgd)")?;
-            plot::eval_curve(&snapshots, &out).context("render the evaluation curve")?;
-            println!("wrote {}", out.display());
-        }
+        Some(Cmd::Plot { files, out, bins }) => plot(&files, &out, bins),
+        Some(Cmd::EvalCurve { runs, out, x }) => eval_curve(&runs, &out, x),
         Some(Cmd::Summary { runs, target }) => {
             let rows = runs
                 .iter()
@@ -174,6 +132,7 @@ fn main() -> Result<()> {
                 .collect::<Result<Vec<_>, _>>()
                 .context("summarise the runs")?;
             print!("{}", monitor::summary::markdown(&rows, target));
+            Ok(())
         }
         Some(Cmd::Control { command, worker }) => {
             let run = args
@@ -183,37 +142,91 @@ fn main() -> Result<()> {
             let reached = monitor::control::send(&run, command.into(), target)
                 .with_context(|| format!("send {command:?} to run '{run}'"))?;
             println!("sent {command:?} to run '{run}' ({reached} receivers)");
+            Ok(())
         }
-        None => {
-            let run = args.run.context("--run is required to attach")?;
-            let positive = |name: &str, v: f64| -> Result<Duration> {
-                anyhow::ensure!(
-                    v.is_finite() && v > 0.0,
-                    "--{name} must be > 0 seconds, got {v}"
-                );
-                Ok(Duration::from_secs_f64(v))
-            };
-            let cfg = live::AttachConfig {
-                out: args
-                    .out
-                    .unwrap_or_else(|| PathBuf::from("runs").join(&run).join("monitor")),
-                run,
-                worker: args.worker,
-                plot_every: positive("plot-every", args.plot_every)?,
-                status_every: positive("status-every", args.status_every)?,
-                bins: args.bins,
-            };
-            let summary = live::attach(&cfg, || false)
-                .with_context(|| format!("monitor of run '{}'", cfg.run))?;
-            println!(
-                "detached from run '{}': {} episodes, {} learner reports, metrics in {}",
-                cfg.run,
-                summary.episodes,
-                summary.learner_reports,
-                cfg.out.join("metrics.jsonl").display()
-            );
-        }
+        None => attach(args),
     }
+}
+
+/// `monitor plot`: the learning curves of metrics files.
+fn plot(files: &[PathBuf], out: &std::path::Path, bins: usize) -> Result<()> {
+    let runs = files
+        .iter()
+        .map(|f| metrics::read(f))
+        .collect::<Result<Vec<_>, _>>()
+        .context("read metrics")?;
+    for f in plot::learning_curves(&runs, out, bins).context("render learning curves")? {
+        println!("wrote {}", f.display());
+    }
+    Ok(())
+}
+
+/// `monitor eval-curve`: the snapshots' greedy success over the runs, against SGD or env steps.
+fn eval_curve(runs: &[PathBuf], out: &std::path::Path, x: XAxis) -> Result<()> {
+    let points = runs
+        .iter()
+        .map(|r| monitor::evals::read_run(r))
+        .collect::<Result<Vec<_>, _>>()
+        .context("read the snapshot evaluations")?;
+    let snapshots = runs
+        .iter()
+        .zip(points)
+        .map(|(r, p)| {
+            let env_steps = match x {
+                XAxis::Sgd => vec![None; p.len()],
+                XAxis::Env => {
+                    let steps: Vec<u64> = p.iter().map(|(s, _)| *s).collect();
+                    monitor::evals::env_steps_at(r, &steps)?
+                        .into_iter()
+                        .map(Some)
+                        .collect()
+                }
+            };
+            Ok(p.into_iter()
+                .zip(env_steps)
+                .map(|((sgd_step, success), env_step)| plot::Snapshot {
+                    sgd_step,
+                    success,
+                    env_step,
+                })
+                .collect())
+        })
+        .collect::<Result<Vec<Vec<_>>, monitor::evals::EvalsError>>()
+        .context("read the env steps at the snapshots (or plot with --x sgd)")?;
+    plot::eval_curve(&snapshots, out).context("render the evaluation curve")?;
+    println!("wrote {}", out.display());
+    Ok(())
+}
+
+/// The monitor itself: attach to a live run until Ctrl-C or the run's end.
+fn attach(args: Args) -> Result<()> {
+    let run = args.run.context("--run is required to attach")?;
+    let positive = |name: &str, v: f64| -> Result<Duration> {
+        anyhow::ensure!(
+            v.is_finite() && v > 0.0,
+            "--{name} must be > 0 seconds, got {v}"
+        );
+        Ok(Duration::from_secs_f64(v))
+    };
+    let cfg = live::AttachConfig {
+        out: args
+            .out
+            .unwrap_or_else(|| PathBuf::from("runs").join(&run).join("monitor")),
+        run,
+        worker: args.worker,
+        plot_every: positive("plot-every", args.plot_every)?,
+        status_every: positive("status-every", args.status_every)?,
+        bins: args.bins,
+    };
+    let summary =
+        live::attach(&cfg, || false).with_context(|| format!("monitor of run '{}'", cfg.run))?;
+    println!(
+        "detached from run '{}': {} episodes, {} learner reports, metrics in {}",
+        cfg.run,
+        summary.episodes,
+        summary.learner_reports,
+        cfg.out.join("metrics.jsonl").display()
+    );
     Ok(())
 }
 

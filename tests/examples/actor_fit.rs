@@ -86,7 +86,7 @@ struct Args {
     dtheta_weight: f64,
     /// Greedy evaluation episodes of the fitted actor.
     #[arg(long, default_value_t = 20)]
-    eval: u64,
+    eval: u32,
 }
 
 /// Expert (observation, action) pairs: depth `[side²]`, holding flag, action, and whether
@@ -191,12 +191,41 @@ fn main() -> anyhow::Result<()> {
     anyhow::ensure!(args.held_out > 0, "--held-out must be at least 1");
     tch::manual_seed(args.seed as i64);
     let mut vs = tch::nn::VarStore::new(tch::Device::Cpu);
-    let actor = match &args.from {
+    let actor = build_actor(&args, &mut vs)?;
+    let mut env = SimEnv::new(SimConfig::new(Task::BlockPicking));
+    let train = collect(&mut env, args.demos, 0)?;
+    let held_out = collect(&mut env, args.held_out, 1_000_000)?;
+    println!(
+        "{} demonstration steps from {} episodes; {} held-out steps",
+        train.action.len(),
+        args.demos,
+        held_out.action.len()
+    );
+    fit(&args, actor.as_ref(), &vs, &train, &held_out)?;
+    if args.eval > 0 {
+        let plan = actor::EvalPlan::greedy(&schemas::RunConfig::default(), args.eval);
+        let mut policy = actor::worker::ActorPolicy {
+            actor: actor.as_ref(),
+            device: tch::Device::Cpu,
+        };
+        let successes = actor::evaluate(&mut env, &mut policy, &plan, |_, _| true)?.successes;
+        println!(
+            "greedy success of the fitted actor: {successes}/{} ({:.0} %)",
+            args.eval,
+            100.0 * f64::from(successes) / f64::from(args.eval)
+        );
+    }
+    Ok(())
+}
+
+/// The actor of `--from`'s checkpoint, or a fresh one of the flags' shape.
+fn build_actor(args: &Args, vs: &mut tch::nn::VarStore) -> anyhow::Result<Box<dyn SacActor>> {
+    Ok(match &args.from {
         Some(path) => {
             let state = learner::state::LearnerState::load(path)?;
             let cfg = schemas::RunConfig::from_toml_str(&state.config_toml, path)?;
             let actor = equi::models::actor(&vs.root(), &equi::models::net_config(&cfg)?)?;
-            equi::params::load_flat(&mut vs, &state.actor)?;
+            equi::params::load_flat(vs, &state.actor)?;
             actor
         }
         None => {
@@ -213,24 +242,26 @@ fn main() -> anyhow::Result<()> {
             };
             equi::models::actor(&vs.root(), &net)?
         }
-    };
-    let mut opt = learner::adam::Adam::new(&vs, 1e-3);
+    })
+}
+
+/// `--steps` Adam steps of the learner's demonstration loss on rotated demonstrations (or
+/// the x, y mean-squared error alone), with the greedy errors every 50 steps.
+fn fit(
+    args: &Args,
+    actor: &dyn SacActor,
+    vs: &tch::nn::VarStore,
+    train: &Demos,
+    held_out: &Demos,
+) -> anyhow::Result<()> {
+    let mut opt = learner::adam::Adam::new(vs, 1e-3);
     // The learner's demonstration loss, every sample an expert's.
     let hyper = learner::sac::SacHyper {
         demo_dtheta_weight: args.dtheta_weight,
         demo_dtheta_rotated: !args.dtheta_on_originals,
         ..Default::default()
     };
-    let mut env = SimEnv::new(SimConfig::new(Task::BlockPicking));
-    let train = collect(&mut env, args.demos, 0)?;
-    let held_out = collect(&mut env, args.held_out, 1_000_000)?;
     let side = (train.depth[0].len() as f64).sqrt() as usize;
-    println!(
-        "{} demonstration steps from {} episodes; {} held-out steps",
-        train.action.len(),
-        args.demos,
-        held_out.action.len()
-    );
     let mut rng = rand::rngs::StdRng::seed_from_u64(args.seed);
     let fixed: Option<Vec<Vec<f32>>> = args.copies.map(|n| {
         (0..train.action.len())
@@ -245,8 +276,8 @@ fn main() -> anyhow::Result<()> {
         if step % 50 == 0 {
             println!(
                 "step {step:4}: demos {}  held-out {}",
-                greedy_error(actor.as_ref(), &train, side)?,
-                greedy_error(actor.as_ref(), &held_out, side)?
+                greedy_error(actor, train, side)?,
+                greedy_error(actor, held_out, side)?
             );
         }
         if step == args.steps {
@@ -262,7 +293,7 @@ fn main() -> anyhow::Result<()> {
                 None => rng.random_range(0.0..std::f32::consts::TAU),
             })
             .collect();
-        let (x, a) = batch(&train, side, &idx, &angles);
+        let (x, a) = batch(train, side, &idx, &angles);
         let fitted = if args.greedy {
             actor.greedy(&x)?
         } else {
@@ -287,28 +318,6 @@ fn main() -> anyhow::Result<()> {
         opt.zero_grad();
         loss.backward();
         opt.step();
-    }
-    let mut successes = 0;
-    for e in 0..args.eval {
-        let mut obs = env.reset(actor::EVAL_SEED + e)?;
-        loop {
-            let x = actor::worker::obs_tensor(&obs, tch::Device::Cpu);
-            let g = Vec::<f32>::try_from(tch::no_grad(|| actor.greedy(&x))?.reshape([-1]))?;
-            let a: [f32; 5] = std::array::from_fn(|i| g[i].clamp(-1.0, 1.0));
-            let step = env.step(schemas::Action::from_array(a))?;
-            obs = step.obs;
-            if step.done {
-                successes += u64::from(step.success);
-                break;
-            }
-        }
-    }
-    if args.eval > 0 {
-        println!(
-            "greedy success of the fitted actor: {successes}/{} ({:.0} %)",
-            args.eval,
-            100.0 * successes as f64 / args.eval as f64
-        );
     }
     Ok(())
 }

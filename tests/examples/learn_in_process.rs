@@ -14,7 +14,7 @@ use std::time::Instant;
 use actor::Policy;
 use anyhow::Context;
 use clap::Parser;
-use equi::models::{NetConfig, SacActor};
+use equi::models::{NetConfig, SacActor, SacCritic};
 use learner::buffer::{Batch, ReplayBuffer, TransitionIn};
 use learner::priority::PerParams;
 use learner::sac::{BatchTensors, Sac, SacHyper};
@@ -61,7 +61,7 @@ struct Args {
 fn demo_gap(policy: &dyn SacActor, demos: &[(Observation, Action)]) -> anyhow::Result<[f32; 5]> {
     let mut gap = [0.0f32; 5];
     for (obs, expert) in demos {
-        let a = Acting(policy).act(obs, true)?.to_array();
+        let a = acting(policy).act(obs, true)?.to_array();
         for (g, (x, e)) in gap.iter_mut().zip(a.iter().zip(expert.to_array())) {
             *g += (x - e).abs() / demos.len() as f32;
         }
@@ -79,31 +79,15 @@ fn evaluate(task: Task, policy: &dyn SacActor, episodes: u32) -> anyhow::Result<
         gamma: 0.99,
         greedy: true,
     };
-    let tally = actor::evaluate(&mut env, &mut Acting(policy), &plan, |_, _| true)?;
+    let tally = actor::evaluate(&mut env, &mut acting(policy), &plan, |_, _| true)?;
     Ok(tally.successes)
 }
 
-/// The SAC actor as a policy, without copying weights.
-struct Acting<'a>(&'a dyn SacActor);
-
-impl Policy for Acting<'_> {
-    fn act(&mut self, obs: &Observation, greedy: bool) -> Result<Action, actor::PolicyError> {
-        let x = actor::worker::obs_tensor(obs, tch::Device::Cpu);
-        let a = tch::no_grad(|| {
-            if greedy {
-                self.0.greedy(&x)
-            } else {
-                self.0.sample(&x).map(|s| s.action)
-            }
-        })
-        .map_err(actor::PolicyError::new)?;
-        let v = Vec::<f32>::try_from(a.to_kind(tch::Kind::Float).reshape([-1]))
-            .map_err(actor::PolicyError::new)?;
-        let mut arr = [0.0f32; 5];
-        for (d, s) in arr.iter_mut().zip(&v) {
-            *d = s.clamp(-1.0, 1.0);
-        }
-        Ok(Action::from_array(arr))
+/// The SAC actor as a policy, on the CPU.
+fn acting(actor: &dyn SacActor) -> actor::worker::ActorPolicy<'_> {
+    actor::worker::ActorPolicy {
+        actor,
+        device: tch::Device::Cpu,
     }
 }
 
@@ -151,114 +135,154 @@ fn main() -> anyhow::Result<()> {
         |p| equi::models::actor(p, &net),
         |p| equi::models::critic(p, &net),
     )?;
-    let mut env = SimEnv::new(SimConfig::new(args.task));
-    let mut buffer = ReplayBuffer::new(100_000, 4, 128);
+    let mut run = Learning {
+        env: SimEnv::new(SimConfig::new(args.task)),
+        buffer: ReplayBuffer::new(100_000, 4, 128),
+        rng: ChaCha8Rng::seed_from_u64(args.seed),
+        episode_seed: args.seed * 1_000_000,
+    };
     if args.per {
-        buffer = buffer.prioritized(PerParams::default());
+        run.buffer = run.buffer.prioritized(PerParams::default());
     }
-    let mut rng = ChaCha8Rng::seed_from_u64(args.seed);
-    let mut episode_seed = args.seed * 1_000_000;
-
-    // 1. Demonstrations: the first 20 successful expert episodes.
-    let mut demos = 0;
-    let mut demo_states = Vec::new();
-    while demos < 20 {
-        let mut obs = env.reset(episode_seed)?;
-        episode_seed += 1;
-        let mut steps = Vec::new();
-        let mut success = false;
-        for _ in 0..50 {
-            let a = env.expert_action().context("the task has no expert")?;
-            let step = env.step(a)?;
-            success = step.success;
-            let (done, next) = (step.done, step.obs.clone());
-            steps.push((obs, a, step));
-            if done {
-                break;
-            }
-            obs = next;
-        }
-        if success {
-            demos += 1;
-            for (o, a, s) in &steps {
-                push(&mut buffer, &mut rng, o, *a, s, true)?;
-                demo_states.push((o.clone(), *a));
-            }
-        }
-    }
-    println!("{} demonstration transitions", buffer.len());
+    let demo_states = run.demonstrations(20)?;
+    println!("{} demonstration transitions", run.buffer.len());
     if args.bc_steps > 0 {
-        use tch::nn::OptimizerConfig;
-        let mut opt = tch::nn::Adam::default().build(&sac.actor_vs, 1e-3)?;
+        return behaviour_clone(&args, &sac, &mut run, &demo_states);
+    }
+    run.online(&args, &mut sac, &demo_states)
+}
+
+/// The networks a run trains.
+type Nets = Sac<dyn SacActor, dyn SacCritic>;
+
+/// The environment, the buffer and the random streams of one in-process run.
+struct Learning {
+    env: SimEnv,
+    buffer: ReplayBuffer,
+    rng: ChaCha8Rng,
+    episode_seed: u64,
+}
+
+impl Learning {
+    fn reset(&mut self) -> anyhow::Result<Observation> {
+        let obs = self.env.reset(self.episode_seed)?;
+        self.episode_seed += 1;
+        Ok(obs)
+    }
+
+    /// The first `count` successful expert episodes into the buffer; their (state, action)
+    /// pairs.
+    fn demonstrations(&mut self, count: u32) -> anyhow::Result<Vec<(Observation, Action)>> {
+        let mut demos = 0;
+        let mut demo_states = Vec::new();
+        while demos < count {
+            let mut obs = self.reset()?;
+            let mut steps = Vec::new();
+            let mut success = false;
+            for _ in 0..50 {
+                let a = self.env.expert_action().context("the task has no expert")?;
+                let step = self.env.step(a)?;
+                success = step.success;
+                let (done, next) = (step.done, step.obs.clone());
+                steps.push((obs, a, step));
+                if done {
+                    break;
+                }
+                obs = next;
+            }
+            if success {
+                demos += 1;
+                for (o, a, s) in &steps {
+                    push(&mut self.buffer, &mut self.rng, o, *a, s, true)?;
+                    demo_states.push((o.clone(), *a));
+                }
+            }
+        }
+        Ok(demo_states)
+    }
+
+    /// One env step, one SGD update, with a report every `eval_every` steps.
+    fn online(
+        &mut self,
+        args: &Args,
+        sac: &mut Nets,
+        demo_states: &[(Observation, Action)],
+    ) -> anyhow::Result<()> {
+        let start = Instant::now();
+        let mut obs = self.reset()?;
+        let (mut t_in_episode, mut episodes, mut successes) = (0u32, 0u32, 0u32);
         let mut batch = Batch::default();
-        for i in 1..=args.bc_steps {
-            buffer.sample_into(64, &mut rng, &mut batch);
-            let b = BatchTensors::from_batch(&batch, tch::Device::Cpu);
-            let (mean, _) = sac.actor.forward(&b.obs)?;
-            let loss = mean.tanh().mse_loss(&b.action, tch::Reduction::Mean);
-            opt.zero_grad();
-            loss.backward();
-            opt.step();
-            if i % 100 == 0 {
-                let g = evaluate(args.task, sac.actor.as_ref(), args.eval_episodes)?;
-                let gap = demo_gap(sac.actor.as_ref(), &demo_states)?;
+        for step_index in 1..=args.steps {
+            let action = acting(sac.actor.as_ref()).act(&obs, false)?;
+            let step = self.env.step(action)?;
+            t_in_episode += 1;
+            push(&mut self.buffer, &mut self.rng, &obs, action, &step, false)?;
+            self.buffer.sample_into(64, &mut self.rng, &mut batch);
+            let update = sac.update(&BatchTensors::from_batch(&batch, tch::Device::Cpu))?;
+            self.buffer.update_priorities(&batch, &update.td_error);
+            if step.done || t_in_episode == 50 {
+                episodes += 1;
+                successes += u32::from(step.success);
+                obs = self.reset()?;
+                t_in_episode = 0;
+            } else {
+                obs = step.obs;
+            }
+            if step_index % args.eval_every == 0 {
+                let greedy = evaluate(args.task, sac.actor.as_ref(), args.eval_episodes)?;
+                let s = update.stats;
+                let gap = demo_gap(sac.actor.as_ref(), demo_states)?;
                 println!(
-                    "bc step {i:5}  loss {:.4}  greedy {g}/{}  |greedy-expert| p {:.2} dx {:.2} dy {:.2} z {:.2} θ {:.2}",
-                    loss.double_value(&[]),
+                    "step {step_index:5}  {:6.0} s  train {successes}/{episodes}  greedy {greedy}/{}  |greedy-expert| p {:.2} xy {:.2} z {:.2} θ {:.2}  critic {:.4}  actor {:.3}  alpha {:.4}  entropy {:.2}",
+                    start.elapsed().as_secs_f64(),
                     args.eval_episodes,
                     gap[0],
-                    gap[1],
-                    gap[2],
+                    (gap[1] + gap[2]) / 2.0,
                     gap[3],
-                    gap[4]
+                    gap[4],
+                    s.critic_loss,
+                    s.actor_loss.unwrap_or(f64::NAN),
+                    s.alpha,
+                    s.entropy.unwrap_or(f64::NAN),
                 );
+                (episodes, successes) = (0, 0);
             }
         }
-        return Ok(());
+        Ok(())
     }
+}
 
-    // 2. One env step, one SGD update.
-    let start = Instant::now();
-    let mut obs = env.reset(episode_seed)?;
-    episode_seed += 1;
-    let (mut t_in_episode, mut episodes, mut successes) = (0u32, 0u32, 0u32);
+/// `--bc-steps`: behaviour cloning of the demonstrations alone, with a report every 100 steps.
+fn behaviour_clone(
+    args: &Args,
+    sac: &Nets,
+    run: &mut Learning,
+    demo_states: &[(Observation, Action)],
+) -> anyhow::Result<()> {
+    use tch::nn::OptimizerConfig;
+    let mut opt = tch::nn::Adam::default().build(&sac.actor_vs, 1e-3)?;
     let mut batch = Batch::default();
-    for step_index in 1..=args.steps {
-        let action = Acting(sac.actor.as_ref()).act(&obs, false)?;
-        let step = env.step(action)?;
-        t_in_episode += 1;
-        push(&mut buffer, &mut rng, &obs, action, &step, false)?;
-        buffer.sample_into(64, &mut rng, &mut batch);
-        let update = sac.update(&BatchTensors::from_batch(&batch, tch::Device::Cpu))?;
-        buffer.update_priorities(&batch, &update.td_error);
-        let stats = update.stats;
-        if step.done || t_in_episode == 50 {
-            episodes += 1;
-            successes += u32::from(step.success);
-            obs = env.reset(episode_seed)?;
-            episode_seed += 1;
-            t_in_episode = 0;
-        } else {
-            obs = step.obs;
-        }
-        if step_index % args.eval_every == 0 {
-            let greedy_successes = evaluate(args.task, sac.actor.as_ref(), args.eval_episodes)?;
-            let s = stats;
-            let gap = demo_gap(sac.actor.as_ref(), &demo_states)?;
+    for i in 1..=args.bc_steps {
+        run.buffer.sample_into(64, &mut run.rng, &mut batch);
+        let b = BatchTensors::from_batch(&batch, tch::Device::Cpu);
+        let (mean, _) = sac.actor.forward(&b.obs)?;
+        let loss = mean.tanh().mse_loss(&b.action, tch::Reduction::Mean);
+        opt.zero_grad();
+        loss.backward();
+        opt.step();
+        if i % 100 == 0 {
+            let g = evaluate(args.task, sac.actor.as_ref(), args.eval_episodes)?;
+            let gap = demo_gap(sac.actor.as_ref(), demo_states)?;
             println!(
-                "step {step_index:5}  {:6.0} s  train {successes}/{episodes}  greedy {greedy_successes}/{}  |greedy-expert| p {:.2} xy {:.2} z {:.2} θ {:.2}  critic {:.4}  actor {:.3}  alpha {:.4}  entropy {:.2}",
-                start.elapsed().as_secs_f64(),
+                "bc step {i:5}  loss {:.4}  greedy {g}/{}  |greedy-expert| p {:.2} dx {:.2} dy {:.2} z {:.2} θ {:.2}",
+                loss.double_value(&[]),
                 args.eval_episodes,
                 gap[0],
-                (gap[1] + gap[2]) / 2.0,
+                gap[1],
+                gap[2],
                 gap[3],
-                gap[4],
-                s.critic_loss,
-                s.actor_loss.unwrap_or(f64::NAN),
-                s.alpha,
-                s.entropy.unwrap_or(f64::NAN),
+                gap[4]
             );
-            (episodes, successes) = (0, 0);
         }
     }
     Ok(())

@@ -33,7 +33,7 @@ use equi::models::NetConfig;
 use schemas::{Action, Env, Observation, Step, Waiting, WorkerKind, WorkerState};
 
 use self::follower::Follower;
-pub use self::policy::{NetPolicy, obs_tensor};
+pub use self::policy::{ActorPolicy, NetPolicy, obs_tensor};
 use self::streamer::Streamer;
 use crate::{Policy, PolicyError};
 

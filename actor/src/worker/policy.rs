@@ -72,6 +72,22 @@ pub fn obs_tensor(obs: &Observation, device: tch::Device) -> Tensor {
 
 impl Policy for NetPolicy {
     fn act(&mut self, obs: &Observation, greedy: bool) -> Result<Action, PolicyError> {
+        ActorPolicy {
+            actor: self.actor.as_ref(),
+            device: self.device,
+        }
+        .act(obs, greedy)
+    }
+}
+
+/// A borrowed `equi` actor as a policy (a learner's, an example's), its weights not copied.
+pub struct ActorPolicy<'a> {
+    pub actor: &'a dyn SacActor,
+    pub device: tch::Device,
+}
+
+impl Policy for ActorPolicy<'_> {
+    fn act(&mut self, obs: &Observation, greedy: bool) -> Result<Action, PolicyError> {
         let x = obs_tensor(obs, self.device);
         let a = tch::no_grad(|| {
             if greedy {
