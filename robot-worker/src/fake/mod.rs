@@ -57,7 +57,7 @@ pub use self::kinematic::{BlockState, FakeBlock, FakeObject};
 use self::lines::serve_lines;
 use self::physics::Physics;
 use self::world::{GripperSim, World};
-use crate::ur::status::{RobotMode, RuntimeState, SafetyStatus};
+use crate::ur::status::{RobotMode, SafetyStatus};
 
 /// The physical world's step, seconds (125 Hz): on a 500 Hz controller it steps every
 /// fourth tick and holds the arm's set-point in between.
@@ -328,82 +328,8 @@ impl FakeUr5 {
                 ),
             ));
         }
-        let bind = |port: u16| -> io::Result<TcpListener> {
-            let l = TcpListener::bind(SocketAddr::from((cfg.host, port)))?;
-            l.set_nonblocking(true)?;
-            Ok(l)
-        };
-        let listeners = [
-            bind(cfg.ports.rtde)?,
-            bind(cfg.ports.script)?,
-            bind(cfg.ports.primary)?,
-            bind(cfg.ports.realtime)?,
-            bind(cfg.ports.dashboard)?,
-            bind(cfg.ports.gripper)?,
-        ];
-        let port = |i: usize| listeners[i].local_addr().map(|a| a.port());
-        let ports = FakePorts {
-            rtde: port(0)?,
-            script: port(1)?,
-            primary: port(2)?,
-            realtime: port(3)?,
-            dashboard: port(4)?,
-            gripper: port(5)?,
-        };
-        let world = World {
-            time: 0.0,
-            ticks: 0,
-            pose: cfg.start_pose,
-            q: cfg
-                .controller
-                .arm()
-                .inverse(&cfg.start_pose, &cfg.tcp_offset, &cfg.start_q)
-                .ok_or_else(|| {
-                    io::Error::new(
-                        io::ErrorKind::InvalidInput,
-                        format!(
-                            "fake-ur5: the start pose {:?} is out of the {}'s reach from the joint angles {:?}",
-                            cfg.start_pose,
-                            cfg.controller.arm().name,
-                            cfg.start_q
-                        ),
-                    )
-                })?,
-            force: [0.0; 6],
-            motion: None,
-            robot_mode: if cfg.powered_off {
-                RobotMode::PowerOff
-            } else {
-                RobotMode::Running
-            },
-            safety: SafetyStatus::Normal,
-            stopped_at: None,
-            popup_open: false,
-            program: None,
-            runtime: RuntimeState::Stopped,
-            loaded_urp: None,
-            operational_mode: "none".into(),
-            user_role: "programmer".into(),
-            in_int: [0; 48],
-            in_double: [0.0; 48],
-            out_int: [0; 48],
-            out_double: [0.0; 48],
-            gripper: GripperSim::default(),
-            hang: false,
-            out_of_range: false,
-            drop_generation: 0,
-            input_owners: Vec::new(),
-            script_uploads: 0,
-            last_script_error: None,
-            dashboard_log: Vec::new(),
-            hold: cfg.start_pose,
-            settle_ticks: 0,
-            tick_s: cfg.controller.tick_s(),
-            physics_time: 0.0,
-            ik_failed: false,
-            io: rtde_server::Io::default(),
-            physics,
-        };
+        let (listeners, ports) = bind_all(&cfg)?;
+        let world = World::new(&cfg, physics)?;
         let shared = Arc::new(Shared {
             cfg,
             world: Mutex::new(world),
@@ -568,6 +494,33 @@ impl Drop for FakeUr5 {
     fn drop(&mut self) {
         self.stop_all();
     }
+}
+
+/// The six listeners on `cfg.host`, non-blocking, and the ports they got.
+fn bind_all(cfg: &FakeConfig) -> io::Result<([TcpListener; 6], FakePorts)> {
+    let bind = |port: u16| -> io::Result<TcpListener> {
+        let l = TcpListener::bind(SocketAddr::from((cfg.host, port)))?;
+        l.set_nonblocking(true)?;
+        Ok(l)
+    };
+    let listeners = [
+        bind(cfg.ports.rtde)?,
+        bind(cfg.ports.script)?,
+        bind(cfg.ports.primary)?,
+        bind(cfg.ports.realtime)?,
+        bind(cfg.ports.dashboard)?,
+        bind(cfg.ports.gripper)?,
+    ];
+    let port = |i: usize| listeners[i].local_addr().map(|a| a.port());
+    let ports = FakePorts {
+        rtde: port(0)?,
+        script: port(1)?,
+        primary: port(2)?,
+        realtime: port(3)?,
+        dashboard: port(4)?,
+        gripper: port(5)?,
+    };
+    Ok((listeners, ports))
 }
 
 fn clock(shared: Arc<Shared>) {

@@ -1,6 +1,7 @@
 //! The fake controller's state and its tick: the control program's loop, the `movel` path,
 //! safety stops and the gripper's registers, stepping the [`Physics`] world under them.
 
+use std::io;
 use std::time::Instant;
 
 use nalgebra::{Rotation3, Vector3};
@@ -126,6 +127,64 @@ pub(super) struct World {
 }
 
 impl World {
+    /// The controller at start: at `cfg.start_pose`, no program, `physics` under it.
+    pub(super) fn new(cfg: &FakeConfig, physics: Box<dyn Physics>) -> io::Result<Self> {
+        Ok(World {
+            time: 0.0,
+            ticks: 0,
+            pose: cfg.start_pose,
+            q: cfg
+                .controller
+                .arm()
+                .inverse(&cfg.start_pose, &cfg.tcp_offset, &cfg.start_q)
+                .ok_or_else(|| {
+                    io::Error::new(
+                        io::ErrorKind::InvalidInput,
+                        format!(
+                            "fake-ur5: the start pose {:?} is out of the {}'s reach from the joint angles {:?}",
+                            cfg.start_pose,
+                            cfg.controller.arm().name,
+                            cfg.start_q
+                        ),
+                    )
+                })?,
+            force: [0.0; 6],
+            motion: None,
+            robot_mode: if cfg.powered_off {
+                RobotMode::PowerOff
+            } else {
+                RobotMode::Running
+            },
+            safety: SafetyStatus::Normal,
+            stopped_at: None,
+            popup_open: false,
+            program: None,
+            runtime: RuntimeState::Stopped,
+            loaded_urp: None,
+            operational_mode: "none".into(),
+            user_role: "programmer".into(),
+            in_int: [0; 48],
+            in_double: [0.0; 48],
+            out_int: [0; 48],
+            out_double: [0.0; 48],
+            gripper: GripperSim::default(),
+            hang: false,
+            out_of_range: false,
+            drop_generation: 0,
+            input_owners: Vec::new(),
+            script_uploads: 0,
+            last_script_error: None,
+            dashboard_log: Vec::new(),
+            hold: cfg.start_pose,
+            settle_ticks: 0,
+            tick_s: cfg.controller.tick_s(),
+            physics_time: 0.0,
+            ik_failed: false,
+            io: rtde_server::Io::default(),
+            physics,
+        })
+    }
+
     pub(super) fn safety_bits(&self) -> u32 {
         let safety = SafetyBits::STOPPED_DUE_TO_SAFETY;
         match self.safety {
