@@ -487,48 +487,43 @@ impl RtdeClient {
 
     /// Waits for a package newer than number `after` (0: any), at most `stale_after`.
     pub fn next_sample(&self, after: u64) -> Result<Sample, RtdeError> {
-        let deadline = Instant::now() + self.cfg.stale_after;
-        let shared = &self.session.shared;
-        let mut inbox = shared.lock();
-        loop {
+        self.wait_inbox(self.cfg.stale_after, "output package", |inbox| {
+            // A fault wins over a package that came before it.
             if let Some(f) = &inbox.fault {
-                return Err(f.clone());
+                return Some(Err(f.clone()));
             }
-            if let Some(s) = &inbox.latest
-                && s.count > after
-            {
-                return Ok(s.clone());
-            }
-            let left = deadline.saturating_duration_since(Instant::now());
-            if left.is_zero() {
-                return Err(RtdeError::Timeout {
-                    what: "output package".into(),
-                    after: self.cfg.stale_after,
-                });
-            }
-            inbox = shared
-                .changed
-                .wait_timeout(inbox, left)
-                .unwrap_or_else(|e| e.into_inner())
-                .0;
-        }
+            let s = inbox.latest.as_ref().filter(|s| s.count > after)?;
+            Some(Ok(s.clone()))
+        })
     }
 
+    /// Waits for the controller's reply that `pick` takes from the inbox.
     fn wait_ack(
         &self,
         pick: fn(&mut Inbox) -> Option<bool>,
         what: &'static str,
     ) -> Result<(), RtdeError> {
-        let deadline = Instant::now() + self.cfg.reply_timeout;
+        self.wait_inbox(
+            self.cfg.reply_timeout,
+            &format!("reply to {what}"),
+            |inbox| pick(inbox).map(|ok| ok.then_some(()).ok_or(RtdeError::Refused { what })),
+        )
+    }
+
+    /// Waits on the reader's inbox until `ready` has an answer, the reader reports a fault, or
+    /// `timeout` passes (a timeout waiting for `what`).
+    fn wait_inbox<T>(
+        &self,
+        timeout: Duration,
+        what: &str,
+        mut ready: impl FnMut(&mut Inbox) -> Option<Result<T, RtdeError>>,
+    ) -> Result<T, RtdeError> {
+        let deadline = Instant::now() + timeout;
         let shared = &self.session.shared;
         let mut inbox = shared.lock();
         loop {
-            if let Some(ok) = pick(&mut inbox) {
-                return if ok {
-                    Ok(())
-                } else {
-                    Err(RtdeError::Refused { what })
-                };
+            if let Some(answer) = ready(&mut inbox) {
+                return answer;
             }
             if let Some(f) = &inbox.fault {
                 return Err(f.clone());
@@ -536,8 +531,8 @@ impl RtdeClient {
             let left = deadline.saturating_duration_since(Instant::now());
             if left.is_zero() {
                 return Err(RtdeError::Timeout {
-                    what: format!("reply to {what}"),
-                    after: self.cfg.reply_timeout,
+                    what: what.into(),
+                    after: timeout,
                 });
             }
             inbox = shared
