@@ -27,6 +27,7 @@
 //! }
 //! ```
 
+pub mod grasps;
 pub mod objects;
 pub mod render;
 pub mod scene;

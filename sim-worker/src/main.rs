@@ -9,6 +9,7 @@ use anyhow::Context;
 use clap::{Parser, Subcommand};
 use schemas::Env;
 use schemas::Task;
+use sim_worker::grasps::GraspTally;
 use sim_worker::{Renderer, SimConfig, SimEnv};
 
 /// A simulated equiloop actor worker (rapier3d).
@@ -189,6 +190,7 @@ fn eval(
         show,
         episode: 0,
         printing: false,
+        grasps: GraspTally::default(),
     };
     let plan = actor::EvalPlan {
         first_seed: seed,
@@ -197,6 +199,7 @@ fn eval(
     };
     let tally = actor::evaluate(&mut env, &mut policy, &plan, |_, _| true)?;
     println!("evaluation of {}: {tally}", weights.display());
+    println!("{}", env.grasps);
     if let Some(out) = out {
         tally
             .result(cfg.env.task)
@@ -206,7 +209,7 @@ fn eval(
     Ok(())
 }
 
-/// An env that prints each step of its first `show` episodes.
+/// An env that prints each step of its first `show` episodes, and tallies the grasps of all.
 struct Traced {
     env: SimEnv,
     show: u32,
@@ -214,6 +217,8 @@ struct Traced {
     episode: u32,
     /// Whether this episode is printed.
     printing: bool,
+    /// How the policy's grasps fare.
+    grasps: GraspTally,
 }
 
 impl Env for Traced {
@@ -229,7 +234,14 @@ impl Env for Traced {
     }
 
     fn step(&mut self, a: schemas::Action) -> Result<schemas::Step, Self::Error> {
+        let held_before = self.env.scene().held_object().is_some();
+        let z_before = self.env.scene().gripper_pose().0[2];
         let step = self.env.step(a)?;
+        self.grasps
+            .step(held_before, z_before, a.p, a.dz, step.obs.holding);
+        if step.done {
+            self.grasps.end_episode(step.success);
+        }
         if self.printing {
             let scene = self.env.scene();
             let (g, yaw) = scene.gripper_pose();
