@@ -68,6 +68,8 @@ pub struct Proc {
     child: Child,
     lines: Receiver<String>,
     stderr: Arc<Mutex<String>>,
+    /// Signals that the child's whole stderr has been read.
+    stderr_done: Receiver<()>,
     /// Every stdout line seen so far.
     pub seen: Vec<String>,
 }
@@ -100,12 +102,14 @@ impl Proc {
         let stderr = Arc::new(Mutex::new(String::new()));
         let err = child.stderr.take().expect("piped stderr");
         let keep = stderr.clone();
+        let (done, stderr_done) = channel();
         std::thread::spawn(move || {
             let mut buf = String::new();
             let _ = BufReader::new(err).read_to_string(&mut buf);
             if let Ok(mut s) = keep.lock() {
                 s.push_str(&buf);
             }
+            let _ = done.send(());
         });
         let run = args
             .iter()
@@ -118,6 +122,7 @@ impl Proc {
             child,
             lines,
             stderr,
+            stderr_done,
             seen: Vec::new(),
         }
     }
@@ -208,6 +213,9 @@ impl Proc {
         let deadline = Instant::now() + timeout;
         loop {
             if let Ok(Some(status)) = self.child.try_wait() {
+                // The reader may still be copying the last of stderr: let it finish, so that
+                // `stderr()` after an exit sees all of it.
+                let _ = self.stderr_done.recv_timeout(Duration::from_secs(5));
                 return Some(status);
             }
             if Instant::now() >= deadline {
