@@ -57,6 +57,9 @@ fn main() -> anyhow::Result<()> {
         }
         println!();
     }
-    println!("lifted {lifted} of {}", 4 * along_cm.len() * across_cm.len());
+    println!(
+        "lifted {lifted} of {}",
+        4 * along_cm.len() * across_cm.len()
+    );
     Ok(())
 }
