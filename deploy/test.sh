@@ -21,7 +21,8 @@ export EQUILOOP_UR_RTDE_PYTHON="$ur_rtde_py"
 step "cargo fmt --check"
 cargo fmt --all -- --check || { echo "test.sh: formatting differs: run 'cargo fmt --all'" >&2; exit 1; }
 step "fake-ur5 needs no libtorch (cargo tree)"
-if cargo tree -p fake-ur5 -e normal,build -i torch-sys >/dev/null 2>&1; then
+fake_deps=$(cargo tree -p fake-ur5 -e normal,build --prefix none)
+if grep -q '^torch-sys ' <<<"$fake_deps"; then
   echo "test.sh: fake-ur5 depends on torch-sys: keep robot-worker's and sim-worker's libraries free of actor, equi and tch (their 'policy' feature)" >&2
   exit 1
 fi
