@@ -8,13 +8,9 @@
 //! cargo run --release -p sim-worker --example grasp_tolerance
 //! ```
 
-use schemas::Env;
-use schemas::{Action, Task};
+use schemas::{Env, Task};
+use sim_worker::grasps::top_grasp_lifts;
 use sim_worker::{SimConfig, SimEnv};
-
-fn act(p: f32, dz: f32) -> Action {
-    Action::from_array([p, 0.0, 0.0, dz, 0.0])
-}
 
 /// Grasps a block whose centre is `(ox, oy)` from the gripper, at yaw `yaw`; true if lifted.
 fn lifts(ox: f32, oy: f32, yaw: f32) -> anyhow::Result<bool> {
@@ -23,16 +19,7 @@ fn lifts(ox: f32, oy: f32, yaw: f32) -> anyhow::Result<bool> {
     env.scene_mut()
         .place_object(0, [0.45 + ox, oy, 0.0255], yaw);
     env.scene_mut().settle_objects(240);
-    for dz in [-1.0, -1.0, -1.0, -0.5] {
-        env.step(act(1.0, dz))?;
-    }
-    env.step(act(-1.0, 0.0))?;
-    for _ in 0..4 {
-        if env.step(act(-1.0, 1.0))?.success {
-            return Ok(true);
-        }
-    }
-    Ok(false)
+    Ok(top_grasp_lifts(&mut env)?)
 }
 
 fn main() -> anyhow::Result<()> {

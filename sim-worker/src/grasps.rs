@@ -2,7 +2,8 @@
 //! range) with the fingers closing while the holding flag was on is a lift attempt, kept when
 //! the flag is still on after it, by the gripper's height at the grasp. And how many failed
 //! episodes end with the fingers closed on nothing for their last ten steps (the policy
-//! never re-opens).
+//! never re-opens). And the scripted top grasp that the grasp-tolerance grid (the
+//! `grasp_tolerance` example) and its tests run: [`top_grasp_lifts`].
 //!
 //! ```
 //! use sim_worker::grasps::GraspTally;
@@ -14,6 +15,10 @@
 //! ```
 
 use std::fmt;
+
+use schemas::{Action, Env};
+
+use crate::{SimEnv, SimError};
 
 /// Gripper heights at the grasp that the tally tells apart, metres (upper bounds).
 const BANDS_M: [f32; 2] = [0.03, 0.05];
@@ -111,4 +116,20 @@ mod tests {
         assert_eq!((t.closed_on_nothing, t.failed), (1, 2));
         assert!(t.to_string().contains("1 of 2"));
     }
+}
+
+/// From the home pose (20 cm up), descends open to a Block Picking block's mid-height (3 × 5 cm
+/// and 2.5 cm), closes, and lifts up to 4 × 5 cm: true once the task's success test holds.
+pub fn top_grasp_lifts(env: &mut SimEnv) -> Result<bool, SimError> {
+    let act = |p: f32, dz: f32| Action::from_array([p, 0.0, 0.0, dz, 0.0]);
+    for dz in [-1.0, -1.0, -1.0, -0.5] {
+        env.step(act(1.0, dz))?;
+    }
+    env.step(act(-1.0, 0.0))?;
+    for _ in 0..4 {
+        if env.step(act(-1.0, 1.0))?.success {
+            return Ok(true);
+        }
+    }
+    Ok(false)
 }

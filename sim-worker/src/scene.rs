@@ -46,6 +46,12 @@ pub const FINGER_TRAVEL_M: f32 = 0.04;
 /// already squeezes with the full grip force.
 const FINGER_STIFFNESS_N_M: f32 = 1000.0;
 const FINGER_DAMPING_N_S_M: f32 = 10.0;
+/// Friction of the finger pads. The Panda's are 1.0, but a grasp at 30–45° of yaw error closes
+/// on the block's edges, where a pad presses on a face at about 45° and friction must reach
+/// tan 45° = 1 to hold. pybullet's friction anchors hold right at that limit; rapier's contacts
+/// slip there and the block squeezes out. 1.1 lifts about as much of the grasp-tolerance grid
+/// as BulletArm does (docs/SIM-FIDELITY.md, "finger friction").
+const FINGER_FRICTION: f32 = 1.1;
 /// Finger closing speed, m/s.
 const FINGER_SPEED_M_S: f32 = 0.25;
 /// Finger pad extent along the closing axis / across it / vertically, metres.
@@ -298,7 +304,7 @@ impl Scene {
                     FINGER_LENGTH_M / 2.0 - FINGERTIP_BELOW_M,
                 ))
                 .mass(FINGER_MASS_KG)
-                .friction(1.0)
+                .friction(FINGER_FRICTION)
                 .friction_combine_rule(FRICTION_COMBINE)
                 .collision_groups(gripper_groups()),
                 Some(body),

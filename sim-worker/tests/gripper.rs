@@ -6,6 +6,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use schemas::Env;
 use schemas::{Action, Task};
+use sim_worker::grasps::top_grasp_lifts;
 use sim_worker::{SimConfig, SimEnv};
 
 fn act(p: f32, dx: f32, dy: f32, dz: f32, dtheta: f32) -> Action {
@@ -77,6 +78,19 @@ fn a_grasped_block_stays_held_through_a_15_cm_lift_and_falls_when_the_gripper_op
     assert!(!open.obs.holding);
     env2.scene_mut().settle_objects(480);
     assert!(block_z(&env2) < 0.03, "fell: {}", block_z(&env2));
+}
+
+#[test]
+fn a_grasp_closing_on_the_edges_of_a_block_at_45_degrees_holds_through_the_lift() {
+    // At 45° of yaw error and off centre across the fingers, each pad presses on a face at
+    // about 45°: BulletArm lifts every one of these (docs/SIM-FIDELITY.md, "finger friction").
+    for across in [0.01, 0.02, 0.03] {
+        let mut env = picking_with_block_at(0.45, across, std::f32::consts::FRAC_PI_4);
+        assert!(
+            top_grasp_lifts(&mut env).unwrap(),
+            "lost the block {across} m across"
+        );
+    }
 }
 
 #[test]
