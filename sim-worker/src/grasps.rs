@@ -81,6 +81,22 @@ impl fmt::Display for GraspTally {
     }
 }
 
+/// From the home pose (20 cm up), descends open to a Block Picking block's mid-height (3 × 5 cm
+/// and 2.5 cm), closes, and lifts up to 4 × 5 cm: true once the task's success test holds.
+pub fn top_grasp_lifts(env: &mut SimEnv) -> Result<bool, SimError> {
+    let act = |p: f32, dz: f32| Action::from_array([p, 0.0, 0.0, dz, 0.0]);
+    for dz in [-1.0, -1.0, -1.0, -0.5] {
+        env.step(act(1.0, dz))?;
+    }
+    env.step(act(-1.0, 0.0))?;
+    for _ in 0..4 {
+        if env.step(act(-1.0, 1.0))?.success {
+            return Ok(true);
+        }
+    }
+    Ok(false)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -116,20 +132,4 @@ mod tests {
         assert_eq!((t.closed_on_nothing, t.failed), (1, 2));
         assert!(t.to_string().contains("1 of 2"));
     }
-}
-
-/// From the home pose (20 cm up), descends open to a Block Picking block's mid-height (3 × 5 cm
-/// and 2.5 cm), closes, and lifts up to 4 × 5 cm: true once the task's success test holds.
-pub fn top_grasp_lifts(env: &mut SimEnv) -> Result<bool, SimError> {
-    let act = |p: f32, dz: f32| Action::from_array([p, 0.0, 0.0, dz, 0.0]);
-    for dz in [-1.0, -1.0, -1.0, -0.5] {
-        env.step(act(1.0, dz))?;
-    }
-    env.step(act(-1.0, 0.0))?;
-    for _ in 0..4 {
-        if env.step(act(-1.0, 1.0))?.success {
-            return Ok(true);
-        }
-    }
-    Ok(false)
 }
