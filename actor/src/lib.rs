@@ -145,13 +145,10 @@ pub fn evaluate<E: Env, P: Policy>(
 /// The first evaluation episode's reset seed: episode E resets with this + E. It is the
 /// upper half of the seeds, and [`training_seed`] keeps every training episode in the lower
 /// half, so no evaluation replays a training scene, whatever the run seed, worker or length.
-/// (Until 2026-12-20 it was 1 000 000, which worker seed 1, run seed 0's second worker, reached
-/// from its fourth episode on; `sim-worker eval --seed 1000000` replays that set.)
 pub const EVAL_SEED: u64 = 1 << 63;
 
 /// The reset seed of a worker's `episode`-th training episode: `worker_seed · 1 000 003 +
-/// episode`, wrapped to the lower half of the seeds (a no-op for any worker seed below 9·10¹²,
-/// so runs before the evaluation seeds moved reset the same scenes).
+/// episode`, wrapped to the lower half of the seeds (a no-op for any worker seed below 9·10¹²).
 pub fn training_seed(worker_seed: u64, episode: u64) -> u64 {
     worker_seed.wrapping_mul(1_000_003).wrapping_add(episode) & !EVAL_SEED
 }

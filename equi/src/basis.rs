@@ -44,7 +44,7 @@ use crate::group::{Element, Rep};
 
 /// Which basis the networks' coefficients are on: bumped whenever the kernels change, so saved
 /// weights of another basis are refused ([`crate::params::load_safetensors`]). 1 was the
-/// orthonormalised span (before 2026-12-18), 2 e2cnn's per-irrep elements.
+/// orthonormalised span, 2 is e2cnn's per-irrep elements.
 pub const BASIS_VERSION: i64 = 2;
 
 /// One Gaussian ring of the harmonic basis.

@@ -49,9 +49,16 @@ const FINGER_DAMPING_N_S_M: f32 = 10.0;
 /// Friction of the finger pads. The Panda's are 1.0, but a grasp at 30–45° of yaw error closes
 /// on the block's edges, where a pad presses on a face at about 45° and friction must reach
 /// tan 45° = 1 to hold. pybullet's friction anchors hold right at that limit; rapier's contacts
-/// slip there and the block squeezes out. 1.1 lifts about as much of the grasp-tolerance grid
-/// as BulletArm does (docs/SIM-FIDELITY.md, "finger friction").
-const FINGER_FRICTION: f32 = 1.1;
+/// slip there and the block squeezes out. With [`FINGER_YIELD_M`], 1.05 agrees with BulletArm
+/// on most of the grasp-tolerance grid (docs/SIM-FIDELITY.md, "finger friction").
+const FINGER_FRICTION: f32 = 1.05;
+/// A descending finger that lands on an object's edge sinks past it when every contact under
+/// it lies within this distance of its inner face, metres; the object's side then meets the
+/// inner face and is pushed in between the fingers. A stand-in for BulletArm's soft finger
+/// contacts and stiff arm, which shove a block aside under a finger that lands up to about
+/// 1.5 cm onto it, where our rigid contacts would stall the hand on top (docs/SIM-FIDELITY.md,
+/// "finger landing").
+const FINGER_YIELD_M: f32 = 0.01;
 /// Finger closing speed, m/s.
 const FINGER_SPEED_M_S: f32 = 0.25;
 /// Finger pad extent along the closing axis / across it / vertically, metres.
@@ -127,6 +134,48 @@ struct Gripper {
     finger_joints: [ImpulseJointHandle; 2],
     /// The finger offset the motors are driving to now, metres.
     commanded_offset: f32,
+}
+
+/// The scene's physics hook: the finger landing of [`FINGER_YIELD_M`].
+struct FingerLanding<'a>(&'a Gripper);
+
+impl PhysicsHooks for FingerLanding<'_> {
+    fn modify_solver_contacts(&self, ctx: &mut ContactModificationContext) {
+        let g = self.0;
+        let Some(i) = (0..2).find(|&i| {
+            let f = g.finger_colliders[i];
+            f == ctx.collider1 || f == ctx.collider2
+        }) else {
+            return;
+        };
+        let on_first = ctx.collider1 == g.finger_colliders[i];
+        let other = if on_first {
+            ctx.rigid_body2
+        } else {
+            ctx.rigid_body1
+        };
+        if !other
+            .and_then(|h| ctx.bodies.get(h))
+            .is_some_and(|b| b.is_dynamic())
+        {
+            return;
+        }
+        let finger = *ctx.bodies[g.fingers[i]].position();
+        let sign = if i == 0 { 1.0 } else { -1.0 };
+        let Some(m) = ctx.rigid_mut() else {
+            return;
+        };
+        if m.normal.z.abs() < 0.7 {
+            return;
+        }
+        let near_inner_face = m.solver_contacts.iter().all(|c| {
+            let p = if on_first { c.anchor1 } else { c.anchor2 };
+            sign * finger.inverse_transform_point(p).x < FINGER_YIELD_M
+        });
+        if near_inner_face {
+            m.solver_contacts.clear();
+        }
+    }
 }
 
 /// A task's physical scene.
@@ -306,6 +355,7 @@ impl Scene {
                 .mass(FINGER_MASS_KG)
                 .friction(FINGER_FRICTION)
                 .friction_combine_rule(FRICTION_COMBINE)
+                .active_hooks(ActiveHooks::MODIFY_SOLVER_CONTACTS)
                 .collision_groups(gripper_groups()),
                 Some(body),
             );
@@ -413,17 +463,23 @@ impl Scene {
         &self.workspace
     }
 
+    /// One physics step, with the scene's hook.
+    fn step_physics(&mut self) {
+        self.world
+            .step_with_events(&FingerLanding(&self.gripper), &());
+    }
+
     /// Runs `n` physics steps with the commands as they are.
     pub fn settle(&mut self, n: usize) {
         for _ in 0..n {
-            self.world.step();
+            self.step_physics();
         }
     }
 
     /// Steps until every object is at rest (or `max` steps passed).
     pub fn settle_objects(&mut self, max: usize) {
         for i in 0..max {
-            self.world.step();
+            self.step_physics();
             if i >= 10 && self.objects.iter().all(|o| self.is_at_rest(o.body)) {
                 return;
             }
@@ -499,7 +555,7 @@ impl Scene {
             if let Some(anchor) = self.world.bodies.get_mut(self.gripper.anchor) {
                 anchor.set_next_kinematic_position(pose);
             }
-            self.world.step();
+            self.step_physics();
         }
         // Arrived or stalled: the hand has stopped moving.
         for i in 0..60 {
@@ -507,7 +563,7 @@ impl Scene {
             if i >= 2 && palm.linvel().length() < 0.005 && palm.angvel().length() < 0.05 {
                 break;
             }
-            self.world.step();
+            self.step_physics();
         }
     }
 
@@ -519,7 +575,7 @@ impl Scene {
         let n = ((target - from).abs() / FINGER_SPEED_M_S / DT).ceil() as usize;
         for k in 1..=n {
             self.command_fingers(from + (target - from) * k as f32 / n as f32);
-            self.world.step();
+            self.step_physics();
         }
         self.command_fingers(target);
         for i in 0..30 {
@@ -531,7 +587,7 @@ impl Scene {
             if i >= 4 && !moving {
                 break;
             }
-            self.world.step();
+            self.step_physics();
         }
     }
 
@@ -543,7 +599,7 @@ impl Scene {
         if let Some(anchor) = self.world.bodies.get_mut(self.gripper.anchor) {
             anchor.set_next_kinematic_position(pose);
         }
-        self.world.step();
+        self.step_physics();
     }
 
     /// Puts the arm's anchor where the hand is, so that nothing is pushed any more (a halted

@@ -94,6 +94,22 @@ fn a_grasp_closing_on_the_edges_of_a_block_at_45_degrees_holds_through_the_lift(
 }
 
 #[test]
+fn a_finger_landing_on_the_blocks_edge_pushes_it_between_the_fingers() {
+    // 2.5 cm off centre along the closing axis the open +x finger (inner face at 4 cm) comes
+    // down 1 cm onto the block's top: it sinks past the edge and the grasp lifts, as in
+    // BulletArm (docs/SIM-FIDELITY.md, "finger landing").
+    let mut env = picking_with_block_at(0.475, 0.0, 0.0);
+    assert!(top_grasp_lifts(&mut env).unwrap());
+    // 3.5 cm off, the finger lands 2 cm onto the top and stands on it.
+    let mut env = picking_with_block_at(0.485, 0.0, 0.0);
+    for _ in 0..4 {
+        env.step(act(1.0, 0.0, 0.0, -1.0, 0.0)).unwrap();
+    }
+    let (g, _) = env.scene().gripper_pose();
+    assert!((g[2] - 0.06).abs() < 0.006, "stands on the block: {g:?}");
+}
+
+#[test]
 fn the_gripper_stops_on_a_block_instead_of_crushing_it() {
     let mut env = picking_with_block_at(0.45, 0.0, 0.0);
     env.step(act(-1.0, 0.0, 0.0, 0.0, 0.0)).unwrap(); // close first: fingers land on the top

@@ -16,11 +16,11 @@
 //! episode's first step, so the correlation of the greedy dθ with the expert's there is ~0 for
 //! an actor that does not. `quick`'s actor (`--dtheta-sign --depth-offset 0.1`) reaches 0.5
 //! on the 20 demonstrations in 400 steps and 0.26 on held-out episodes, where (dx, dy) fit
-//! to MSE 0.005 by step 250 (2026-12-23). With 4 fixed copies it is 0.67 and 0.14; fitting
+//! to MSE 0.005 by step 250. With 4 fixed copies it is 0.67 and 0.14; fitting
 //! dθ on the unrotated samples alone (`--dtheta-on-originals`, `sac.demo_dtheta_rotated =
 //! false`) 0.71 and 0.30, and weighting it 10 too (`--dtheta-weight 10`,
 //! `sac.demo_dtheta_weight`) 0.97 and 0.74, (dx, dy) held out at MSE 0.005 against 0.003;
-//! the clones' greedy success 24, 21 and 29 of 30 (26 with the weight alone; 2026-12-24).
+//! the clones' greedy success 24, 21 and 29 of 30 (26 with the weight alone; docs/BENCHMARKS.md).
 //!
 //! ```text
 //! cargo run --release -p tests --example actor_fit -- --steps 400 --eval 20

@@ -11,7 +11,10 @@ Setup (read-only use of the reference, nothing of it is copied into this reposit
     /tmp/bulletarm-venv/bin/pip install pybullet numpy scipy scikit-image scikit-learn \
         matplotlib attrdict GitPython tqdm
 Run:
-    /tmp/bulletarm-venv/bin/python tests/examples/bulletarm_grasp_tolerance.py /tmp/bulletarm
+    /tmp/bulletarm-venv/bin/python tests/examples/bulletarm_grasp_tolerance.py /tmp/bulletarm [--commanded]
+Offsets are from where the gripper really ends its descent (BulletArm's IK stops it a few
+millimetres from the commanded point), as in our grid; --commanded measures them from the
+commanded point instead.
 """
 import collections
 import collections.abc
@@ -37,17 +40,33 @@ CONFIG = {
 }
 
 
-def lifts(env, dx, dy, yaw):
-    """Places the block at (0.45 + dx, dy) with yaw `yaw`, grasps it from the home pose."""
+def descend(env):
+    """From the home pose, down open to the block's mid-height (4 steps: 3 x 5 cm, 2.5 cm)."""
+    for dz in [-0.05, -0.05, -0.05, -0.025]:
+        env.step(np.array([1.0, 0.0, 0.0, dz, 0.0]))
+
+
+def bottom_offset(env):
+    """Where the gripper really ends after `descend` minus where it was sent, (x, y) metres:
+    BulletArm's IK leaves it a few millimetres short. Measured with the block out of the way."""
+    env.reset()
+    block = env.objects[0].object_id
+    pb.resetBasePositionAndOrientation(block, [0.55, 0.12, 0.025], [0.0, 0.0, 0.0, 1.0])
+    descend(env)
+    ee = pb.getLinkState(env.robot.id, env.robot.end_effector_index)[0]
+    return ee[0] - 0.45, ee[1]
+
+
+def lifts(env, at, dx, dy, yaw):
+    """Places the block at `at` + (dx, dy) with yaw `yaw`, grasps it from the home pose."""
     env.reset()
     block = env.objects[0].object_id
     pose = pb.getQuaternionFromEuler([0.0, 0.0, yaw])
-    pb.resetBasePositionAndOrientation(block, [0.45 + dx, dy, 0.025], pose)
+    pb.resetBasePositionAndOrientation(block, [at[0] + dx, at[1] + dy, 0.025], pose)
     for _ in range(240):
         pb.stepSimulation()
+    descend(env)
     # Actions are physical: open ratio, dx, dy, dz (m), dyaw (rad).
-    for dz in [-0.05, -0.05, -0.05, -0.025]:
-        env.step(np.array([1.0, 0.0, 0.0, dz, 0.0]))
     env.step(np.array([0.0, 0.0, 0.0, 0.0, 0.0]))
     for _ in range(4):
         _, reward, _ = env.step(np.array([0.0, 0.0, 0.0, 0.05, 0.0]))
@@ -57,16 +76,23 @@ def lifts(env, dx, dy, yaw):
 
 
 def main():
-    sys.path.insert(0, sys.argv[1] if len(sys.argv) > 1 else "/tmp/bulletarm")
+    paths = [a for a in sys.argv[1:] if not a.startswith("--")]
+    sys.path.insert(0, paths[0] if paths else "/tmp/bulletarm")
     from helping_hands_rl_envs import env_factory
 
     env = env_factory.createSingleProcessEnv("close_loop_block_picking", CONFIG).env
+    # Offsets are from where the gripper really grasps, as in our grid (and as the agent sees
+    # it: the observation is centred on the gripper), unless --commanded.
+    lag = (0.0, 0.0) if "--commanded" in sys.argv else bottom_offset(env)
+    at = (0.45 + lag[0], lag[1])
+    print(f"offsets from ({at[0]:.4f}, {at[1]:.4f}): the gripper's bottom position "
+          f"{'as commanded' if lag == (0.0, 0.0) else 'as measured'}")
     total = 0
     for yaw_deg in YAWS_DEG:
         print(f"yaw error {yaw_deg}°: rows = offset along y (cm), columns = along x")
         print("      " + "".join(f"{x * 100:5.1f}" for x in OFFSETS_M))
         for dy in OFFSETS_M:
-            cells = [lifts(env, dx, dy, np.radians(yaw_deg)) for dx in OFFSETS_M]
+            cells = [lifts(env, at, dx, dy, np.radians(yaw_deg)) for dx in OFFSETS_M]
             total += sum(cells)
             print(f"{dy * 100:5.1f} " + "".join("    #" if c else "    ." for c in cells), flush=True)
         print()
