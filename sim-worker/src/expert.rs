@@ -1,6 +1,11 @@
 //! The scripted experts (docs/REFERENCE.md §4.4): each moves toward waypoints with steps clipped to
 //! the action ranges and sends its gripper command on the step that arrives.
 //!
+//! They read the objects' true poses at every step and re-aim at them, so each keeps only its
+//! task's [`Progress`] (which phase, which waypoint), where the robot's experts plan a list of
+//! waypoints from one camera look and follow it (`robot_worker::task::expert::Plan`). Both
+//! step with the shared rule, `schemas::expert::step_toward`.
+//!
 //! One deliberate change: the picking and bowl experts align the gripper with the block's
 //! nearest face pair (the block's yaw reduced by its 90° symmetry toward the current yaw), where
 //! the reference turns to the raw Euler yaw; this only shortens the turn.
@@ -15,9 +20,9 @@ use schemas::{Action, PhysicalAction};
 use crate::objects::Kind;
 use crate::scene::Scene;
 
-/// Where in its script an expert is.
+/// How far through its task an expert is.
 #[derive(Clone, Debug, PartialEq, Default)]
-pub(crate) enum Plan {
+pub(crate) enum Progress {
     /// Stateless (Block Picking) or not started.
     #[default]
     Idle,
@@ -95,12 +100,16 @@ pub(crate) fn block_picking(scene: &Scene) -> Option<Action> {
 /// pre-push point is pulled in (down to 5 cm behind the block, still clear of it) so that it
 /// stays 9 cm inside the tray centre, and a waypoint the gripper stalls short of (it moved
 /// under 1 mm in the last step) counts as reached.
-pub(crate) fn block_pushing(scene: &Scene, goal: [f32; 2], plan: &mut Plan) -> Option<Action> {
+pub(crate) fn block_pushing(
+    scene: &Scene,
+    goal: [f32; 2],
+    progress: &mut Progress,
+) -> Option<Action> {
     let block = scene.object_pose(0)?;
     let z_min = scene.workspace().min[2];
     let centre = scene.workspace().centre();
     let (pos, yaw) = scene.gripper_pose();
-    if !matches!(plan, Plan::Push { next, .. } if *next < 3) {
+    if !matches!(progress, Progress::Push { next, .. } if *next < 3) {
         let (dx, dy) = (goal[0] - block.position[0], goal[1] - block.position[1]);
         let n = (dx * dx + dy * dy).sqrt().max(1e-6);
         let (ux, uy) = (dx / n, dy / n);
@@ -113,7 +122,7 @@ pub(crate) fn block_pushing(scene: &Scene, goal: [f32; 2], plan: &mut Plan) -> O
             d -= 0.005;
         }
         let pre = behind(d);
-        *plan = Plan::Push {
+        *progress = Progress::Push {
             waypoints: [
                 [pre[0], pre[1], z_min + 0.10],
                 [pre[0], pre[1], z_min + 0.02],
@@ -128,12 +137,12 @@ pub(crate) fn block_pushing(scene: &Scene, goal: [f32; 2], plan: &mut Plan) -> O
             last: None,
         };
     }
-    let Plan::Push {
+    let Progress::Push {
         waypoints,
         yaw: yaw_t,
         next,
         last,
-    } = plan
+    } = progress
     else {
         return None;
     };
@@ -144,8 +153,8 @@ pub(crate) fn block_pushing(scene: &Scene, goal: [f32; 2], plan: &mut Plan) -> O
     if stalled {
         *next += 1;
         if *next >= 3 {
-            *plan = Plan::Idle;
-            return block_pushing(scene, goal, plan);
+            *progress = Progress::Idle;
+            return block_pushing(scene, goal, progress);
         }
     }
     *last = Some(pos);
@@ -159,19 +168,19 @@ pub(crate) fn block_pushing(scene: &Scene, goal: [f32; 2], plan: &mut Plan) -> O
 
 /// Block in Bowl: pre-grasp 10 cm above the block, grasp, lift 10 cm, to 10 cm above the bowl,
 /// open on arrival; loop.
-pub(crate) fn block_in_bowl(scene: &Scene, plan: &mut Plan) -> Option<Action> {
+pub(crate) fn block_in_bowl(scene: &Scene, progress: &mut Progress) -> Option<Action> {
     let block = scene.object_pose(0)?;
     let bowl = scene.object_pose(1)?;
     let holding = scene.held_object() == Some(0);
     let (_, yaw) = scene.gripper_pose();
     let yaw_t = nearest_equivalent(block.yaw, FRAC_PI_2, yaw);
-    if !matches!(plan, Plan::Bowl { .. }) {
-        *plan = Plan::Bowl {
+    if !matches!(progress, Progress::Bowl { .. }) {
+        *progress = Progress::Bowl {
             phase: BowlPhase::PreGrasp,
             lift: block.position,
         };
     }
-    let Plan::Bowl { phase, lift } = plan else {
+    let Progress::Bowl { phase, lift } = progress else {
         return None;
     };
     if matches!(phase, BowlPhase::Lift | BowlPhase::Release) && !holding {
@@ -217,32 +226,32 @@ pub(crate) fn block_in_bowl(scene: &Scene, plan: &mut Plan) -> Option<Action> {
 /// U[−0.02, 0] m, a random yaw U[−π/2, π/2); open on the way, close on arrival, lift to 0.2 m.
 pub(crate) fn clutter_grasping(
     scene: &Scene,
-    plan: &mut Plan,
+    progress: &mut Progress,
     rng: &mut ChaCha8Rng,
 ) -> Option<Action> {
-    let valid = |p: &Plan| match p {
-        Plan::Clutter { object, .. } => *object < scene.objects().len(),
+    let valid = |p: &Progress| match p {
+        Progress::Clutter { object, .. } => *object < scene.objects().len(),
         _ => false,
     };
-    if !valid(plan) {
+    if !valid(progress) {
         let tops = top_objects(scene);
         if tops.is_empty() {
             return None;
         }
         let object = tops[rng.random_range(0..tops.len())];
-        *plan = Plan::Clutter {
+        *progress = Progress::Clutter {
             object,
             yaw: rng.random_range(-FRAC_PI_2..FRAC_PI_2),
             dz: rng.random_range(-0.02..0.0),
             lifting: None,
         };
     }
-    let Plan::Clutter {
+    let Progress::Clutter {
         object,
         yaw,
         dz,
         lifting,
-    } = plan
+    } = progress
     else {
         return None;
     };
@@ -252,7 +261,7 @@ pub(crate) fn clutter_grasping(
         let (a, reached) = toward(scene, lift, g_yaw, 0.0, 0.0);
         if reached {
             // The attempt is over (a success ends the episode first): choose again next step.
-            *plan = Plan::Idle;
+            *progress = Progress::Idle;
         }
         return Some(a);
     }

@@ -41,7 +41,7 @@ use rapier3d::prelude::Rotation;
 use schemas::{Action, Observation, ObservationError, Task};
 use schemas::{Env, Step};
 
-use crate::expert::Plan;
+use crate::expert::Progress;
 pub use crate::render::Renderer;
 use crate::scene::Scene;
 
@@ -123,7 +123,7 @@ pub struct SimEnv {
     steps: u32,
     /// Block Pushing's goal centre, world (x, y).
     goal: Option<[f32; 2]>,
-    plan: Plan,
+    progress: Progress,
     planner_rng: ChaCha8Rng,
     /// Clutter Grasping keeps its objects across episodes (docs/REFERENCE.md §4.3): attempts since
     /// the scene was built, and whether it must be rebuilt at the next reset.
@@ -140,7 +140,7 @@ impl SimEnv {
             scene: Scene::new(cfg.workspace),
             steps: 0,
             goal: None,
-            plan: Plan::Idle,
+            progress: Progress::Idle,
             planner_rng: ChaCha8Rng::seed_from_u64(0),
             clutter_attempts: 0,
             rebuild: true,
@@ -366,7 +366,7 @@ impl Env for SimEnv {
             self.clutter_attempts += 1;
         }
         self.steps = 0;
-        self.plan = Plan::Idle;
+        self.progress = Progress::Idle;
         self.observe()
     }
 
@@ -387,7 +387,7 @@ impl Env for SimEnv {
         let valid = self.valid();
         if let (true, Task::ClutterGrasping, Some(i)) = (success, self.cfg.task, held) {
             self.scene.remove_object(i);
-            self.plan = Plan::Idle;
+            self.progress = Progress::Idle;
         }
         if !valid {
             self.rebuild = true;
@@ -407,11 +407,11 @@ impl Env for SimEnv {
             Task::BlockPicking => expert::block_picking(&self.scene),
             Task::BlockPushing => {
                 let goal = self.goal?;
-                expert::block_pushing(&self.scene, goal, &mut self.plan)
+                expert::block_pushing(&self.scene, goal, &mut self.progress)
             }
-            Task::BlockInBowl => expert::block_in_bowl(&self.scene, &mut self.plan),
+            Task::BlockInBowl => expert::block_in_bowl(&self.scene, &mut self.progress),
             Task::ClutterGrasping => {
-                expert::clutter_grasping(&self.scene, &mut self.plan, &mut self.planner_rng)
+                expert::clutter_grasping(&self.scene, &mut self.progress, &mut self.planner_rng)
             }
         }
     }
