@@ -5,6 +5,8 @@
 
 use std::path::{Path, PathBuf};
 
+use crate::plot::Snapshot;
+
 /// Why a run's snapshot evaluations could not be read.
 #[derive(Debug, thiserror::Error)]
 pub enum EvalsError {
@@ -90,6 +92,27 @@ pub fn env_steps_at(run: &Path, sgd_steps: &[u64]) -> Result<Vec<u64>, EvalsErro
             Ok(env.saturating_sub(demonstrations))
         })
         .collect()
+}
+
+/// `run`'s evaluated snapshots ([`read_run`]), each with the env steps the run had taken by
+/// then ([`env_steps_at`]) when `env_axis`, else without.
+pub fn snapshots(run: &Path, env_axis: bool) -> Result<Vec<Snapshot>, EvalsError> {
+    let points = read_run(run)?;
+    let env_steps: Vec<Option<u64>> = if env_axis {
+        let steps: Vec<u64> = points.iter().map(|(s, _)| *s).collect();
+        env_steps_at(run, &steps)?.into_iter().map(Some).collect()
+    } else {
+        vec![None; points.len()]
+    };
+    Ok(points
+        .into_iter()
+        .zip(env_steps)
+        .map(|((sgd_step, success), env_step)| Snapshot {
+            sgd_step,
+            success,
+            env_step,
+        })
+        .collect())
 }
 
 #[cfg(test)]

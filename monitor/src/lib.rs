@@ -6,7 +6,8 @@
 //! figures offline, with mean ± standard error over runs when given several files;
 //! `monitor eval-curve <run>...` draws greedy success against env steps from the evaluated
 //! actor snapshots ([`evals`]); `monitor summary <run>...` prints finished runs' results as
-//! a Markdown table ([`summary`]); `monitor --run R control <command>` sends the run a
+//! a Markdown table ([`summary`]); [`comparison`] draws the paper-style comparison figure the
+//! `experiment` binary writes; `monitor --run R control <command>` sends the run a
 //! command ([`control`]).
 //!
 //! It never slows the run: it only subscribes, every service it reads overwrites (or, for
@@ -23,6 +24,7 @@
 //! assert_eq!(c.se[0], Some(0.5));
 //! ```
 
+pub mod comparison;
 pub mod control;
 pub mod evals;
 pub mod live;

@@ -163,36 +163,13 @@ fn plot(files: &[PathBuf], out: &std::path::Path, bins: usize) -> Result<()> {
 
 /// `monitor eval-curve`: the snapshots' greedy success over the runs, against SGD or env steps.
 fn eval_curve(runs: &[PathBuf], out: &std::path::Path, x: XAxis) -> Result<()> {
-    let points = runs
-        .iter()
-        .map(|r| monitor::evals::read_run(r))
-        .collect::<Result<Vec<_>, _>>()
-        .context("read the snapshot evaluations")?;
     let snapshots = runs
         .iter()
-        .zip(points)
-        .map(|(r, p)| {
-            let env_steps = match x {
-                XAxis::Sgd => vec![None; p.len()],
-                XAxis::Env => {
-                    let steps: Vec<u64> = p.iter().map(|(s, _)| *s).collect();
-                    monitor::evals::env_steps_at(r, &steps)?
-                        .into_iter()
-                        .map(Some)
-                        .collect()
-                }
-            };
-            Ok(p.into_iter()
-                .zip(env_steps)
-                .map(|((sgd_step, success), env_step)| plot::Snapshot {
-                    sgd_step,
-                    success,
-                    env_step,
-                })
-                .collect())
-        })
-        .collect::<Result<Vec<Vec<_>>, monitor::evals::EvalsError>>()
-        .context("read the env steps at the snapshots (or plot with --x sgd)")?;
+        .map(|r| monitor::evals::snapshots(r, matches!(x, XAxis::Env)))
+        .collect::<Result<Vec<_>, _>>()
+        .context(
+            "read the snapshot evaluations and the env steps at them (or plot with --x sgd)",
+        )?;
     plot::eval_curve(&snapshots, out).context("render the evaluation curve")?;
     println!("wrote {}", out.display());
     Ok(())
