@@ -163,7 +163,8 @@ fn networks(only: Option<&str>) -> Vec<(String, NetConfig)> {
             other => format!("{other:?}"),
         };
         let cfg = NetConfig {
-            arch,
+            actor_arch: arch,
+            critic_arch: arch,
             n_hidden: n,
             dtheta_sign: false,
             compute: Compute::default(),
@@ -200,7 +201,7 @@ fn bench_network(
         equi::params::num_parameters(&actor_vs),
         equi::params::num_parameters(&critic_vs)
     );
-    let equivariant = matches!(cfg.arch, Architecture::Equivariant(_));
+    let equivariant = matches!(cfg.actor_arch, Architecture::Equivariant(_));
     let net_modes: Vec<(&str, Compute)> = modes
         .iter()
         .copied()

@@ -26,7 +26,8 @@
 //! tch::manual_seed(0);
 //! // Defaults: the reference's dθ (invariant), channels-last encoder convolutions in bf16
 //! // where the CPU has it natively, else fp32 (models::fast_compute), oneDNN inference.
-//! let cfg = NetConfig { arch: Architecture::Equivariant(Group::Dihedral(4)), n_hidden: 8, ..Default::default() };
+//! let d4 = Architecture::Equivariant(Group::Dihedral(4));
+//! let cfg = NetConfig { actor_arch: d4, critic_arch: d4, n_hidden: 8, ..Default::default() };
 //! // Readable, stable parameter names: "actor.enc.conv1.weight", "critic.q1.conv2.bias", ...
 //! let actor_vs = VarStore::new(Device::Cpu);
 //! let actor = models::actor(&(actor_vs.root() / "actor"), &cfg).unwrap();

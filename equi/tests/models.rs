@@ -170,7 +170,8 @@ fn sampling_is_squashed_and_its_log_prob_is_corrected() {
     tch::manual_seed(11);
     let vs = VarStore::new(Device::Cpu);
     let cfg = NetConfig {
-        arch: Architecture::Equivariant(Group::Cyclic(4)),
+        actor_arch: Architecture::Equivariant(Group::Cyclic(4)),
+        critic_arch: Architecture::Equivariant(Group::Cyclic(4)),
         n_hidden: 8,
         dtheta_sign: false,
         compute: equi::nn::Compute::default(),
@@ -270,7 +271,8 @@ fn parameters_round_trip_through_safetensors_and_the_flat_vector() {
     let _rng = rng_lock();
     tch::manual_seed(5);
     let cfg = NetConfig {
-        arch: Architecture::Equivariant(Group::Dihedral(4)),
+        actor_arch: Architecture::Equivariant(Group::Dihedral(4)),
+        critic_arch: Architecture::Equivariant(Group::Dihedral(4)),
         n_hidden: 8,
         dtheta_sign: false,
         compute: equi::nn::Compute::default(),
@@ -350,7 +352,8 @@ fn parameters_round_trip_through_safetensors_and_the_flat_vector() {
 fn soft_update_moves_the_target_by_tau() {
     let _rng = rng_lock();
     let cfg = NetConfig {
-        arch: Architecture::Equivariant(Group::Cyclic(4)),
+        actor_arch: Architecture::Equivariant(Group::Cyclic(4)),
+        critic_arch: Architecture::Equivariant(Group::Cyclic(4)),
         n_hidden: 8,
         dtheta_sign: false,
         compute: equi::nn::Compute::default(),
@@ -385,7 +388,8 @@ fn the_action_gradient_needs_no_graph_through_the_critic_encoder() {
         Architecture::Ferm,
     ] {
         let cfg = NetConfig {
-            arch,
+            actor_arch: arch,
+            critic_arch: arch,
             n_hidden: 8,
             dtheta_sign: false,
             compute: equi::nn::Compute::default(),
@@ -430,7 +434,8 @@ fn baselines_have_the_reference_shapes() {
     let a = Tensor::zeros([2, 5], tch::kind::FLOAT_CPU);
     for arch in [Architecture::Cnn, Architecture::Ferm] {
         let cfg = NetConfig {
-            arch,
+            actor_arch: arch,
+            critic_arch: arch,
             n_hidden: 64,
             dtheta_sign: false,
             compute: equi::nn::Compute::default(),
@@ -567,7 +572,8 @@ fn bf16_models_are_equivariant_to_bf16_precision() {
     let _rng = rng_lock();
     tch::manual_seed(13);
     let cfg = NetConfig {
-        arch: Architecture::Equivariant(Group::Dihedral(4)),
+        actor_arch: Architecture::Equivariant(Group::Dihedral(4)),
+        critic_arch: Architecture::Equivariant(Group::Dihedral(4)),
         n_hidden: 8,
         compute: models::BF16_COMPUTE,
         ..Default::default()
@@ -660,10 +666,59 @@ fn a_depth_offset_shifts_the_depth_channel_only_and_keeps_equivariance() {
     }
 
     let cnn = NetConfig {
-        arch: Architecture::Cnn,
+        actor_arch: Architecture::Cnn,
+        critic_arch: Architecture::Cnn,
         ..offset
     };
     let err = models::actor(&(vs.root() / "cnn"), &cnn).unwrap_err();
     assert!(err.to_string().contains("depth offset"), "{err}");
     assert!(models::critic(&(vs.root() / "cnn_q"), &cnn).is_err());
+}
+
+#[test]
+fn the_mixed_models_pair_one_equivariant_network_with_a_cnn() {
+    let _rng = rng_lock();
+    tch::manual_seed(13);
+    let quarter = Group::Dihedral(4).element_at_angle(false, std::f64::consts::FRAC_PI_2);
+    let s = obs(2);
+    let gs = transform_image(&s, &quarter).unwrap();
+    let a = Tensor::rand([2, 5], tch::kind::FLOAT_CPU) * 2.0 - 1.0;
+    let ga = act_on_action(&quarter, &a, false).unwrap();
+    for (model, equivariant_actor) in [
+        (schemas::Model::EquiActor, true),
+        (schemas::Model::EquiCritic, false),
+    ] {
+        let mut cfg = schemas::RunConfig::default();
+        cfg.network.model = model;
+        cfg.network.n_hidden = 8;
+        let net = NetConfig {
+            compute: equi::nn::Compute::default(),
+            ..models::net_config(&cfg)
+        };
+        let vs = VarStore::new(Device::Cpu);
+        let actor = models::actor(&(vs.root() / "actor"), &net).unwrap();
+        let critic = models::critic(&(vs.root() / "critic"), &net).unwrap();
+        let mean = actor.forward(&s).unwrap().0;
+        let actor_err = rel_err(
+            &actor.forward(&gs).unwrap().0,
+            &act_on_action(&quarter, &mean, false).unwrap(),
+        );
+        let critic_err = rel_err(
+            &critic.forward(&gs, &ga).unwrap().0,
+            &critic.forward(&s, &a).unwrap().0,
+        );
+        let (equi_err, cnn_err) = if equivariant_actor {
+            (actor_err, critic_err)
+        } else {
+            (critic_err, actor_err)
+        };
+        assert!(
+            equi_err <= EXACT,
+            "{model}: the equivariant half is off by {equi_err}"
+        );
+        assert!(
+            cnn_err > 1e-3,
+            "{model}: the CNN half is equivariant ({cnn_err})"
+        );
+    }
 }

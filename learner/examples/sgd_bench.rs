@@ -110,7 +110,8 @@ fn main() -> Result<()> {
     let mut buffer = filled_buffer(&args, &mut rng)?;
     let device = tch::Device::Cpu;
     let net = NetConfig {
-        arch: Architecture::Equivariant(Group::Dihedral(4)),
+        actor_arch: Architecture::Equivariant(Group::Dihedral(4)),
+        critic_arch: Architecture::Equivariant(Group::Dihedral(4)),
         n_hidden: args.n_hidden,
         ..NetConfig::default()
     };

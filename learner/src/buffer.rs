@@ -84,6 +84,28 @@ pub struct Batch {
     pub entry: Vec<usize>,
 }
 
+impl Batch {
+    /// Rot-RAD (docs/REFERENCE.md §3.2): each sample turned by a fresh θ ~ U[0, 2π), its obs
+    /// and next obs by the same θ, its action's (dx, dy) with them; `angle` adds θ.
+    pub fn rotate_each(&mut self, rng: &mut impl Rng) {
+        let n = self.side * self.side;
+        let mut src = vec![0.0; n];
+        for i in 0..self.len {
+            let theta = rng.random_range(0.0..std::f32::consts::TAU);
+            for images in [&mut self.obs, &mut self.next_obs] {
+                let image = &mut images[i * n..(i + 1) * n];
+                src.copy_from_slice(image);
+                rotate_image(&src, self.side, theta, image);
+            }
+            let a = &mut self.action[i * 5..(i + 1) * 5];
+            let mut stored = [0.0; 5];
+            stored.copy_from_slice(a);
+            a.copy_from_slice(&rotate_action(stored, theta));
+            self.angle[i] += theta;
+        }
+    }
+}
+
 /// FIFO ring of compact transitions with their augmentation angles. It archives with rkyv
 /// as it is (the compact storage is the checkpoint format; see `crate::state`).
 #[derive(rkyv::Archive, rkyv::Serialize, rkyv::Deserialize)]
@@ -616,5 +638,48 @@ mod tests {
         assert!(buf.is_empty());
         buf.push(&t(ok, [0.0; 5]), &mut rng).unwrap();
         assert_eq!(buf.len(), 1);
+    }
+
+    #[test]
+    fn rot_rad_turns_each_sample_by_its_own_angle_and_obs_with_next_obs() {
+        let mut buf = ReplayBuffer::new(10, 0, 8);
+        let obs = image(8, 0.0);
+        let t = TransitionIn {
+            obs: &obs,
+            holding: false,
+            action: [0.0, 1.0, 0.0, 0.0, 0.0],
+            reward: 0.0,
+            done: false,
+            next_obs: &obs,
+            next_holding: false,
+            is_expert: false,
+        };
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        buf.push(&t, &mut rng).unwrap();
+        let mut b = Batch::default();
+        buf.sample_into(4, &mut rng, &mut b);
+        let stored = b.clone();
+        b.rotate_each(&mut rng);
+        let mut angles = b.angle.clone();
+        angles.dedup();
+        assert_eq!(angles.len(), 4, "a fresh angle per sample: {angles:?}");
+        let mut expect = vec![0.0; 64];
+        for (i, &theta) in b.angle.iter().enumerate() {
+            let at = i * 64..(i + 1) * 64;
+            rotate_image(&stored.obs[at.clone()], 8, theta, &mut expect);
+            assert_eq!(
+                b.obs[at.clone()],
+                expect[..],
+                "sample {i} turned by its angle"
+            );
+            assert_eq!(
+                b.next_obs[at.clone()],
+                expect[..],
+                "next obs turned with it"
+            );
+            let (sin, cos) = theta.sin_cos();
+            assert!((b.action[i * 5 + 1] - cos).abs() < 1e-5);
+            assert!((b.action[i * 5 + 2] - sin).abs() < 1e-5);
+        }
     }
 }

@@ -58,7 +58,7 @@ fn main() -> anyhow::Result<()> {
     }
     let request = args.device.parse().context("--device")?;
     let compute = learner::Compute::new(request, args.threads).context("choosing the device")?;
-    let mut net = equi::models::net_config(&cfg)?;
+    let mut net = equi::models::net_config(&cfg);
     net.compute = equi::models::fast_compute(compute.device.tch());
     std::fs::create_dir_all(&run_dir).with_context(|| format!("creating {}", run_dir.display()))?;
     learner::checkpoint::replace_file(&run_dir.join("config.toml"), cfg.to_toml().as_bytes())

@@ -63,8 +63,7 @@ pub struct SacHyper {
 }
 
 impl From<&SacConfig> for SacHyper {
-    /// The configuration's values; the demonstration loss only for SACfD (the learner
-    /// refuses the algorithms it does not run before it gets here).
+    /// The configuration's values; the demonstration loss only for SACfD.
     fn from(c: &SacConfig) -> Self {
         SacHyper {
             lr_actor: c.actor_lr,

@@ -146,7 +146,7 @@ fn act(args: &Args) -> anyhow::Result<()> {
         max_episode_steps: cfg.env.max_episode_steps,
         gamma: cfg.sac.gamma,
         seed: cfg.run.seed.wrapping_mul(7919),
-        net: equi::models::net_config(&cfg)?,
+        net: equi::models::net_config(&cfg),
         device: tch::Device::Cpu,
         // The robot never waits for SGD (paper §5: SGD runs while the arm moves).
         pace: bus::rate::Pace {
@@ -208,7 +208,7 @@ fn eval(
     let (robot, cfg) = load_configs(args)?;
     tch::set_num_threads(1);
     let mut policy =
-        actor::worker::NetPolicy::new(&equi::models::net_config(&cfg)?, tch::Device::Cpu)?;
+        actor::worker::NetPolicy::new(&equi::models::net_config(&cfg), tch::Device::Cpu)?;
     policy
         .load_file(weights)
         .with_context(|| format!("loading {}", weights.display()))?;

@@ -146,7 +146,7 @@ fn act(args: &Args) -> anyhow::Result<()> {
             .seed
             .wrapping_mul(7919)
             .wrapping_add(u64::from(args.worker)),
-        net: equi::models::net_config(&cfg)?,
+        net: equi::models::net_config(&cfg),
         device: tch::Device::Cpu,
         pace: bus::rate::Pace {
             update_to_data: cfg.sac.update_to_data,
@@ -181,7 +181,7 @@ fn eval(
     stochastic: bool,
 ) -> anyhow::Result<()> {
     let mut policy =
-        actor::worker::NetPolicy::new(&equi::models::net_config(cfg)?, tch::Device::Cpu)?;
+        actor::worker::NetPolicy::new(&equi::models::net_config(cfg), tch::Device::Cpu)?;
     policy
         .load_file(weights)
         .with_context(|| format!("loading {}", weights.display()))?;

@@ -224,7 +224,7 @@ fn build_actor(args: &Args, vs: &mut tch::nn::VarStore) -> anyhow::Result<Box<dy
         Some(path) => {
             let state = learner::state::LearnerState::load(path)?;
             let cfg = schemas::RunConfig::from_toml_str(&state.config_toml, path)?;
-            let actor = equi::models::actor(&vs.root(), &equi::models::net_config(&cfg)?)?;
+            let actor = equi::models::actor(&vs.root(), &equi::models::net_config(&cfg))?;
             equi::params::load_flat(vs, &state.actor)?;
             actor
         }
@@ -233,7 +233,7 @@ fn build_actor(args: &Args, vs: &mut tch::nn::VarStore) -> anyhow::Result<Box<dy
                 n_hidden: args.n_hidden,
                 depth_offset: args.depth_offset,
                 dtheta_sign: args.dtheta_sign,
-                arch: equi::models::Architecture::Equivariant(if args.c4 {
+                actor_arch: equi::models::Architecture::Equivariant(if args.c4 {
                     equi::group::Group::Cyclic(4)
                 } else {
                     equi::group::Group::Dihedral(4)

@@ -1,6 +1,6 @@
 //! Every spec under deploy/experiments/ loads, and each of its runs' configs (the preset, the
 //! task and the method's overrides, as run-sim.sh builds them) is a valid config whose
-//! networks this build can make: a spec cannot fail hours into its grid on a typo.
+//! networks this build makes: a spec cannot fail hours into its grid on a typo.
 #![allow(clippy::unwrap_used)]
 
 use std::path::Path;
@@ -23,7 +23,10 @@ fn every_experiment_spec_gives_valid_configs_for_all_its_runs() {
                 sets.push(format!("env.task={}", task.name()));
                 let cfg = schemas::RunConfig::with_overrides(Some(&preset), &sets)
                     .unwrap_or_else(|e| panic!("{}: {}: {e}", path.display(), method.name));
-                equi::models::net_config(&cfg)
+                let net = equi::models::net_config(&cfg);
+                let vs = tch::nn::VarStore::new(tch::Device::Cpu);
+                equi::models::actor(&(vs.root() / "actor"), &net)
+                    .and_then(|_| equi::models::critic(&(vs.root() / "critic"), &net))
                     .unwrap_or_else(|e| panic!("{}: {}: {e}", path.display(), method.name));
             }
         }

@@ -451,7 +451,7 @@ mod tests {
             max_episode_steps: 50,
             gamma: 0.99,
             seed: 0,
-            net: net_config(&schemas::RunConfig::default()).unwrap(),
+            net: net_config(&schemas::RunConfig::default()),
             device: tch::Device::Cpu,
             pace: Pace {
                 update_to_data: 1.0,

@@ -117,7 +117,7 @@ mod tests {
         let mut cfg = schemas::RunConfig::default();
         cfg.network.n_hidden = 8;
         cfg.network.dtheta_sign = dtheta_sign;
-        let net = net_config(&cfg).unwrap();
+        let net = net_config(&cfg);
         tch::manual_seed(3);
         let vs = VarStore::new(tch::Device::Cpu);
         let actor = equi::models::actor(&vs.root(), &net).unwrap();

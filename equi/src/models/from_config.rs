@@ -2,13 +2,8 @@
 
 use super::{Architecture, NetConfig};
 
-/// Why a configuration names networks this build cannot make.
-#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("[network] model = '{0}' is not available yet: use 'equi', 'cnn' or 'ferm'")]
-pub struct UnsupportedModel(pub &'static str);
-
 /// The `equi` networks a run configuration asks for.
-pub fn net_config(cfg: &schemas::RunConfig) -> Result<NetConfig, UnsupportedModel> {
+pub fn net_config(cfg: &schemas::RunConfig) -> NetConfig {
     use crate::group::Group as G;
     use schemas::{Group, Model};
     let group = match cfg.network.group {
@@ -19,19 +14,20 @@ pub fn net_config(cfg: &schemas::RunConfig) -> Result<NetConfig, UnsupportedMode
         Group::So2 => G::So2 { max_freq: 3 },
         Group::O2 => G::O2 { max_freq: 3 },
     };
-    let arch = match cfg.network.model {
-        Model::Equi => Architecture::Equivariant(group),
-        Model::Cnn => Architecture::Cnn,
-        Model::Ferm => Architecture::Ferm,
-        other @ (Model::EquiActor | Model::EquiCritic) => {
-            return Err(UnsupportedModel(other.name()));
-        }
+    let equi = Architecture::Equivariant(group);
+    let (actor_arch, critic_arch) = match cfg.network.model {
+        Model::Equi => (equi, equi),
+        Model::EquiActor => (equi, Architecture::Cnn),
+        Model::EquiCritic => (Architecture::Cnn, equi),
+        Model::Cnn => (Architecture::Cnn, Architecture::Cnn),
+        Model::Ferm => (Architecture::Ferm, Architecture::Ferm),
     };
-    Ok(NetConfig {
-        arch,
+    NetConfig {
+        actor_arch,
+        critic_arch,
         n_hidden: i64::from(cfg.network.n_hidden),
         dtheta_sign: cfg.network.dtheta_sign,
         depth_offset: cfg.network.depth_offset,
         ..NetConfig::default()
-    })
+    }
 }

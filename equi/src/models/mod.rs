@@ -7,7 +7,8 @@
 //! ```
 //! use equi::group::Group;
 //! use equi::models::{self, Architecture, NetConfig};
-//! let cfg = NetConfig { arch: Architecture::Equivariant(Group::Dihedral(4)), n_hidden: 8, ..Default::default() };
+//! let d4 = Architecture::Equivariant(Group::Dihedral(4));
+//! let cfg = NetConfig { actor_arch: d4, critic_arch: d4, n_hidden: 8, ..Default::default() };
 //! let vs = tch::nn::VarStore::new(tch::Device::Cpu);
 //! let actor = models::actor(&(vs.root() / "actor"), &cfg).unwrap();
 //! let critic = models::critic(&(vs.root() / "critic"), &cfg).unwrap();
@@ -25,7 +26,7 @@ pub mod cnn;
 pub mod equivariant;
 mod from_config;
 
-pub use from_config::{UnsupportedModel, net_config};
+pub use from_config::net_config;
 
 use tch::{Kind, Tensor, nn};
 
@@ -60,7 +61,11 @@ pub enum Architecture {
 /// How to build an actor or a critic.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct NetConfig {
-    pub arch: Architecture,
+    /// The actor's network family.
+    pub actor_arch: Architecture,
+    /// The critic's: the same as the actor's but in the paper's mixed models (`equi_actor`:
+    /// an equivariant actor with a CNN critic; `equi_critic`: the reverse).
+    pub critic_arch: Architecture,
     /// Width of the equivariant encoder (the reference's 64; must be a multiple of 8).
     pub n_hidden: i64,
     /// Treat dθ as the sign representation under reflections (geometrically right); the
@@ -119,7 +124,8 @@ fn cpu_has_native_bf16() -> bool {
 impl Default for NetConfig {
     fn default() -> Self {
         NetConfig {
-            arch: Architecture::Equivariant(Group::Dihedral(4)),
+            actor_arch: Architecture::Equivariant(Group::Dihedral(4)),
+            critic_arch: Architecture::Equivariant(Group::Dihedral(4)),
             n_hidden: 64,
             dtheta_sign: false,
             compute: fast_compute(tch::Device::Cpu),
@@ -202,12 +208,12 @@ pub fn squashed_gaussian(mean: &Tensor, log_std: &Tensor, noise: &Tensor) -> Res
 
 /// Builds the actor for `cfg`.
 pub fn actor(p: &nn::Path, cfg: &NetConfig) -> Result<Box<dyn SacActor>> {
-    let actor: Box<dyn SacActor> = match cfg.arch {
+    let actor: Box<dyn SacActor> = match cfg.actor_arch {
         Architecture::Equivariant(group) => Box::new(
             EquiActor::new(p, group, cfg.n_hidden, cfg.dtheta_sign)?
                 .with_depth_offset(cfg.depth_offset),
         ),
-        _ if cfg.depth_offset != 0.0 => return Err(no_depth_offset(cfg)),
+        arch if cfg.depth_offset != 0.0 => return Err(no_depth_offset(cfg, arch)),
         Architecture::Cnn => Box::new(CnnActor::new(p)?),
         Architecture::Ferm => Box::new(FermActor::new(p)?),
     };
@@ -217,12 +223,12 @@ pub fn actor(p: &nn::Path, cfg: &NetConfig) -> Result<Box<dyn SacActor>> {
 
 /// Builds the critic for `cfg`.
 pub fn critic(p: &nn::Path, cfg: &NetConfig) -> Result<Box<dyn SacCritic>> {
-    let critic: Box<dyn SacCritic> = match cfg.arch {
+    let critic: Box<dyn SacCritic> = match cfg.critic_arch {
         Architecture::Equivariant(group) => Box::new(
             EquiCritic::new(p, group, cfg.n_hidden, cfg.dtheta_sign)?
                 .with_depth_offset(cfg.depth_offset),
         ),
-        _ if cfg.depth_offset != 0.0 => return Err(no_depth_offset(cfg)),
+        arch if cfg.depth_offset != 0.0 => return Err(no_depth_offset(cfg, arch)),
         Architecture::Cnn => Box::new(CnnCritic::new(p)?),
         Architecture::Ferm => Box::new(FermCritic::new(p)?),
     };
@@ -230,11 +236,11 @@ pub fn critic(p: &nn::Path, cfg: &NetConfig) -> Result<Box<dyn SacCritic>> {
     Ok(critic)
 }
 
-fn no_depth_offset(cfg: &NetConfig) -> EquiError {
+fn no_depth_offset(cfg: &NetConfig, arch: Architecture) -> EquiError {
     EquiError::Unsupported(format!(
-        "a depth offset ({} m) is implemented for the equivariant networks only, not {:?}: \
+        "a depth offset ({} m) is implemented for the equivariant networks only, not {arch:?}: \
          set network.depth_offset = 0",
-        cfg.depth_offset, cfg.arch
+        cfg.depth_offset
     ))
 }
 

@@ -10,8 +10,8 @@ use crossbeam::channel::Receiver;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use schemas::{
-    Algorithm, BufferAugmentation, MAX_WORKERS, RunConfig, SampleAugmentation, Sampling,
-    TransitionFlags, Waiting,
+    BufferAugmentation, MAX_WORKERS, RunConfig, SampleAugmentation, Sampling, TransitionFlags,
+    Waiting,
 };
 
 use super::{Controls, LearnerError, Progress, Published, SgdContext, sgd_side::snapshot};
@@ -46,8 +46,7 @@ impl Learning {
         device: tch::Device,
         batch: &mut Batch,
     ) -> Result<UpdateStats, LearnerError> {
-        self.buffer
-            .sample_into(cfg.sac.batch_size as usize, &mut self.rng, batch);
+        self.sample(cfg, batch);
         let tensors = BatchTensors::from_batch(batch, device);
         seed_update_noise(cfg.run.seed, NoiseStream::Sgd, self.tally.sgd_steps);
         let update = if self.tally.sgd_steps < cfg.sac.critic_warmup_steps {
@@ -59,6 +58,16 @@ impl Learning {
         self.tally.sgd_steps += 1;
         self.sac.average_actor(self.tally.sgd_steps)?;
         Ok(update.stats)
+    }
+
+    /// A batch from the buffer, each sample turned by a fresh angle under rot-RAD
+    /// (`buffer.sample_augmentation = "so2"`).
+    pub(super) fn sample(&mut self, cfg: &RunConfig, batch: &mut Batch) {
+        self.buffer
+            .sample_into(cfg.sac.batch_size as usize, &mut self.rng, batch);
+        if cfg.buffer.sample_augmentation == SampleAugmentation::So2 {
+            batch.rotate_each(&mut self.rng);
+        }
     }
 
     pub(super) fn fresh(ctx: &SgdContext<'_>) -> Result<Self, LearnerError> {
@@ -244,8 +253,7 @@ impl Learning {
                 tracing::info!(step, of = steps, "pre-training stopped and undone");
                 return Ok(None);
             }
-            self.buffer
-                .sample_into(cfg.sac.batch_size as usize, &mut self.rng, batch);
+            self.sample(cfg, batch);
             seed_update_noise(cfg.run.seed, NoiseStream::Pretrain, step);
             let clone = self
                 .sac
@@ -470,23 +478,6 @@ pub(super) fn build_sac(
     ctx: &SgdContext<'_>,
 ) -> Result<Sac<dyn equi::models::SacActor, dyn equi::models::SacCritic>, LearnerError> {
     let cfg = ctx.cfg;
-    match cfg.sac.algorithm {
-        Algorithm::Sac | Algorithm::Sacfd => {}
-        other => {
-            return Err(LearnerError::Unsupported {
-                key: "sac.algorithm",
-                value: other.name(),
-                instead: "\"sac\" or \"sacfd\"",
-            });
-        }
-    };
-    if cfg.buffer.sample_augmentation != SampleAugmentation::None {
-        return Err(LearnerError::Unsupported {
-            key: "buffer.sample_augmentation",
-            value: cfg.buffer.sample_augmentation.name(),
-            instead: "\"none\" (buffer.augmentation = \"so2\" is the paper's augmentation)",
-        });
-    }
     let hyper = SacHyper::from(&cfg.sac);
     Ok(Sac::new(
         ctx.device,

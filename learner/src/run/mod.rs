@@ -51,13 +51,6 @@ pub enum LearnerError {
     Stalled { report: String },
     #[error("writing {path}: {detail}")]
     Output { path: PathBuf, detail: String },
-    /// A configured option this build does not implement.
-    #[error("{key} = \"{value}\" is not implemented by this learner: use {instead}")]
-    Unsupported {
-        key: &'static str,
-        value: &'static str,
-        instead: &'static str,
-    },
 }
 
 /// What a finished run did.

@@ -3,7 +3,7 @@ use std::path::Path;
 use std::sync::atomic::Ordering;
 use std::time::Instant;
 
-use schemas::{Algorithm, RunConfig, SampleAugmentation, Sampling, TransitionFlags};
+use schemas::{RunConfig, SampleAugmentation, Sampling, TransitionFlags};
 
 use super::learning::*;
 use super::sgd_side::*;
@@ -30,7 +30,7 @@ fn context<'a>(
 ) -> SgdContext<'a> {
     SgdContext {
         cfg,
-        net: equi::models::net_config(cfg).unwrap(),
+        net: equi::models::net_config(cfg),
         device: tch::Device::Cpu,
         run_dir,
         resume,
@@ -73,28 +73,37 @@ fn update(l: &mut Learning, cfg: &RunConfig) -> UpdateStats {
 }
 
 #[test]
-fn options_this_learner_does_not_implement_are_refused_by_name() {
+fn rot_rad_turns_the_sampled_batches_and_leaves_the_buffer_as_stored() {
     let _rng = equi::testing::torch_rng_lock();
     let dir = tempfile::tempdir().unwrap();
     let controls = Controls::default();
-    let refused = |cfg: RunConfig| {
-        build_sac(&context(&cfg, dir.path(), false, &controls))
-            .err()
-            .map(|e| e.to_string())
-    };
-    let mut cfg = config();
-    cfg.sac.algorithm = Algorithm::SacDrq;
-    let msg = refused(cfg).unwrap();
+    let mut plain_cfg = config();
+    plain_cfg.buffer.augmentation = schemas::BufferAugmentation::None;
+    let mut rot_rad = plain_cfg.clone();
+    rot_rad.buffer.sample_augmentation = SampleAugmentation::So2;
+    let mut batches = Vec::new();
+    for cfg in [&plain_cfg, &rot_rad] {
+        let mut l = Learning::fresh(&context(cfg, dir.path(), false, &controls)).unwrap();
+        for seq in 0..6 {
+            l.take(transition(0, seq, seq == 5));
+        }
+        let mut b = Batch::default();
+        l.sample(cfg, &mut b);
+        batches.push(b);
+    }
+    let (a, b) = (&batches[0], &batches[1]);
     assert!(
-        msg.contains("sac.algorithm = \"sac_drq\"") && msg.contains("sacfd"),
-        "{msg}"
+        a.angle.iter().all(|&t| t == 0.0),
+        "no buffer copies: {:?}",
+        a.angle
     );
-    let mut cfg = config();
-    cfg.buffer.sample_augmentation = SampleAugmentation::So2;
-    assert!(refused(cfg).unwrap().contains("buffer.sample_augmentation"));
-    let mut cfg = config();
-    cfg.sac.algorithm = Algorithm::Sacfd;
-    assert_eq!(refused(cfg), None);
+    assert!(
+        b.angle.iter().all(|&t| t != 0.0),
+        "a fresh angle each: {:?}",
+        b.angle
+    );
+    assert_eq!(a.entry, b.entry, "the same entries, turned");
+    assert_ne!(a.obs, b.obs);
 }
 
 #[test]

@@ -95,12 +95,6 @@ coded_enum! {
         Sac = 0 => "sac",
         /// SAC from demonstrations: + an MSE to the expert action on expert samples.
         Sacfd = 1 => "sacfd",
-        /// DrQ shift augmentation, K = M = 2 (docs/REFERENCE.md §1.9).
-        SacDrq = 2 => "sac_drq",
-        /// FERM / CURL contrastive SAC (docs/REFERENCE.md §1.8).
-        CurlSac = 3 => "curl_sac",
-        /// Equivariance aux loss (docs/REFERENCE.md §3.3).
-        SacAux = 4 => "sac_aux",
     }
 }
 
@@ -127,15 +121,11 @@ coded_enum! {
 }
 
 coded_enum! {
-    /// What is applied to each sampled batch (docs/REFERENCE.md §1.9, §3.2).
+    /// What is applied to each sampled batch (docs/REFERENCE.md §3.2).
     SampleAugmentation {
         None = 0 => "none",
         /// Rot-RAD: one fresh rotation per sample.
         So2 = 1 => "so2",
-        /// RAD: a random 128 crop of a 142 image.
-        Crop = 2 => "crop",
-        /// DrQ: pad 4 and shift.
-        Shift = 3 => "shift",
     }
 }
 
@@ -575,6 +565,6 @@ mod tests {
             assert_eq!(Group::from_code(*g as u32), Some(*g));
         }
         assert_eq!(Model::from_code(99), None);
-        assert_eq!(Algorithm::SacDrq.name(), "sac_drq");
+        assert_eq!(Algorithm::Sacfd.name(), "sacfd");
     }
 }

@@ -12,7 +12,7 @@ pub struct Nets {
 pub fn load(path: &std::path::Path) -> anyhow::Result<Nets> {
     let state = learner::state::LearnerState::load(path)?;
     let cfg = RunConfig::from_toml_str(&state.config_toml, path)?;
-    let net = equi::models::net_config(&cfg)?;
+    let net = equi::models::net_config(&cfg);
     let mut critic_vs = tch::nn::VarStore::new(tch::Device::Cpu);
     let critic = equi::models::critic(&critic_vs.root(), &net)?;
     equi::params::load_flat(&mut critic_vs, &state.critic)?;
