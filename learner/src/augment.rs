@@ -36,6 +36,22 @@ pub fn rotate_image(src: &[f32], side: usize, theta: f32, out: &mut [f32]) {
     }
 }
 
+/// Translates a row-major `side`×`side` image as DrQ's shift does (docs/REFERENCE.md §1.9):
+/// pad by `pad` pixels replicating the edge, then take the `side` window at (`dr`, `dc`), so
+/// `out[r][c] = src[r + dr − pad][c + dc − pad]` clamped to the image; (`pad`, `pad`) is the
+/// identity.
+pub fn shift_image(src: &[f32], side: usize, pad: usize, dr: usize, dc: usize, out: &mut [f32]) {
+    debug_assert_eq!(src.len(), side * side);
+    debug_assert_eq!(out.len(), side * side);
+    let at = |i: usize, d: usize| (i + d).saturating_sub(pad).min(side - 1);
+    for r in 0..side {
+        let row = at(r, dr) * side;
+        for c in 0..side {
+            out[r * side + c] = src[row + at(c, dc)];
+        }
+    }
+}
+
 /// Rotates the (dx, dy) part of a normalised `[p, dx, dy, dz, dθ]` action by `theta`, then
 /// clips each component to [−1, 1] (the reference's behaviour; it distorts vectors near the
 /// corners of the square, which the reference accepts).
@@ -51,6 +67,23 @@ pub fn rotate_action(action: [f32; 5], theta: f32) -> [f32; 5] {
 mod tests {
     use super::*;
     use std::f32::consts::FRAC_PI_2;
+
+    #[test]
+    fn a_shift_translates_with_the_edge_replicated_and_pad_pad_is_the_identity() {
+        let side = 5;
+        let src: Vec<f32> = (0..side * side).map(|i| i as f32).collect();
+        let mut out = vec![0.0; side * side];
+        shift_image(&src, side, 2, 2, 2, &mut out);
+        assert_eq!(out, src);
+        // (0, 3): content moves 2 rows down and 1 column left; the top rows repeat row 0.
+        shift_image(&src, side, 2, 0, 3, &mut out);
+        for r in 0..side {
+            for c in 0..side {
+                let (sr, sc) = (r.saturating_sub(2), (c + 1).min(side - 1));
+                assert_eq!(out[r * side + c], src[sr * side + sc], "({r},{c})");
+            }
+        }
+    }
 
     #[test]
     fn a_quarter_turn_is_an_exact_pixel_permutation_in_the_world_sense() {

@@ -21,7 +21,7 @@
 
 use rand::Rng;
 
-use crate::augment::{rotate_action, rotate_image};
+use crate::augment::{rotate_action, rotate_image, shift_image};
 use crate::frames::Frames;
 use crate::priority::{PerParams, Priorities};
 
@@ -85,6 +85,24 @@ pub struct Batch {
 }
 
 impl Batch {
+    /// A copy of the batch with each sample's obs and next obs shifted by one random offset
+    /// in 0..2·`pad` per axis ([`shift_image`]: DrQ's view); the rest is the same.
+    pub fn shifted(&self, pad: usize, rng: &mut impl Rng) -> Batch {
+        let n = self.side * self.side;
+        let mut view = self.clone();
+        for i in 0..self.len {
+            let (dr, dc) = (rng.random_range(0..2 * pad), rng.random_range(0..2 * pad));
+            for (from, to) in [
+                (&self.obs, &mut view.obs),
+                (&self.next_obs, &mut view.next_obs),
+            ] {
+                let at = i * n..(i + 1) * n;
+                shift_image(&from[at.clone()], self.side, pad, dr, dc, &mut to[at]);
+            }
+        }
+        view
+    }
+
     /// Rot-RAD (docs/REFERENCE.md §3.2): each sample turned by a fresh θ ~ U[0, 2π), its obs
     /// and next obs by the same θ, its action's (dx, dy) with them; `angle` adds θ.
     pub fn rotate_each(&mut self, rng: &mut impl Rng) {
@@ -638,6 +656,43 @@ mod tests {
         assert!(buf.is_empty());
         buf.push(&t(ok, [0.0; 5]), &mut rng).unwrap();
         assert_eq!(buf.len(), 1);
+    }
+
+    #[test]
+    fn a_drq_view_shifts_obs_and_next_obs_of_a_sample_by_the_same_offset() {
+        let mut buf = ReplayBuffer::new(10, 0, 8);
+        let obs = image(8, 0.0);
+        let t = TransitionIn {
+            obs: &obs,
+            holding: false,
+            action: [0.0, 1.0, 0.0, 0.0, 0.0],
+            reward: 0.5,
+            done: false,
+            next_obs: &obs,
+            next_holding: false,
+            is_expert: false,
+        };
+        let mut rng = ChaCha8Rng::seed_from_u64(2);
+        buf.push(&t, &mut rng).unwrap();
+        let mut b = Batch::default();
+        buf.sample_into(6, &mut rng, &mut b);
+        let view = b.shifted(2, &mut rng);
+        let offsets: Vec<(usize, usize)> = (0..6)
+            .map(|i| {
+                let at = i * 64..(i + 1) * 64;
+                assert_eq!(view.obs[at.clone()], view.next_obs[at.clone()]);
+                let mut out = vec![0.0; 64];
+                let found = (0..4)
+                    .flat_map(|r| (0..4).map(move |c| (r, c)))
+                    .find(|&(r, c)| {
+                        shift_image(&b.obs[at.clone()], 8, 2, r, c, &mut out);
+                        out[..] == view.obs[at.clone()]
+                    });
+                found.expect("a shift by an offset in 0..4")
+            })
+            .collect();
+        assert!(offsets.iter().any(|&o| o != offsets[0]), "{offsets:?}");
+        assert_eq!((view.action, view.reward), (b.action, b.reward));
     }
 
     #[test]

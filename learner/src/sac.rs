@@ -17,6 +17,10 @@
 //! not in the reference), in which the critic learns the values of the policy the workers act
 //! with before that policy starts to follow it.
 //!
+//! DrQ (`sac_drq`, docs/REFERENCE.md §1.9) is the same update on a batch of V shifted views
+//! of each sample stacked along the batch ([`BatchTensors::from_views`]): step 1's target is
+//! the mean of y over the V views of s′, its loss and step 2's the mean over the views of s.
+//!
 //! Not in the reference: with `sac.actor_average` = β > 0, [`Sac::average_actor`] keeps φ̄,
 //! an exponential moving average of the actor's weights φ over the updates so far, and that
 //! is the policy a run delivers. The workers act with φ itself, so SAC still collects with
@@ -158,6 +162,9 @@ pub struct BatchTensors {
     pub n_expert: usize,
     /// `[B, 1]`: 1 for stored transitions, 0 for the buffer's rotated copies.
     pub original: Tensor,
+    /// How many views of each sample the rows hold, view-major: B = views × samples (1
+    /// but for DrQ).
+    pub views: i64,
 }
 
 impl BatchTensors {
@@ -183,8 +190,39 @@ impl BatchTensors {
             expert: flags(&b.is_expert),
             n_expert: b.is_expert.iter().filter(|&&e| e).count(),
             original: flags(&b.angle.iter().map(|&t| t == 0.0).collect::<Vec<_>>()),
+            views: 1,
         }
     }
+
+    /// DrQ's batch: the views of the same samples (each a [`Batch::shifted`] copy) stacked
+    /// view by view.
+    pub fn from_views(views: &[Batch], device: Device) -> Self {
+        let each: Vec<BatchTensors> = views.iter().map(|b| Self::from_batch(b, device)).collect();
+        let cat = |f: fn(&BatchTensors) -> &Tensor| {
+            Tensor::cat(&each.iter().map(f).collect::<Vec<_>>(), 0)
+        };
+        BatchTensors {
+            obs: cat(|t| &t.obs),
+            action: cat(|t| &t.action),
+            reward: cat(|t| &t.reward),
+            done: cat(|t| &t.done),
+            next_obs: cat(|t| &t.next_obs),
+            expert: cat(|t| &t.expert),
+            n_expert: each.iter().map(|t| t.n_expert).sum(),
+            original: cat(|t| &t.original),
+            views: each.len() as i64,
+        }
+    }
+}
+
+/// The mean of `x` `[views × B, 1]` over its views, repeated for each: DrQ's target.
+fn mean_over_views(x: &Tensor, views: i64) -> Tensor {
+    if views == 1 {
+        return x.shallow_clone();
+    }
+    x.view([views, -1, 1])
+        .mean_dim(0, false, Kind::Float)
+        .repeat([views, 1])
 }
 
 /// The learner's networks, target, temperature and optimisers.
@@ -372,13 +410,18 @@ impl<A: SacActor + ?Sized, C: SacCritic + ?Sized> Sac<A, C> {
             if self.hyper.backup_entropy {
                 v -= alpha * next.log_prob;
             }
-            Ok(&b.reward + (1.0 - &b.done) * self.hyper.gamma * v)
+            Ok(mean_over_views(
+                &(&b.reward + (1.0 - &b.done) * self.hyper.gamma * v),
+                b.views,
+            ))
         })?;
         let features = self.critic.encode(&b.obs)?;
         let (q1, q2) = self.critic.q(&features, &b.action)?;
         let loss = q1.mse_loss(&y, tch::Reduction::Mean) + q2.mse_loss(&y, tch::Reduction::Mean);
         let q_mean = q1.minimum(&q2).mean(Kind::Float).double_value(&[]);
-        let td_error = tch::no_grad(|| ((&q1 - &y).abs() + (&q2 - &y).abs()) * 0.5)
+        let td_error = tch::no_grad(|| ((&q1 - &y).abs() + (&q2 - &y).abs()) * 0.5);
+        let td_error = tch::no_grad(|| mean_over_views(&td_error, b.views))
+            .narrow(0, 0, td_error.size()[0] / b.views)
             .to_device(Device::Cpu)
             .reshape([-1]);
         let td_error = Vec::<f32>::try_from(td_error)?;
@@ -573,6 +616,7 @@ mod tests {
             expert: Tensor::zeros([n, 1], (Kind::Float, Device::Cpu)),
             n_expert: 0,
             original: Tensor::ones([n, 1], (Kind::Float, Device::Cpu)),
+            views: 1,
             action,
         }
     }
@@ -651,6 +695,7 @@ mod tests {
             expert: Tensor::ones([n, 1], (Kind::Float, Device::Cpu)),
             n_expert: n as usize,
             original: Tensor::ones([n, 1], (Kind::Float, Device::Cpu)),
+            views: 1,
         };
         // The gap of the greedy mean action, and the reported demonstration loss before the
         // first update and at the last.
@@ -708,6 +753,7 @@ mod tests {
             expert: Tensor::from_slice(&flags).view([n, 1]),
             n_expert: flags.iter().filter(|&&f| f > 0.0).count(),
             original: Tensor::ones([n, 1], (Kind::Float, Device::Cpu)),
+            views: 1,
         }
     }
 
@@ -814,6 +860,7 @@ mod tests {
             expert: Tensor::ones([n, 1], (Kind::Float, Device::Cpu)),
             n_expert: n as usize,
             original: Tensor::from_slice(&original).view([n, 1]),
+            views: 1,
         };
         let turn = |rotated: bool| {
             let mut sac = sac_with(SacHyper {
@@ -996,6 +1043,61 @@ mod tests {
             critic_after(true, 0.01) != critic_after(true, 1.0),
             "the reference's target lost its entropy term"
         );
+    }
+
+    #[test]
+    fn drq_targets_are_the_mean_over_the_views_of_each_sample() {
+        let y = Tensor::from_slice(&[1.0f32, 2.0, 3.0, 5.0, 6.0, 9.0]).view([6, 1]);
+        let m = Vec::<f32>::try_from(mean_over_views(&y, 2).reshape([-1])).unwrap();
+        assert_eq!(m, [3.0, 4.0, 6.0, 3.0, 4.0, 6.0]);
+        let one = Vec::<f32>::try_from(mean_over_views(&y, 1).reshape([-1])).unwrap();
+        assert_eq!(one, [1.0, 2.0, 3.0, 5.0, 6.0, 9.0]);
+    }
+
+    #[test]
+    fn drq_on_two_identical_views_is_the_plain_update_and_gives_one_td_error_per_sample() {
+        let _rng = equi::testing::torch_rng_lock();
+        // Terminal transitions: the target is r whatever the actor samples at s′, so the two
+        // batches must give the same target, loss and step if DrQ averages over the views.
+        let b = bandit_batch();
+        let twice = |t: &Tensor| Tensor::cat(&[t.shallow_clone(), t.shallow_clone()], 0);
+        let views = BatchTensors {
+            obs: twice(&b.obs),
+            action: twice(&b.action),
+            reward: twice(&b.reward),
+            done: twice(&b.done),
+            next_obs: twice(&b.next_obs),
+            expert: twice(&b.expert),
+            n_expert: 0,
+            original: twice(&b.original),
+            views: 2,
+        };
+        let after = |batch: &BatchTensors| {
+            tch::manual_seed(5);
+            let mut sac = sac();
+            let u = sac.update_critic(batch).unwrap();
+            let w = equi::params::to_flat(&sac.critic_vs).unwrap();
+            (u.td_error, u.stats.critic_loss, w)
+        };
+        let (td_plain, loss_plain, w_plain) = after(&b);
+        let (td_views, loss_views, w_views) = after(&views);
+        assert_eq!(td_views.len(), 64);
+        assert!(
+            td_plain
+                .iter()
+                .zip(&td_views)
+                .all(|(a, b)| (a - b).abs() < 1e-6)
+        );
+        assert!(
+            (loss_plain - loss_views).abs() < 1e-6,
+            "{loss_plain} against {loss_views}"
+        );
+        let diff = w_plain
+            .iter()
+            .zip(&w_views)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0f32, f32::max);
+        assert!(diff < 1e-5, "the views moved the critic by {diff} more");
     }
 
     #[test]

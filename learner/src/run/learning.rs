@@ -10,8 +10,8 @@ use crossbeam::channel::Receiver;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use schemas::{
-    BufferAugmentation, MAX_WORKERS, RunConfig, SampleAugmentation, Sampling, TransitionFlags,
-    Waiting,
+    Algorithm, BufferAugmentation, MAX_WORKERS, RunConfig, SampleAugmentation, Sampling,
+    TransitionFlags, Waiting,
 };
 
 use super::{Controls, LearnerError, Progress, Published, SgdContext, sgd_side::snapshot};
@@ -37,6 +37,11 @@ pub(super) struct Learning {
     pub(super) waiting: Waiting,
 }
 
+/// DrQ's views per sample (its K = M = 2) and the shift's padding, pixels
+/// (docs/REFERENCE.md §1.9).
+const DRQ_VIEWS: usize = 2;
+const DRQ_PAD: usize = 4;
+
 impl Learning {
     /// Samples a batch, updates SAC on it (the critic alone in the first
     /// `sac.critic_warmup_steps`) and gives its entries their new priorities.
@@ -47,7 +52,14 @@ impl Learning {
         batch: &mut Batch,
     ) -> Result<UpdateStats, LearnerError> {
         self.sample(cfg, batch);
-        let tensors = BatchTensors::from_batch(batch, device);
+        let tensors = if cfg.sac.algorithm == Algorithm::SacDrq {
+            let views: Vec<Batch> = (0..DRQ_VIEWS)
+                .map(|_| batch.shifted(DRQ_PAD, &mut self.rng))
+                .collect();
+            BatchTensors::from_views(&views, device)
+        } else {
+            BatchTensors::from_batch(batch, device)
+        };
         seed_update_noise(cfg.run.seed, NoiseStream::Sgd, self.tally.sgd_steps);
         let update = if self.tally.sgd_steps < cfg.sac.critic_warmup_steps {
             self.sac.update_critic(&tensors)?

@@ -95,6 +95,9 @@ coded_enum! {
         Sac = 0 => "sac",
         /// SAC from demonstrations: + an MSE to the expert action on expert samples.
         Sacfd = 1 => "sacfd",
+        /// DrQ (docs/REFERENCE.md §1.9): SAC on K = M = 2 randomly shifted views of each
+        /// sample, the target averaged over the views of s′, the losses over those of s.
+        SacDrq = 2 => "sac_drq",
     }
 }
 
