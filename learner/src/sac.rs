@@ -17,6 +17,9 @@
 //! not in the reference), in which the critic learns the values of the policy the workers act
 //! with before that policy starts to follow it.
 //!
+//! SAC + the auxiliary equivariance loss (`sac_aux`) adds to steps 1 and 2 the losses of
+//! [`critic_aux_loss`] and [`actor_aux_loss`] under a fresh rotation each.
+//!
 //! DrQ (`sac_drq`, docs/REFERENCE.md §1.9) is the same update on a batch of V shifted views
 //! of each sample stacked along the batch ([`BatchTensors::from_views`]): step 1's target is
 //! the mean of y over the V views of s′, its loss and step 2's the mean over the views of s.
@@ -26,7 +29,9 @@
 //! is the policy a run delivers. The workers act with φ itself, so SAC still collects with
 //! its current policy; the average only smooths what is evaluated and deployed.
 
-use equi::models::{SacActor, SacCritic};
+use equi::field::transform_image;
+use equi::group::{Element, Group};
+use equi::models::{SacActor, SacCritic, act_on_action};
 use schemas::config::{Algorithm, SacConfig};
 use tch::nn;
 use tch::{Device, Kind, Tensor};
@@ -58,6 +63,10 @@ pub struct SacHyper {
     pub actor_average: f64,
     /// Whether the pre-training's clone loss keeps SAC's entropy term α log π.
     pub pretrain_entropy: bool,
+    /// SAC + the auxiliary equivariance loss (`sac_aux`): each update the critic's loss gains
+    /// MSE(Q(g·s, g·a), Q(s, a)) per head and the actor's MSE(π̄(g·s), g·π̄(s)) (π̄ the greedy
+    /// action, the target detached), for one rotation g ~ U[0, 2π) ([`equivariance_aux_loss`]).
+    pub equivariance_aux: bool,
     /// Whether the actor's loss reads the critic before this update's critic step (from that
     /// step's own forward pass) instead of after it.
     pub joint_update: bool,
@@ -86,6 +95,7 @@ impl From<&SacConfig> for SacHyper {
             demo_dtheta_rotated: c.demo_dtheta_rotated,
             actor_average: c.actor_average,
             pretrain_entropy: c.pretrain_entropy,
+            equivariance_aux: c.algorithm == Algorithm::SacAux,
             joint_update: c.joint_update,
             backup_entropy: c.backup_entropy,
         }
@@ -340,6 +350,9 @@ impl<A: SacActor + ?Sized, C: SacCritic + ?Sized> Sac<A, C> {
         let (a, logp) = (sample.action, sample.log_prob);
         let (q1, q2) = self.critic.q(&features, &a)?;
         let mut actor_loss = (&alpha * &logp - q1.minimum(&q2)).mean(Kind::Float);
+        if h.equivariance_aux {
+            actor_loss += actor_aux_loss(&*self.actor, &b.obs, &aux_rotation())?;
+        }
         let demo = demo_loss(&a, &b.action, &b.expert, b.n_expert, &b.original, &h);
         if h.demo_weight > 0.0 {
             // SACfD (docs/REFERENCE.md §2.1): pull the sampled action toward the expert's on
@@ -417,7 +430,12 @@ impl<A: SacActor + ?Sized, C: SacCritic + ?Sized> Sac<A, C> {
         })?;
         let features = self.critic.encode(&b.obs)?;
         let (q1, q2) = self.critic.q(&features, &b.action)?;
-        let loss = q1.mse_loss(&y, tch::Reduction::Mean) + q2.mse_loss(&y, tch::Reduction::Mean);
+        let mut loss =
+            q1.mse_loss(&y, tch::Reduction::Mean) + q2.mse_loss(&y, tch::Reduction::Mean);
+        if self.hyper.equivariance_aux {
+            let g = aux_rotation();
+            loss += critic_aux_loss(&*self.critic, &b.obs, &b.action, (&q1, &q2), &g)?;
+        }
         let q_mean = q1.minimum(&q2).mean(Kind::Float).double_value(&[]);
         let td_error = tch::no_grad(|| ((&q1 - &y).abs() + (&q2 - &y).abs()) * 0.5);
         let td_error = tch::no_grad(|| mean_over_views(&td_error, b.views))
@@ -504,6 +522,41 @@ impl<A: SacActor + ?Sized, C: SacCritic + ?Sized> Sac<A, C> {
     pub fn delivered_actor(&self) -> &nn::VarStore {
         self.actor_average_vs.as_ref().unwrap_or(&self.actor_vs)
     }
+}
+
+/// A rotation g ~ U[0, 2π) for the auxiliary equivariance loss, from torch's generator (which
+/// the learner seeds per update).
+fn aux_rotation() -> Element {
+    let u = Tensor::rand([1], (Kind::Double, Device::Cpu)).double_value(&[0]);
+    Group::So2 { max_freq: 1 }.element_at_angle(false, u * std::f64::consts::TAU)
+}
+
+/// The critic's auxiliary equivariance loss under `g` (docs/REFERENCE.md §3.3, as the paper
+/// defines it: each channel of s rotated as an image): Σ over the heads of
+/// MSE(Q(g·s, g·a), Q(s, a)), `q` = Q(s, a) not detached. 0 for an invariant critic.
+pub fn critic_aux_loss<C: SacCritic + ?Sized>(
+    critic: &C,
+    obs: &Tensor,
+    action: &Tensor,
+    q: (&Tensor, &Tensor),
+    g: &Element,
+) -> Result<Tensor, SacError> {
+    let gs = transform_image(obs, g)?;
+    let ga = act_on_action(g, action, false)?;
+    let (q1g, q2g) = critic.forward(&gs, &ga)?;
+    Ok(q1g.mse_loss(q.0, tch::Reduction::Mean) + q2g.mse_loss(q.1, tch::Reduction::Mean))
+}
+
+/// The actor's auxiliary equivariance loss under `g`: MSE(π̄(g·s), g·π̄(s)) over the greedy
+/// actions π̄, the target g·π̄(s) detached. 0 for an equivariant actor.
+pub fn actor_aux_loss<A: SacActor + ?Sized>(
+    actor: &A,
+    obs: &Tensor,
+    g: &Element,
+) -> Result<Tensor, SacError> {
+    let target = act_on_action(g, &actor.greedy(obs)?.detach(), false)?;
+    let turned = actor.greedy(&transform_image(obs, g)?)?;
+    Ok(turned.mse_loss(&target, tch::Reduction::Mean))
 }
 
 /// SACfD's demonstration loss (before its weight): the MSE between the actions `a` `[B, 5]`
@@ -1042,6 +1095,26 @@ mod tests {
         assert!(
             critic_after(true, 0.01) != critic_after(true, 1.0),
             "the reference's target lost its entropy term"
+        );
+    }
+
+    #[test]
+    fn the_aux_loss_adds_to_the_critics_loss_of_a_network_that_is_not_invariant() {
+        let _rng = equi::testing::torch_rng_lock();
+        // Terminal bandit transitions: the target is r, so the losses differ by the aux term.
+        let loss = |equivariance_aux: bool| {
+            tch::manual_seed(9);
+            let mut sac = sac_with(SacHyper {
+                equivariance_aux,
+                ..SacHyper::default()
+            });
+            tch::manual_seed(10);
+            sac.update(&bandit_batch()).unwrap().stats
+        };
+        let (plain, aux) = (loss(false), loss(true));
+        assert!(
+            aux.critic_loss > plain.critic_loss,
+            "{aux:?} against {plain:?}"
         );
     }
 

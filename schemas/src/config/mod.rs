@@ -98,6 +98,9 @@ coded_enum! {
         /// DrQ (docs/REFERENCE.md §1.9): SAC on K = M = 2 randomly shifted views of each
         /// sample, the target averaged over the views of s′, the losses over those of s.
         SacDrq = 2 => "sac_drq",
+        /// SAC with the auxiliary equivariance loss as the paper defines it (docs/REFERENCE.md
+        /// §3.3): both networks are pulled toward equivariance under a random rotation.
+        SacAux = 4 => "sac_aux",
     }
 }
 
