@@ -658,20 +658,25 @@ mod tests {
         assert_eq!(buf.len(), 1);
     }
 
-    #[test]
-    fn a_drq_view_shifts_obs_and_next_obs_of_a_sample_by_the_same_offset() {
-        let mut buf = ReplayBuffer::new(10, 0, 8);
-        let obs = image(8, 0.0);
-        let t = TransitionIn {
-            obs: &obs,
+    /// A transition whose next observation is its observation, action +x.
+    fn still(obs: &[f32]) -> TransitionIn<'_> {
+        TransitionIn {
+            obs,
             holding: false,
             action: [0.0, 1.0, 0.0, 0.0, 0.0],
             reward: 0.5,
             done: false,
-            next_obs: &obs,
+            next_obs: obs,
             next_holding: false,
             is_expert: false,
-        };
+        }
+    }
+
+    #[test]
+    fn a_drq_view_shifts_obs_and_next_obs_of_a_sample_by_the_same_offset() {
+        let mut buf = ReplayBuffer::new(10, 0, 8);
+        let obs = image(8, 0.0);
+        let t = still(&obs);
         let mut rng = ChaCha8Rng::seed_from_u64(2);
         buf.push(&t, &mut rng).unwrap();
         let mut b = Batch::default();
@@ -699,16 +704,7 @@ mod tests {
     fn rot_rad_turns_each_sample_by_its_own_angle_and_obs_with_next_obs() {
         let mut buf = ReplayBuffer::new(10, 0, 8);
         let obs = image(8, 0.0);
-        let t = TransitionIn {
-            obs: &obs,
-            holding: false,
-            action: [0.0, 1.0, 0.0, 0.0, 0.0],
-            reward: 0.0,
-            done: false,
-            next_obs: &obs,
-            next_holding: false,
-            is_expert: false,
-        };
+        let t = still(&obs);
         let mut rng = ChaCha8Rng::seed_from_u64(1);
         buf.push(&t, &mut rng).unwrap();
         let mut b = Batch::default();

@@ -6,7 +6,7 @@ use std::path::Path;
 
 use plotters::prelude::*;
 
-use crate::plot::{Curve, PlotError, draw_err, ensure_font};
+use crate::plot::{Curve, PlotError, draw_err, ensure_font, se_band};
 
 /// One task's panel: its title and one (method, curve) per line.
 #[derive(Clone, Debug, PartialEq)]
@@ -84,15 +84,7 @@ fn draw_panel<DB: DrawingBackend>(
         .map_err(|e| e.to_string())?;
     for (k, (method, c)) in panel.lines.iter().enumerate() {
         let colour = PALETTE[k % PALETTE.len()];
-        let band: Vec<(f64, f64, f64)> =
-            c.x.iter()
-                .zip(&c.mean)
-                .zip(&c.se)
-                .filter_map(|((x, m), se)| se.map(|s| (*x, m - s, m + s)))
-                .collect();
-        if band.len() >= 2 {
-            let mut poly: Vec<(f64, f64)> = band.iter().map(|(x, _, hi)| (*x, *hi)).collect();
-            poly.extend(band.iter().rev().map(|(x, lo, _)| (*x, *lo)));
+        if let Some(poly) = se_band(c) {
             chart
                 .draw_series(std::iter::once(Polygon::new(poly, colour.mix(0.2))))
                 .map_err(|e| e.to_string())?;

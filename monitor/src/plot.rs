@@ -238,6 +238,23 @@ pub fn series(records: &[Record], metric: &str, agent: bool) -> Vec<(u64, f64)> 
         .collect()
 }
 
+/// The outline of `c`'s ±1 standard-error band (mean + s.e. left to right, mean − s.e. back),
+/// where at least two points have an s.e.
+pub(crate) fn se_band(c: &Curve) -> Option<Vec<(f64, f64)>> {
+    let band: Vec<(f64, f64, f64)> =
+        c.x.iter()
+            .zip(&c.mean)
+            .zip(&c.se)
+            .filter_map(|((x, m), se)| se.map(|s| (*x, m - s, m + s)))
+            .collect();
+    if band.len() < 2 {
+        return None;
+    }
+    let mut poly: Vec<(f64, f64)> = band.iter().map(|(x, _, hi)| (*x, *hi)).collect();
+    poly.extend(band.iter().rev().map(|(x, lo, _)| (*x, *lo)));
+    Some(poly)
+}
+
 /// Draws `c` as a line with a ±1 standard-error band into a PNG.
 pub fn plot_curve(
     path: &Path,
@@ -287,15 +304,7 @@ pub fn plot_curve(
                 .map(|&(x, y)| Circle::new((x, y), 2, colour.mix(0.35).filled())),
         )
         .map_err(|e| err(e.to_string()))?;
-    let band: Vec<(f64, f64, f64)> =
-        c.x.iter()
-            .zip(&c.mean)
-            .zip(&c.se)
-            .filter_map(|((x, m), se)| se.map(|s| (*x, m - s, m + s)))
-            .collect();
-    if band.len() >= 2 {
-        let mut poly: Vec<(f64, f64)> = band.iter().map(|(x, _, hi)| (*x, *hi)).collect();
-        poly.extend(band.iter().rev().map(|(x, lo, _)| (*x, *lo)));
+    if let Some(poly) = se_band(c) {
         chart
             .draw_series(std::iter::once(Polygon::new(poly, colour.mix(0.25))))
             .map_err(|e| err(e.to_string()))?;
