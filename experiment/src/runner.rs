@@ -227,16 +227,18 @@ impl Progress {
         self.failed += 1;
     }
 
-    /// Prints when a count changed, every minute otherwise, and at the end.
+    /// Prints when a count changed and every minute otherwise; at the end, unless the last
+    /// line already said it.
     fn show(&mut self, running: usize, end: bool) {
         let now = Instant::now();
-        let changed = self.last.is_none_or(|(t, d, r)| {
-            d != self.done + self.failed || r != running || now - t >= Duration::from_secs(60)
+        let counts = self.done + self.failed;
+        let due = self.last.is_none_or(|(t, d, r)| {
+            d != counts || r != running || (!end && now - t >= Duration::from_secs(60))
         });
-        if !changed && !end {
+        if !due {
             return;
         }
-        self.last = Some((now, self.done + self.failed, running));
+        self.last = Some((now, counts, running));
         let left = self.total - self.done - self.failed;
         let eta = match self.done {
             0 => "ETA after the first run".to_owned(),
