@@ -65,7 +65,8 @@ pub struct SacHyper {
     pub pretrain_entropy: bool,
     /// SAC + the auxiliary equivariance loss (`sac_aux`): each update the critic's loss gains
     /// MSE(Q(g·s, g·a), Q(s, a)) per head and the actor's MSE(π̄(g·s), g·π̄(s)) (π̄ the greedy
-    /// action, the target detached), for one rotation g ~ U[0, 2π) ([`equivariance_aux_loss`]).
+    /// action, the target detached), for one rotation g ~ U[0, 2π) each ([`critic_aux_loss`],
+    /// [`actor_aux_loss`]).
     pub equivariance_aux: bool,
     /// Whether the actor's loss reads the critic before this update's critic step (from that
     /// step's own forward pass) instead of after it.
@@ -225,14 +226,20 @@ impl BatchTensors {
     }
 }
 
-/// The mean of `x` `[views × B, 1]` over its views, repeated for each: DrQ's target.
+/// The mean of `x` `[views × B, 1]` over the views of each sample: `[B, 1]`.
+fn per_sample_mean(x: &Tensor, views: i64) -> Tensor {
+    if views == 1 {
+        return x.shallow_clone();
+    }
+    x.view([views, -1, 1]).mean_dim(0, false, Kind::Float)
+}
+
+/// [`per_sample_mean`] repeated for each view: DrQ's target.
 fn mean_over_views(x: &Tensor, views: i64) -> Tensor {
     if views == 1 {
         return x.shallow_clone();
     }
-    x.view([views, -1, 1])
-        .mean_dim(0, false, Kind::Float)
-        .repeat([views, 1])
+    per_sample_mean(x, views).repeat([views, 1])
 }
 
 /// The learner's networks, target, temperature and optimisers.
@@ -437,11 +444,11 @@ impl<A: SacActor + ?Sized, C: SacCritic + ?Sized> Sac<A, C> {
             loss += critic_aux_loss(&*self.critic, &b.obs, &b.action, (&q1, &q2), &g)?;
         }
         let q_mean = q1.minimum(&q2).mean(Kind::Float).double_value(&[]);
-        let td_error = tch::no_grad(|| ((&q1 - &y).abs() + (&q2 - &y).abs()) * 0.5);
-        let td_error = tch::no_grad(|| mean_over_views(&td_error, b.views))
-            .narrow(0, 0, td_error.size()[0] / b.views)
-            .to_device(Device::Cpu)
-            .reshape([-1]);
+        let td_error = tch::no_grad(|| {
+            per_sample_mean(&(((&q1 - &y).abs() + (&q2 - &y).abs()) * 0.5), b.views)
+        })
+        .to_device(Device::Cpu)
+        .reshape([-1]);
         let td_error = Vec::<f32>::try_from(td_error)?;
         Ok(CriticPass {
             loss,

@@ -40,6 +40,8 @@ pub const GRIP_MAX_FORCE_N: f32 = 15.0;
 /// the effective mass) and let a squeezed block tilt out of the grasp; 0.15 kg keeps the
 /// penetration well under a millimetre.
 const FINGER_MASS_KG: f32 = 0.15;
+/// Which side of the axis each finger is on, along the hand's closing axis (finger 0 at +x).
+const FINGER_SIDE: [f32; 2] = [1.0, -1.0];
 /// Each finger's travel from the axis, metres.
 pub const FINGER_TRAVEL_M: f32 = 0.04;
 /// Finger motor stiffness and damping (N/m, N·s/m): 1.5 cm short of its target a finger
@@ -161,7 +163,7 @@ impl PhysicsHooks for FingerLanding<'_> {
             return;
         }
         let finger = *ctx.bodies[g.fingers[i]].position();
-        let sign = if i == 0 { 1.0 } else { -1.0 };
+        let sign = FINGER_SIDE[i];
         let Some(m) = ctx.rigid_mut() else {
             return;
         };
@@ -333,7 +335,7 @@ impl Scene {
         let mut fingers = [palm; 2];
         let mut finger_colliders = [ColliderHandle::invalid(); 2];
         let mut finger_joints = [ImpulseJointHandle::invalid(); 2];
-        for (i, sign) in [1.0f32, -1.0].into_iter().enumerate() {
+        for (i, sign) in FINGER_SIDE.into_iter().enumerate() {
             let axis = Vector::new(sign, 0.0, 0.0);
             let body = world.insert_body(
                 RigidBodyBuilder::dynamic()
@@ -519,7 +521,7 @@ impl Scene {
         std::array::from_fn(|i| {
             let f = self.world.bodies[self.gripper.fingers[i]].translation();
             let local = palm.inverse_transform_point(f);
-            let sign = if i == 0 { 1.0 } else { -1.0 };
+            let sign = FINGER_SIDE[i];
             (sign * local.x).clamp(0.0, FINGER_TRAVEL_M)
         })
     }
