@@ -51,7 +51,8 @@ pub fn variables_by_name(vs: &VarStore) -> Vec<(String, Tensor)> {
     vars
 }
 
-/// Every variable, in [`layout`] order, as one `f32` vector.
+/// Every variable, in [`layout`] order, as one `f32` vector: concatenated where the store
+/// lives, then copied to the host once (the weights a learner publishes, in one copy).
 pub fn to_flat(vs: &VarStore) -> Result<Vec<f32>> {
     let vars = variables_by_name(vs);
     if vars.is_empty() {
@@ -59,14 +60,10 @@ pub fn to_flat(vs: &VarStore) -> Result<Vec<f32>> {
     }
     let parts: Vec<Tensor> = vars
         .iter()
-        .map(|(_, t)| {
-            t.detach()
-                .to_kind(Kind::Float)
-                .to_device(tch::Device::Cpu)
-                .reshape([-1])
-        })
+        .map(|(_, t)| t.detach().to_kind(Kind::Float).reshape([-1]))
         .collect();
-    Ok(Vec::<f32>::try_from(&Tensor::f_cat(&parts, 0)?)?)
+    let flat = Tensor::f_cat(&parts, 0)?.to_device(tch::Device::Cpu);
+    Ok(Vec::<f32>::try_from(&flat)?)
 }
 
 /// Writes a vector from [`to_flat`] back (converting to each variable's kind and device).
@@ -79,7 +76,9 @@ pub fn load_flat(vs: &mut VarStore, flat: &[f32]) -> Result<()> {
             flat.len()
         )));
     }
-    let src = Tensor::from_slice(flat);
+    // One copy to the store's device (the first variable's), then slices of it.
+    let device = vars.first().map_or(tch::Device::Cpu, |(_, t)| t.device());
+    let src = Tensor::from_slice(flat).to_device(device);
     let _guard = tch::no_grad_guard();
     let mut offset = 0i64;
     for (_, mut t) in vars {
@@ -97,12 +96,22 @@ pub fn load_flat(vs: &mut VarStore, flat: &[f32]) -> Result<()> {
 
 /// target ← τ·source + (1 − τ)·target, matched by name (the SAC target-critic update).
 pub fn soft_update(target: &mut VarStore, source: &VarStore, tau: f64) -> Result<()> {
+    soft_update_each(target, source, |_| tau)
+}
+
+/// [`soft_update`] with each variable's own rate, `tau(name)` (FERM's encoder moves faster).
+pub fn soft_update_each(
+    target: &mut VarStore,
+    source: &VarStore,
+    tau: impl Fn(&str) -> f64,
+) -> Result<()> {
     let src = source.variables();
     let _guard = tch::no_grad_guard();
     for (name, mut t) in target.variables() {
         let s = src.get(&name).ok_or_else(|| {
             EquiError::ParamLayout(format!("soft update: source has no variable {name}"))
         })?;
+        let tau = tau(&name);
         let mixed = s.to_kind(t.kind()) * tau + &t * (1.0 - tau);
         t.f_copy_(&mixed)?;
     }

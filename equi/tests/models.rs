@@ -465,29 +465,23 @@ fn baselines_have_the_reference_shapes() {
 }
 
 #[test]
-fn ferm_actor_shares_the_critic_convs_but_not_their_gradient() {
+fn ferm_actors_loss_reaches_its_fc_but_not_its_convs() {
     let _rng = rng_lock();
     let vs = VarStore::new(Device::Cpu);
-    let critic = equi::models::FermCritic::new(&(vs.root() / "critic")).unwrap();
-    let actor = equi::models::FermActor::tied_to(&(vs.root() / "actor"), &critic);
-    // The actor adds no conv variables of its own.
-    assert!(
-        params::layout(&vs)
-            .iter()
-            .all(|(n, _)| !n.starts_with("actor.enc.convs"))
-    );
+    let actor = equi::models::FermActor::new(&(vs.root() / "actor")).unwrap();
     let (mean, _) = actor.forward(&obs(1)).unwrap();
     mean.sum(Kind::Float).backward();
     let vars = vs.variables();
-    assert!(!vars["critic.enc.convs.conv1.weight"].grad().defined());
-    assert!(
-        vars["actor.enc.fc.weight"]
-            .grad()
-            .abs()
-            .sum(Kind::Float)
-            .double_value(&[])
-            > 0.0
-    );
+    let grad = |name: &str| {
+        let g = vars[name].grad();
+        if g.defined() {
+            g.abs().sum(Kind::Float).double_value(&[])
+        } else {
+            0.0
+        }
+    };
+    assert_eq!(grad("actor.enc.convs.conv1.weight"), 0.0);
+    assert!(grad("actor.enc.fc.weight") > 0.0);
 }
 
 #[test]

@@ -1,4 +1,5 @@
-//! SO(2) rotation of observations and actions (docs/REFERENCE.md §3.1, `augmentTransitionSO2`).
+//! SO(2) rotation of observations and actions (docs/REFERENCE.md §3.1, `augmentTransitionSO2`),
+//! and the crop baselines' crops and shifts (§1.8–1.9).
 //!
 //! A pixel at centred offset (a, b) = (row − c, col − c), c = (S − 1)/2, moves to R(θ)(a, b);
 //! the action's (dx, dy) is rotated by the same R(θ), then clipped elementwise to [−1, 1]
@@ -52,6 +53,25 @@ pub fn shift_image(src: &[f32], side: usize, pad: usize, dr: usize, dc: usize, o
     }
 }
 
+/// Cuts the `out_side` window at (`r0`, `c0`) out of a row-major `side`×`side` image into
+/// `out` (RAD's and FERM's crop, docs/REFERENCE.md §1.8–1.9).
+pub fn crop_image(
+    src: &[f32],
+    side: usize,
+    r0: usize,
+    c0: usize,
+    out_side: usize,
+    out: &mut [f32],
+) {
+    debug_assert_eq!(src.len(), side * side);
+    debug_assert_eq!(out.len(), out_side * out_side);
+    debug_assert!(r0 + out_side <= side && c0 + out_side <= side);
+    for (r, row) in out.chunks_exact_mut(out_side).enumerate() {
+        let from = (r0 + r) * side + c0;
+        row.copy_from_slice(&src[from..from + out_side]);
+    }
+}
+
 /// Rotates the (dx, dy) part of a normalised `[p, dx, dy, dz, dθ]` action by `theta`, then
 /// clips each component to [−1, 1] (the reference's behaviour; it distorts vectors near the
 /// corners of the square, which the reference accepts).
@@ -83,6 +103,15 @@ mod tests {
                 assert_eq!(out[r * side + c], src[sr * side + sc], "({r},{c})");
             }
         }
+    }
+
+    #[test]
+    fn a_crop_is_the_window_at_its_offset() {
+        let side = 6;
+        let src: Vec<f32> = (0..side * side).map(|i| i as f32).collect();
+        let mut out = vec![0.0; 9];
+        crop_image(&src, side, 2, 1, 3, &mut out);
+        assert_eq!(out, [13.0, 14.0, 15.0, 19.0, 20.0, 21.0, 25.0, 26.0, 27.0]);
     }
 
     #[test]

@@ -21,7 +21,7 @@
 
 use rand::Rng;
 
-use crate::augment::{rotate_action, rotate_image, shift_image};
+use crate::augment::{crop_image, rotate_action, rotate_image, shift_image};
 use crate::frames::Frames;
 use crate::priority::{PerParams, Priorities};
 
@@ -82,6 +82,15 @@ pub struct Batch {
     pub angle: Vec<f32>,
     /// Which entry each sample is (for [`ReplayBuffer::update_priorities`]).
     pub entry: Vec<usize>,
+    /// FERM's positives: a second crop of each obs (empty but for FERM).
+    pub positive: Vec<f32>,
+}
+
+/// Whether a sample's obs and next obs are cropped at one offset or at one each.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum CropOffsets {
+    Shared,
+    Independent,
 }
 
 impl Batch {
@@ -89,7 +98,11 @@ impl Batch {
     /// in 0..2·`pad` per axis ([`shift_image`]: DrQ's view); the rest is the same.
     pub fn shifted(&self, pad: usize, rng: &mut impl Rng) -> Batch {
         let n = self.side * self.side;
-        let mut view = self.clone();
+        let mut view = Batch {
+            obs: vec![0.0; self.len * n],
+            next_obs: vec![0.0; self.len * n],
+            ..self.clone_without_images()
+        };
         for i in 0..self.len {
             let (dr, dc) = (rng.random_range(0..2 * pad), rng.random_range(0..2 * pad));
             for (from, to) in [
@@ -101,6 +114,56 @@ impl Batch {
             }
         }
         view
+    }
+
+    /// A copy of the batch with each sample's images cut to their `out_side` window at a
+    /// random offset: one offset for obs and next obs under [`CropOffsets::Shared`] (RAD),
+    /// one each under [`CropOffsets::Independent`] (FERM); the rest is the same.
+    pub fn cropped(&self, out_side: usize, offsets: CropOffsets, rng: &mut impl Rng) -> Batch {
+        let (n, m) = (self.side * self.side, out_side * out_side);
+        let mut view = Batch {
+            side: out_side,
+            obs: vec![0.0; self.len * m],
+            next_obs: vec![0.0; self.len * m],
+            ..self.clone_without_images()
+        };
+        let span = self.side - out_side + 1;
+        for i in 0..self.len {
+            let mut at = (rng.random_range(0..span), rng.random_range(0..span));
+            for (k, (from, to)) in [
+                (&self.obs, &mut view.obs),
+                (&self.next_obs, &mut view.next_obs),
+            ]
+            .into_iter()
+            .enumerate()
+            {
+                if k == 1 && offsets == CropOffsets::Independent {
+                    at = (rng.random_range(0..span), rng.random_range(0..span));
+                }
+                let (src, dst) = (&from[i * n..(i + 1) * n], &mut to[i * m..(i + 1) * m]);
+                crop_image(src, self.side, at.0, at.1, out_side, dst);
+            }
+        }
+        view
+    }
+
+    /// The batch without its obs and next obs (empty), for a view that replaces them.
+    fn clone_without_images(&self) -> Batch {
+        Batch {
+            side: self.side,
+            len: self.len,
+            obs: Vec::new(),
+            holding: self.holding.clone(),
+            action: self.action.clone(),
+            reward: self.reward.clone(),
+            done: self.done.clone(),
+            next_obs: Vec::new(),
+            next_holding: self.next_holding.clone(),
+            is_expert: self.is_expert.clone(),
+            angle: self.angle.clone(),
+            entry: self.entry.clone(),
+            positive: Vec::new(),
+        }
     }
 
     /// Rot-RAD (docs/REFERENCE.md §3.2): each sample turned by a fresh θ ~ U[0, 2π), its obs
@@ -154,6 +217,15 @@ const DONE: u8 = 4;
 const EXPERT: u8 = 8;
 
 impl ReplayBuffer {
+    /// The frame store (the checkpoint writes its segments).
+    pub fn frames(&self) -> &Frames {
+        &self.frames
+    }
+
+    pub fn frames_mut(&mut self) -> &mut Frames {
+        &mut self.frames
+    }
+
     /// `capacity` entries (originals and copies together), `copies` rotated copies per
     /// transition (the reference's `buffer_aug_n`, 4), images of `side` × `side`.
     pub fn new(capacity: usize, copies: usize, side: usize) -> Self {
@@ -338,6 +410,7 @@ impl ReplayBuffer {
         }
         out.is_expert.clear();
         out.entry.clear();
+        out.positive.clear();
         let versions = self.copies + 1;
         for _ in 0..batch {
             let entry = match &self.priorities {
@@ -698,6 +771,62 @@ mod tests {
             .collect();
         assert!(offsets.iter().any(|&o| o != offsets[0]), "{offsets:?}");
         assert_eq!((view.action, view.reward), (b.action, b.reward));
+    }
+
+    /// Where `window` (`out`×`out`) lies in the `side`×`side` image `src`.
+    fn crop_offset(src: &[f32], side: usize, window: &[f32], out: usize) -> (usize, usize) {
+        let mut cut = vec![0.0; out * out];
+        (0..=side - out)
+            .flat_map(|r| (0..=side - out).map(move |c| (r, c)))
+            .find(|&(r, c)| {
+                crop_image(src, side, r, c, out, &mut cut);
+                cut[..] == window[..]
+            })
+            .expect("a window of the image")
+    }
+
+    #[test]
+    fn rad_crops_obs_and_next_obs_at_one_offset_and_ferm_at_one_each() {
+        let mut buf = ReplayBuffer::new(10, 0, 10);
+        let obs = image(10, 0.0);
+        buf.push(&still(&obs), &mut ChaCha8Rng::seed_from_u64(3))
+            .unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        let mut b = Batch::default();
+        buf.sample_into(16, &mut rng, &mut b);
+        for (offsets, shared) in [
+            (CropOffsets::Shared, true),
+            (CropOffsets::Independent, false),
+        ] {
+            let view = b.cropped(6, offsets, &mut rng);
+            assert_eq!(
+                (view.side, view.obs.len(), view.next_obs.len()),
+                (6, 16 * 36, 16 * 36)
+            );
+            let pairs: Vec<_> = (0..16)
+                .map(|i| {
+                    let (src, at) = (&b.obs[i * 100..(i + 1) * 100], i * 36..(i + 1) * 36);
+                    let o = crop_offset(src, 10, &view.obs[at.clone()], 6);
+                    let n = crop_offset(src, 10, &view.next_obs[at], 6);
+                    (o, n)
+                })
+                .collect();
+            assert_eq!(
+                pairs.iter().all(|(o, n)| o == n),
+                shared,
+                "{offsets:?}: {pairs:?}"
+            );
+            assert!(
+                pairs.iter().any(|p| p.0 != pairs[0].0),
+                "fresh offsets: {pairs:?}"
+            );
+            assert!(
+                pairs
+                    .iter()
+                    .all(|(o, n)| o.0.max(o.1).max(n.0).max(n.1) <= 4)
+            );
+            assert_eq!((&view.action, &view.holding), (&b.action, &b.holding));
+        }
     }
 
     #[test]

@@ -11,12 +11,21 @@
 /// How many recent next-frames an observation is compared with (a run's most workers).
 pub const RECENT: usize = schemas::MAX_WORKERS;
 
+/// Frames per checkpoint segment ([`crate::segments`]): 8 MB of 128-pixel frames.
+pub const SEGMENT_FRAMES: usize = 256;
+
 /// Reference-counted fixed-size frames of 16-bit depth.
 #[derive(Clone, Debug, Default, PartialEq, rkyv::Archive, rkyv::Serialize, rkyv::Deserialize)]
 pub struct Frames {
     /// Pixels per frame.
     pixels: usize,
+    /// The pixels, frame after frame. Not in the checkpoint's archive: its segments hold them
+    /// ([`crate::segments`]).
+    #[rkyv(with = rkyv::with::Skip)]
     data: Vec<u16>,
+    /// Per segment, whether its pixels changed since they were last saved.
+    #[rkyv(with = rkyv::with::Skip)]
+    changed: Vec<bool>,
     /// Transitions referring to each frame (0: free).
     refs: Vec<u8>,
     free: Vec<u32>,
@@ -69,7 +78,7 @@ impl Frames {
 
     fn insert(&mut self, pixels: &[u16]) -> u32 {
         debug_assert_eq!(pixels.len(), self.pixels);
-        match self.free.pop() {
+        let i = match self.free.pop() {
             Some(i) => {
                 let at = i as usize * self.pixels;
                 self.data[at..at + self.pixels].copy_from_slice(pixels);
@@ -81,7 +90,40 @@ impl Frames {
                 self.refs.push(1);
                 (self.refs.len() - 1) as u32
             }
+        };
+        let segment = i as usize / SEGMENT_FRAMES;
+        if self.changed.len() <= segment {
+            self.changed.resize(segment + 1, true);
         }
+        self.changed[segment] = true;
+        i
+    }
+
+    /// How many segments the frames fill (the last one may be partial).
+    pub fn segments(&self) -> usize {
+        self.refs.len().div_ceil(SEGMENT_FRAMES)
+    }
+
+    /// The pixels of segment `s`.
+    pub fn segment(&self, s: usize) -> &[u16] {
+        let per = SEGMENT_FRAMES * self.pixels;
+        &self.data[s * per..((s + 1) * per).min(self.data.len())]
+    }
+
+    /// Whether segment `s`'s pixels changed since [`Frames::saved`].
+    pub fn changed(&self, s: usize) -> bool {
+        self.changed.get(s).copied().unwrap_or(true)
+    }
+
+    /// Every segment is as last saved.
+    pub fn saved(&mut self) {
+        self.changed = vec![false; self.segments()];
+    }
+
+    /// The pixels read back from a checkpoint's segments, as saved.
+    pub fn restore_pixels(&mut self, data: Vec<u16>) {
+        self.data = data;
+        self.saved();
     }
 
     /// A transition no longer refers to frame `index`.

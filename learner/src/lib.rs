@@ -7,7 +7,7 @@
 //! Must not know: environments (it sees only transitions from the bus).
 //!
 //! Parts: a checkpointable Adam ([`adam`]), the replay buffer with its SO(2) augmentation and
-//! optional prioritized sampling ([`buffer`], [`augment`], [`priority`]), the SAC update ([`sac`]), the process loop over the bus ([`run`]),
+//! optional prioritized sampling ([`buffer`], [`augment`], [`priority`]), the SAC update ([`sac`]) and FERM's contrastive loss ([`curl`]), the process loop over the bus ([`run`]),
 //! checksummed run files ([`checkpoint`]), when to write them ([`durability`]) and noticing
 //! a run that stopped moving ([`stall`]).
 
@@ -15,12 +15,14 @@ pub mod adam;
 pub mod augment;
 pub mod buffer;
 pub mod checkpoint;
+pub mod curl;
 pub mod durability;
 pub mod frames;
 pub mod intake;
 pub mod priority;
 pub mod run;
 pub mod sac;
+pub mod segments;
 pub mod stall;
 pub mod state;
 

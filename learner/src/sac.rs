@@ -24,6 +24,14 @@
 //! of each sample stacked along the batch ([`BatchTensors::from_views`]): step 1's target is
 //! the mean of y over the V views of s′, its loss and step 2's the mean over the views of s.
 //!
+//! FERM (`ferm`, docs/REFERENCE.md §1.8) adds to step 1's loss [`crate::curl`]'s contrastive
+//! loss of the critic's features of s against the target encoder's of a second crop of s
+//! ([`BatchTensors::positive`]), and moves the target's encoder at its own rate
+//! (`encoder_tau`). The reference takes a second Adam step over the encoder for that loss;
+//! here one step trains on the sum. The actor's convs are the critic's
+//! ([`Sac::tie_actor_convs`]): copied in after every critic step, never trained by the actor.
+//! Its pre-training is [`Sac::contrastive_step`].
+//!
 //! Not in the reference: with `sac.actor_average` = β > 0, [`Sac::average_actor`] keeps φ̄,
 //! an exponential moving average of the actor's weights φ over the updates so far, and that
 //! is the policy a run delivers. The workers act with φ itself, so SAC still collects with
@@ -74,6 +82,10 @@ pub struct SacHyper {
     /// Whether the critic's target keeps −α log π′ (the reference) or backs up the return
     /// alone.
     pub backup_entropy: bool,
+    /// FERM: the critic's loss gains the contrastive loss on the batch's positives.
+    pub contrastive: bool,
+    /// FERM: the target encoder's soft-update rate (its Q heads' stays `tau`).
+    pub encoder_tau: f64,
 }
 
 impl From<&SacConfig> for SacHyper {
@@ -99,6 +111,8 @@ impl From<&SacConfig> for SacHyper {
             equivariance_aux: c.algorithm == Algorithm::SacAux,
             joint_update: c.joint_update,
             backup_entropy: c.backup_entropy,
+            contrastive: c.algorithm == Algorithm::Ferm,
+            encoder_tau: c.encoder_tau,
         }
     }
 }
@@ -113,6 +127,8 @@ impl Default for SacHyper {
 /// What one update measured.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct UpdateStats {
+    /// Step 1's loss: the TD errors', plus the auxiliary (`sac_aux`) or the contrastive
+    /// (`ferm`, about ln B at first) loss.
     pub critic_loss: f64,
     /// The actor's and the temperature's losses; None on a critic-only update.
     pub actor_loss: Option<f64>,
@@ -140,12 +156,28 @@ pub struct Update {
 }
 
 /// Step 1's forward pass, before the critic's Adam step: its loss, the encoder's features of
-/// s, the mean min(Q1, Q2) of the stored actions and the per-sample TD errors.
+/// s, the mean min(Q1, Q2) of the stored actions and the per-sample TD errors (on the device).
 struct CriticPass {
     loss: Tensor,
     features: Tensor,
-    q_mean: f64,
-    td_error: Vec<f32>,
+    q_mean: Tensor,
+    td_error: Tensor,
+}
+
+/// `scalars`' values and `td_error`'s, read back from the device in one copy: a read of each
+/// would wait for the device once per value.
+fn read_back(scalars: &[&Tensor], td_error: &Tensor) -> Result<(Vec<f64>, Vec<f32>), SacError> {
+    let mut parts: Vec<Tensor> = scalars
+        .iter()
+        .map(|t| t.detach().to_kind(Kind::Float).reshape([1]))
+        .collect();
+    parts.push(td_error.detach().to_kind(Kind::Float).reshape([-1]));
+    let all = Vec::<f32>::try_from(Tensor::f_cat(&parts, 0)?.to_device(Device::Cpu))?;
+    let (values, td_error) = all.split_at(scalars.len());
+    Ok((
+        values.iter().map(|&v| f64::from(v)).collect(),
+        td_error.to_vec(),
+    ))
 }
 
 /// What one behaviour-cloning update measured, before the update.
@@ -176,6 +208,8 @@ pub struct BatchTensors {
     /// How many views of each sample the rows hold, view-major: B = views × samples (1
     /// but for DrQ).
     pub views: i64,
+    /// FERM's positives `[B, 2, S, S]`: another crop of each obs, with its holding plane.
+    pub positive: Option<Tensor>,
 }
 
 impl BatchTensors {
@@ -202,6 +236,7 @@ impl BatchTensors {
             n_expert: b.is_expert.iter().filter(|&&e| e).count(),
             original: flags(&b.angle.iter().map(|&t| t == 0.0).collect::<Vec<_>>()),
             views: 1,
+            positive: (!b.positive.is_empty()).then(|| stack(&b.positive, &b.holding)),
         }
     }
 
@@ -222,6 +257,7 @@ impl BatchTensors {
             n_expert: each.iter().map(|t| t.n_expert).sum(),
             original: cat(|t| &t.original),
             views: each.len() as i64,
+            positive: None,
         }
     }
 }
@@ -259,6 +295,11 @@ pub struct Sac<A: ?Sized, C: ?Sized> {
     pub actor_opt: Adam,
     pub critic_opt: Adam,
     pub alpha_opt: Adam,
+    /// FERM's contrastive W, a variable of `critic_vs` (None but for FERM).
+    pub curl_w: Option<Tensor>,
+    /// (actor variable, critic variable) pairs the actor takes from the critic after every
+    /// critic step ([`Sac::tie_actor_convs`]).
+    tied: Vec<(Tensor, Tensor)>,
 }
 
 /// Why SAC could not be built or updated.
@@ -270,6 +311,8 @@ pub enum SacError {
     Torch(#[from] tch::TchError),
     #[error("restoring an optimiser: {0}")]
     Optimiser(#[from] crate::adam::AdamStateMismatch),
+    #[error("a contrastive update needs FERM's positives: sac.algorithm = \"ferm\" samples them")]
+    NoPositives,
 }
 
 /// A frozen copy of `vs`'s variables under the same names. Made without initialising a
@@ -312,6 +355,9 @@ impl<A: SacActor + ?Sized, C: SacCritic + ?Sized> Sac<A, C> {
         let target = make_critic(&target_vs.root())?;
         target_vs.copy(&critic_vs)?;
         target_vs.freeze();
+        let curl_w = hyper
+            .contrastive
+            .then(|| crate::curl::bilinear(&critic_vs, equi::models::FERM_FEATURE));
         let alpha_vs = nn::VarStore::new(device);
         let log_alpha = alpha_vs
             .root()
@@ -330,7 +376,32 @@ impl<A: SacActor + ?Sized, C: SacCritic + ?Sized> Sac<A, C> {
             target_vs,
             log_alpha,
             alpha_vs,
+            curl_w,
+            tied: Vec::new(),
         })
+    }
+
+    /// Ties the actor's variables whose names start with `prefix` to the critic's of the same
+    /// name (FERM's convs, `"enc.convs."`): they take the critic's values now and after every
+    /// critic step. The actor must not train them (FERM's actor detaches its convs).
+    pub fn tie_actor_convs(&mut self, prefix: &str) {
+        let critic = self.critic_vs.variables();
+        self.tied = self
+            .actor_vs
+            .variables()
+            .into_iter()
+            .filter(|(name, _)| name.starts_with(prefix))
+            .filter_map(|(name, a)| critic.get(&name).map(|c| (a, c.shallow_clone())))
+            .collect();
+        self.copy_tied();
+    }
+
+    fn copy_tied(&mut self) {
+        tch::no_grad(|| {
+            for (a, c) in &mut self.tied {
+                a.copy_(c);
+            }
+        });
     }
 
     pub fn alpha(&self) -> f64 {
@@ -384,19 +455,28 @@ impl<A: SacActor + ?Sized, C: SacCritic + ?Sized> Sac<A, C> {
         // 4. target
         self.soft_update_target()?;
 
+        let entropy = -logp.mean(Kind::Float);
+        let alpha = self.log_alpha.exp();
+        let scalars = [
+            &critic.loss,
+            &actor_loss,
+            &alpha_loss,
+            &alpha,
+            &entropy,
+            &critic.q_mean,
+            &demo,
+        ];
+        let (v, td_error) = read_back(&scalars, &critic.td_error)?;
         let stats = UpdateStats {
-            critic_loss: critic.loss.double_value(&[]),
-            actor_loss: Some(actor_loss.double_value(&[])),
-            alpha_loss: Some(alpha_loss.double_value(&[])),
-            alpha: self.alpha(),
-            entropy: Some(-logp.mean(Kind::Float).double_value(&[])),
-            q_mean: critic.q_mean,
-            demo_loss: (b.n_expert > 0).then(|| demo.double_value(&[])),
+            critic_loss: v[0],
+            actor_loss: Some(v[1]),
+            alpha_loss: Some(v[2]),
+            alpha: v[3],
+            entropy: Some(v[4]),
+            q_mean: v[5],
+            demo_loss: (b.n_expert > 0).then_some(v[6]),
         };
-        Ok(Update {
-            stats,
-            td_error: critic.td_error,
-        })
+        Ok(Update { stats, td_error })
     }
 
     /// A critic-only update on `b` (steps 1 and 4): the critic and its target learn, the
@@ -406,19 +486,18 @@ impl<A: SacActor + ?Sized, C: SacCritic + ?Sized> Sac<A, C> {
         let critic = self.critic_pass(b, &alpha)?;
         self.critic_step(&critic);
         self.soft_update_target()?;
+        let scalars = [&critic.loss, &self.log_alpha.exp(), &critic.q_mean];
+        let (v, td_error) = read_back(&scalars, &critic.td_error)?;
         let stats = UpdateStats {
-            critic_loss: critic.loss.double_value(&[]),
+            critic_loss: v[0],
             actor_loss: None,
             alpha_loss: None,
-            alpha: self.alpha(),
+            alpha: v[1],
             entropy: None,
-            q_mean: critic.q_mean,
+            q_mean: v[2],
             demo_loss: None,
         };
-        Ok(Update {
-            stats,
-            td_error: critic.td_error,
-        })
+        Ok(Update { stats, td_error })
     }
 
     /// Step 1's forward pass: the twin critics' loss toward the soft Bellman target.
@@ -439,17 +518,19 @@ impl<A: SacActor + ?Sized, C: SacCritic + ?Sized> Sac<A, C> {
         let (q1, q2) = self.critic.q(&features, &b.action)?;
         let mut loss =
             q1.mse_loss(&y, tch::Reduction::Mean) + q2.mse_loss(&y, tch::Reduction::Mean);
+        if let Some(contrastive) = self.contrastive_loss(b, &features)? {
+            loss += contrastive;
+        }
         if self.hyper.equivariance_aux {
             let g = aux_rotation();
             loss += critic_aux_loss(&*self.critic, &b.obs, &b.action, (&q1, &q2), &g)?;
         }
-        let q_mean = q1.minimum(&q2).mean(Kind::Float).double_value(&[]);
-        let td_error = tch::no_grad(|| {
-            per_sample_mean(&(((&q1 - &y).abs() + (&q2 - &y).abs()) * 0.5), b.views)
-        })
-        .to_device(Device::Cpu)
-        .reshape([-1]);
-        let td_error = Vec::<f32>::try_from(td_error)?;
+        let (q_mean, td_error) = tch::no_grad(|| {
+            (
+                q1.minimum(&q2).mean(Kind::Float),
+                per_sample_mean(&(((&q1 - &y).abs() + (&q2 - &y).abs()) * 0.5), b.views),
+            )
+        });
         Ok(CriticPass {
             loss,
             features,
@@ -460,9 +541,41 @@ impl<A: SacActor + ?Sized, C: SacCritic + ?Sized> Sac<A, C> {
 
     /// Step 1's Adam step of the twin critics on `pass`'s loss.
     fn critic_step(&mut self, pass: &CriticPass) {
+        self.critic_step_on(&pass.loss);
+    }
+
+    fn critic_step_on(&mut self, loss: &Tensor) {
         self.critic_opt.zero_grad();
-        pass.loss.backward();
+        loss.backward();
         self.critic_opt.step();
+        self.copy_tied();
+    }
+
+    /// FERM's contrastive loss of the critic's `features` of `b.obs` against the target
+    /// encoder's of `b.positive`; None without FERM or positives.
+    fn contrastive_loss(
+        &self,
+        b: &BatchTensors,
+        features: &Tensor,
+    ) -> Result<Option<Tensor>, SacError> {
+        let (Some(w), Some(positive)) = (&self.curl_w, &b.positive) else {
+            return Ok(None);
+        };
+        let z_pos = tch::no_grad(|| self.target.encode(positive))?;
+        Ok(Some(crate::curl::contrastive_loss(w, features, &z_pos)))
+    }
+
+    /// FERM's pre-training update: the contrastive loss alone, one Adam step of the critic
+    /// (only its encoder and W have a gradient), then the target's soft update. Returns the
+    /// loss before the step.
+    pub fn contrastive_step(&mut self, b: &BatchTensors) -> Result<f64, SacError> {
+        let features = self.critic.encode(&b.obs)?;
+        let Some(loss) = self.contrastive_loss(b, &features)? else {
+            return Err(SacError::NoPositives);
+        };
+        self.critic_step_on(&loss);
+        self.soft_update_target()?;
+        Ok(loss.double_value(&[]))
     }
 
     /// One behaviour-cloning update of the actor alone on `b`'s expert samples (the
@@ -495,12 +608,20 @@ impl<A: SacActor + ?Sized, C: SacCritic + ?Sized> Sac<A, C> {
         })
     }
 
-    /// θ′ ← (1 − τ) θ′ + τ θ.
+    /// θ′ ← (1 − τ) θ′ + τ θ; FERM's encoder (`enc.`) at `encoder_tau` instead.
     pub fn soft_update_target(&mut self) -> Result<(), SacError> {
-        Ok(equi::params::soft_update(
+        let h = self.hyper;
+        let rate = |name: &str| {
+            if h.contrastive && name.starts_with("enc.") {
+                h.encoder_tau
+            } else {
+                h.tau
+            }
+        };
+        Ok(equi::params::soft_update_each(
             &mut self.target_vs,
             &self.critic_vs,
-            self.hyper.tau,
+            rate,
         )?)
     }
 
@@ -677,6 +798,7 @@ mod tests {
             n_expert: 0,
             original: Tensor::ones([n, 1], (Kind::Float, Device::Cpu)),
             views: 1,
+            positive: None,
             action,
         }
     }
@@ -756,6 +878,7 @@ mod tests {
             n_expert: n as usize,
             original: Tensor::ones([n, 1], (Kind::Float, Device::Cpu)),
             views: 1,
+            positive: None,
         };
         // The gap of the greedy mean action, and the reported demonstration loss before the
         // first update and at the last.
@@ -814,6 +937,7 @@ mod tests {
             n_expert: flags.iter().filter(|&&f| f > 0.0).count(),
             original: Tensor::ones([n, 1], (Kind::Float, Device::Cpu)),
             views: 1,
+            positive: None,
         }
     }
 
@@ -872,6 +996,7 @@ mod tests {
             is_expert: vec![true, true, false],
             angle: vec![0.0, 1.0, 0.0],
             entry: vec![0, 1, 2],
+            positive: Vec::new(),
         };
         let b = BatchTensors::from_batch(&batch, Device::Cpu);
         // Off by 1 in every component but dθ, off by 2 there.
@@ -921,6 +1046,7 @@ mod tests {
             n_expert: n as usize,
             original: Tensor::from_slice(&original).view([n, 1]),
             views: 1,
+            positive: None,
         };
         let turn = |rotated: bool| {
             let mut sac = sac_with(SacHyper {
@@ -1151,6 +1277,7 @@ mod tests {
             n_expert: 0,
             original: twice(&b.original),
             views: 2,
+            positive: None,
         };
         let after = |batch: &BatchTensors| {
             tch::manual_seed(5);

@@ -2,7 +2,9 @@
 //! stopped (docs/DESIGN.md §6) — the networks, the target, α, the three Adam states, the counters,
 //! the per-worker sequence numbers, the sampling RNG, the replay buffer in its compact
 //! storage, and the effective config. One rkyv archive inside an atomic, CRC-checked file
-//! ([`crate::checkpoint`]).
+//! ([`crate::checkpoint`]), but for the buffer's frames: their pixels are in segment files
+//! beside it, which the archive names and a checkpoint writes only when they changed
+//! ([`crate::segments`]).
 //!
 //! torch's global generator (the policy's sampling noise in SGD) is not archived — libtorch
 //! does not expose it through tch. It needs no archiving: every update seeds it from the run
@@ -23,8 +25,9 @@ pub const CHECKPOINT_FILE: &str = "checkpoint.eqlk";
 
 /// Bumped whenever [`LearnerState`]'s layout changes, or what its network parameters mean (4:
 /// the kernel basis became e2cnn's per-irrep elements, `equi::basis::BASIS_VERSION` 2; 5: the
-/// averaged actor; 6: the demonstrations counted; 7: the buffer's frames stored once).
-pub const STATE_FORMAT: u32 = 7;
+/// averaged actor; 6: the demonstrations counted; 7: the buffer's frames stored once; 8: the
+/// frames' pixels in segment files).
+pub const STATE_FORMAT: u32 = 8;
 
 /// Per-worker intake bookkeeping that must survive a restart.
 #[derive(
@@ -118,7 +121,11 @@ pub struct LearnerState {
     pub critic_opt: AdamState,
     pub alpha_opt: AdamState,
     pub rng: RngState,
+    /// The buffer, its frames' pixels aside: those are in the segments `frame_segments`
+    /// names.
     pub buffer: ReplayBuffer,
+    /// Each frame segment's generation: the file that holds it ([`crate::segments`]).
+    pub frame_segments: Vec<u64>,
 }
 
 /// Why a checkpoint could not be used. Every variant names the file.
@@ -139,7 +146,8 @@ pub enum StateError {
 }
 
 impl LearnerState {
-    /// Archives and writes atomically to `path`.
+    /// Archives and writes atomically to `path`. The frame segments it names must be written
+    /// first ([`crate::segments::write_changed`]).
     pub fn save(&self, path: &Path) -> Result<(), StateError> {
         let bytes =
             rkyv::to_bytes::<rkyv::rancor::Error>(self).map_err(|e| StateError::Decode {
@@ -150,7 +158,8 @@ impl LearnerState {
         Ok(())
     }
 
-    /// Reads, verifies (checksum, archive validity, format) and decodes `path`.
+    /// Reads, verifies (checksum, archive validity, format) and decodes `path` and its frame
+    /// segments.
     pub fn load(path: &Path) -> Result<LearnerState, StateError> {
         let raw = checkpoint::read_verified(path)?;
         let mut aligned = rkyv::util::AlignedVec::<16>::with_capacity(raw.len());
@@ -178,7 +187,10 @@ impl LearnerState {
                 ),
             });
         }
-        let LearnerState { buffer, .. } = state;
+        let LearnerState { mut buffer, .. } = state;
+        let pixels = buffer.side() * buffer.side();
+        let data = crate::segments::read(path, &state.frame_segments, pixels)?;
+        buffer.frames_mut().restore_pixels(data);
         let buffer = buffer.validated().map_err(|detail| StateError::Mismatch {
             path: path.to_owned(),
             detail,

@@ -1,6 +1,6 @@
 //! The policy a worker acts with: an `equi` actor whose weights arrive as a flat vector.
 
-use equi::models::{NetConfig, SacActor};
+use equi::models::{NetConfig, OBS_SIDE, SacActor};
 use schemas::{Action, Observation};
 use tch::nn::VarStore;
 use tch::{Kind, Tensor};
@@ -58,7 +58,9 @@ impl NetPolicy {
     }
 }
 
-/// `[1, 2, S, S]`: depth and the holding flag as a constant plane (docs/REFERENCE.md §1.1).
+/// `[1, 2, 128, 128]`: depth and the holding flag as a constant plane (docs/REFERENCE.md
+/// §1.1). A larger map (the crop baselines' 142) gives its centre window, as their acting
+/// does (§1.9).
 pub fn obs_tensor(obs: &Observation, device: tch::Device) -> Tensor {
     let s = obs.side() as i64;
     let depth = Tensor::from_slice(obs.depth()).view([1, 1, s, s]);
@@ -67,7 +69,9 @@ pub fn obs_tensor(obs: &Observation, device: tch::Device) -> Tensor {
         f64::from(u8::from(obs.holding)),
         (Kind::Float, tch::Device::Cpu),
     );
-    Tensor::cat(&[depth, plane], 1).to_device(device)
+    let x = Tensor::cat(&[depth, plane], 1);
+    let (side, at) = (OBS_SIDE.min(s), (s - OBS_SIDE).max(0) / 2);
+    x.narrow(2, at, side).narrow(3, at, side).to_device(device)
 }
 
 impl Policy for NetPolicy {
@@ -124,6 +128,18 @@ mod tests {
         let obs = Tensor::rand([1, 2, 128, 128], (Kind::Float, tch::Device::Cpu));
         let dtheta = |x: &Tensor| actor.greedy(x).unwrap().double_value(&[0, 4]);
         (dtheta(&obs), dtheta(&obs.flip([2])))
+    }
+
+    #[test]
+    fn a_142_pixel_map_reaches_the_network_as_its_centre_128_window() {
+        let depth: Vec<f32> = (0..142 * 142).map(|i| i as f32).collect();
+        let obs = Observation::new(142, depth, true).unwrap();
+        let x = obs_tensor(&obs, tch::Device::Cpu);
+        assert_eq!(x.size(), [1, 2, 128, 128]);
+        // Row 7, column 7 of the map is the window's first pixel; the plane is the flag.
+        assert_eq!(x.double_value(&[0, 0, 0, 0]), (7 * 142 + 7) as f64);
+        assert_eq!(x.double_value(&[0, 0, 127, 127]), (134 * 142 + 134) as f64);
+        assert_eq!(x.double_value(&[0, 1, 5, 9]), 1.0);
     }
 
     #[test]

@@ -38,14 +38,6 @@ impl Conv {
         Conv { ws, bs, padding }
     }
 
-    fn tied(&self) -> Conv {
-        Conv {
-            ws: self.ws.shallow_clone(),
-            bs: self.bs.shallow_clone(),
-            padding: self.padding,
-        }
-    }
-
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
         let p = self.padding;
         Ok(x.f_conv2d(&self.ws, Some(&self.bs), [1, 1], [p, p], [1, 1], 1)?)
@@ -89,13 +81,6 @@ impl ConvStack {
             .map(|(i, &(ci, co, pad))| Conv::new(&(p / format!("conv{}", i + 1)), ci, co, pad))
             .collect();
         ConvStack { convs }
-    }
-
-    /// A stack that shares `other`'s conv weights (FERM ties the actor's convs to the critic's).
-    fn tied(other: &ConvStack) -> ConvStack {
-        ConvStack {
-            convs: other.convs.iter().map(Conv::tied).collect(),
-        }
     }
 
     /// `[batch, 2, 128, 128]` → `[batch, last]`.
@@ -220,20 +205,11 @@ pub struct FermEncoder {
 
 impl FermEncoder {
     pub fn new(p: &nn::Path) -> FermEncoder {
-        FermEncoder::with_convs(p, ConvStack::new(&(p / "convs"), 1024))
-    }
-
-    fn with_convs(p: &nn::Path, convs: ConvStack) -> FermEncoder {
         FermEncoder {
-            convs,
+            convs: ConvStack::new(&(p / "convs"), 1024),
             fc: linear(&(p / "fc"), 1024, FERM_FEATURE),
             norm: nn::layer_norm(p / "ln", vec![FERM_FEATURE], Default::default()),
         }
-    }
-
-    /// A new encoder (own fc and LayerNorm) whose convs are `other`'s.
-    pub fn tied(p: &nn::Path, other: &FermEncoder) -> FermEncoder {
-        FermEncoder::with_convs(p, ConvStack::tied(&other.convs))
     }
 
     /// `[batch, 50]`. With `detach_convs`, no gradient reaches the conv layers (the fc and
@@ -246,42 +222,31 @@ impl FermEncoder {
 }
 
 /// FERM actor: its encoder, then separate 50→1024→1024→5 MLPs for the mean and the log-std.
+/// As in the reference, its convs are the critic's and the actor's loss does not train them:
+/// no gradient reaches them here, and the learner copies the critic's in
+/// (`learner::sac::Sac::tie_actor_convs`), so that the actor's own variables, which the
+/// workers load, hold them. Its fc and LayerNorm are its own.
 #[derive(Debug)]
 pub struct FermActor {
     encoder: FermEncoder,
     mean: Mlp,
     log_std: Mlp,
-    detach_convs: bool,
 }
 
 impl FermActor {
-    /// An actor with its own convs.
     pub fn new(p: &nn::Path) -> Result<FermActor> {
-        Ok(FermActor::with_encoder(p, FermEncoder::new(&(p / "enc"))))
-    }
-
-    /// The reference's actor: convs tied to the critic's, gradient stopped before them.
-    pub fn tied_to(p: &nn::Path, critic: &FermCritic) -> FermActor {
-        let mut actor =
-            FermActor::with_encoder(p, FermEncoder::tied(&(p / "enc"), &critic.encoder));
-        actor.detach_convs = true;
-        actor
-    }
-
-    fn with_encoder(p: &nn::Path, encoder: FermEncoder) -> FermActor {
         let sizes = [FERM_FEATURE, 1024, 1024, ACTION_DIM];
-        FermActor {
-            encoder,
+        Ok(FermActor {
+            encoder: FermEncoder::new(&(p / "enc")),
             mean: Mlp::new(&(p / "mean"), &sizes),
             log_std: Mlp::new(&(p / "log_std"), &sizes),
-            detach_convs: false,
-        }
+        })
     }
 }
 
 impl SacActor for FermActor {
     fn forward(&self, obs: &Tensor) -> Result<(Tensor, Tensor)> {
-        let h = self.encoder.forward(obs, self.detach_convs)?;
+        let h = self.encoder.forward(obs, true)?;
         Ok((
             self.mean.forward(&h)?,
             clamp_log_std(&self.log_std.forward(&h)?)?,
@@ -305,11 +270,6 @@ impl FermCritic {
             q1: Mlp::new(&(p / "q1"), &sizes),
             q2: Mlp::new(&(p / "q2"), &sizes),
         })
-    }
-
-    /// The encoder (the contrastive loss reads its features).
-    pub fn encoder(&self) -> &FermEncoder {
-        &self.encoder
     }
 }
 

@@ -34,7 +34,7 @@ use crate::error::{EquiError, Result};
 use crate::group::{Element, Group};
 use crate::nn::Compute;
 
-pub use cnn::{CnnActor, CnnCritic, FermActor, FermCritic, FermEncoder};
+pub use cnn::{CnnActor, CnnCritic, FERM_FEATURE, FermActor, FermCritic, FermEncoder};
 pub use equivariant::{EquiActor, EquiCritic, EquiEncoder};
 
 /// log-std bounds of the reference (LOG_SIG_MIN, LOG_SIG_MAX).

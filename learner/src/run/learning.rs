@@ -15,11 +15,12 @@ use schemas::{
 };
 
 use super::{Controls, LearnerError, Progress, Published, SgdContext, sgd_side::snapshot};
-use crate::buffer::{Batch, ReplayBuffer, TransitionIn};
+use crate::buffer::{Batch, CropOffsets, ReplayBuffer, TransitionIn};
 use crate::durability::CheckpointPolicy;
 use crate::intake::{Incoming, Intake, Offer};
 use crate::priority::PerParams;
 use crate::sac::{BatchTensors, Sac, SacError, SacHyper, UpdateStats};
+use crate::segments;
 use crate::state::{
     CHECKPOINT_FILE, LearnerState, RngState, STATE_FORMAT, Sequencing, StateError, Tally,
 };
@@ -35,6 +36,47 @@ pub(super) struct Learning {
     pub(super) policy: CheckpointPolicy,
     /// What keeps the SGD thread from updating (reported to the bus thread).
     pub(super) waiting: Waiting,
+    /// Each frame segment's generation in the run's checkpoint (empty before the first).
+    pub(super) frame_segments: Vec<u64>,
+}
+
+/// What pre-training changes, as it was before: undone when it is stopped.
+struct Before {
+    actor: Vec<f32>,
+    critic: Vec<f32>,
+    target: Vec<f32>,
+    actor_opt: crate::adam::AdamState,
+    critic_opt: crate::adam::AdamState,
+    rng: ChaCha8Rng,
+}
+
+impl Before {
+    fn of(l: &Learning) -> Result<Self, LearnerError> {
+        let sac = &l.sac;
+        Ok(Before {
+            actor: equi::params::to_flat(&sac.actor_vs)?,
+            critic: equi::params::to_flat(&sac.critic_vs)?,
+            target: equi::params::to_flat(&sac.target_vs)?,
+            actor_opt: sac.actor_opt.state().map_err(SacError::from)?,
+            critic_opt: sac.critic_opt.state().map_err(SacError::from)?,
+            rng: l.rng.clone(),
+        })
+    }
+
+    fn restore(self, l: &mut Learning) -> Result<(), LearnerError> {
+        let sac = &mut l.sac;
+        equi::params::load_flat(&mut sac.actor_vs, &self.actor)?;
+        equi::params::load_flat(&mut sac.critic_vs, &self.critic)?;
+        equi::params::load_flat(&mut sac.target_vs, &self.target)?;
+        sac.actor_opt
+            .restore(&self.actor_opt)
+            .map_err(SacError::from)?;
+        sac.critic_opt
+            .restore(&self.critic_opt)
+            .map_err(SacError::from)?;
+        l.rng = self.rng;
+        Ok(())
+    }
 }
 
 /// DrQ's views per sample (its K = M = 2) and the shift's padding, pixels
@@ -73,12 +115,27 @@ impl Learning {
     }
 
     /// A batch from the buffer, each sample turned by a fresh angle under rot-RAD
-    /// (`buffer.sample_augmentation = "so2"`).
+    /// (`buffer.sample_augmentation = "so2"`), or cut to the networks' 128 pixels by RAD's
+    /// crop (`"crop"`) or FERM's, which crops obs and next obs apart and adds a second crop
+    /// of obs as the contrastive loss's positive.
     pub(super) fn sample(&mut self, cfg: &RunConfig, batch: &mut Batch) {
         self.buffer
             .sample_into(cfg.sac.batch_size as usize, &mut self.rng, batch);
-        if cfg.buffer.sample_augmentation == SampleAugmentation::So2 {
-            batch.rotate_each(&mut self.rng);
+        let side = equi::models::OBS_SIDE as usize;
+        match cfg.buffer.sample_augmentation {
+            SampleAugmentation::So2 => batch.rotate_each(&mut self.rng),
+            SampleAugmentation::Crop => {
+                *batch = batch.cropped(side, CropOffsets::Shared, &mut self.rng);
+            }
+            SampleAugmentation::None => {}
+        }
+        if cfg.sac.algorithm == Algorithm::Ferm {
+            let anchor = batch.cropped(side, CropOffsets::Independent, &mut self.rng);
+            let positive = batch.cropped(side, CropOffsets::Independent, &mut self.rng);
+            *batch = Batch {
+                positive: positive.obs,
+                ..anchor
+            };
         }
     }
 
@@ -108,6 +165,7 @@ impl Learning {
             durable_next: [0; MAX_WORKERS],
             policy: CheckpointPolicy::of(cfg),
             waiting: Waiting::Nothing,
+            frame_segments: Vec::new(),
         })
     }
 
@@ -158,6 +216,7 @@ impl Learning {
             durable_next,
             policy: CheckpointPolicy::of(ctx.cfg),
             waiting: Waiting::Nothing,
+            frame_segments: state.frame_segments,
         })
     }
 
@@ -177,6 +236,10 @@ impl Learning {
         let next_seq = self.intake.next_seq();
         let flat = |vs: &tch::nn::VarStore| equi::params::to_flat(vs);
         let placeholder = ReplayBuffer::new(1, 0, 1);
+        let generation = self.frame_segments.iter().max().map_or(1, |g| g + 1);
+        let frames = self.buffer.frames();
+        let table = segments::write_changed(path, frames, &self.frame_segments, generation)
+            .map_err(StateError::from)?;
         let state = LearnerState {
             format: STATE_FORMAT,
             config_toml: cfg.to_toml(),
@@ -196,10 +259,14 @@ impl Learning {
             rng: RngState::of(&self.rng),
             // Moved in and back out: the buffer is archived without a copy.
             buffer: std::mem::replace(&mut self.buffer, placeholder),
+            frame_segments: table,
         };
         let saved = state.save(path);
         self.buffer = state.buffer;
         saved?;
+        self.buffer.frames_mut().saved();
+        segments::prune(path, &state.frame_segments).map_err(StateError::from)?;
+        self.frame_segments = state.frame_segments;
         self.durable_next = next_seq;
         tracing::info!(
             sgd_steps = self.tally.sgd_steps,
@@ -234,12 +301,13 @@ impl Learning {
         got
     }
 
-    /// `sac.pretrain_steps` behaviour-cloning updates of the actor on the buffer's expert
-    /// samples (the buffer holds only demonstrations yet, unless resumed). Not SGD steps: the
-    /// tally does not count them. Returns the last loss, or `None` when `stop` came first:
-    /// Ctrl-C does not wait minutes for the clone. A stopped clone is undone — the actor, its
-    /// optimiser and the sampling RNG are put back as they were — so a half-cloned actor is
-    /// neither published nor checkpointed, and the resumed run clones exactly as one never
+    /// `sac.pretrain_steps` updates on the buffer's demonstrations (the buffer holds only
+    /// those yet, unless resumed): behaviour cloning of the actor, or FERM's contrastive
+    /// updates of the critic's encoder. Not SGD steps: the tally does not count them. Returns
+    /// the last loss, or `None` when `stop` came first: Ctrl-C does not wait minutes for
+    /// them. Stopped pre-training is undone — the networks, their optimisers and the
+    /// sampling RNG are put back as they were — so half-trained weights are neither
+    /// published nor checkpointed, and the resumed run pre-trains exactly as one never
     /// stopped.
     pub(super) fn pretrain(
         &mut self,
@@ -249,37 +317,34 @@ impl Learning {
         stop: &AtomicBool,
     ) -> Result<Option<f64>, LearnerError> {
         let steps = cfg.sac.pretrain_steps;
+        let what = if self.sac.hyper.contrastive {
+            "pre-training the critic's encoder on the demonstrations (contrastive)"
+        } else {
+            "pre-training the actor on the demonstrations"
+        };
         let started = Instant::now();
-        let before = (
-            equi::params::to_flat(&self.sac.actor_vs)?,
-            self.sac.actor_opt.state().map_err(SacError::from)?,
-            self.rng.clone(),
-        );
+        let before = Before::of(self)?;
         let mut loss = f64::NAN;
         for step in 1..=steps {
             if stop.load(Ordering::Relaxed) {
-                let (actor, opt, rng) = before;
-                equi::params::load_flat(&mut self.sac.actor_vs, &actor)?;
-                self.sac.actor_opt.restore(&opt).map_err(SacError::from)?;
-                self.rng = rng;
+                before.restore(self)?;
                 tracing::info!(step, of = steps, "pre-training stopped and undone");
                 return Ok(None);
             }
             self.sample(cfg, batch);
             seed_update_noise(cfg.run.seed, NoiseStream::Pretrain, step);
-            let clone = self
-                .sac
-                .clone_step(&BatchTensors::from_batch(batch, device))?;
-            loss = clone.demo_loss;
+            let b = BatchTensors::from_batch(batch, device);
+            let entropy = if self.sac.hyper.contrastive {
+                loss = self.sac.contrastive_step(&b)?;
+                None
+            } else {
+                let clone = self.sac.clone_step(&b)?;
+                loss = clone.demo_loss;
+                Some(clone.entropy)
+            };
             if step % 50 == 0 || step == steps {
-                tracing::info!(
-                    step,
-                    of = steps,
-                    loss,
-                    entropy = clone.entropy,
-                    secs = started.elapsed().as_secs_f64(),
-                    "pre-training the actor on the demonstrations"
-                );
+                let secs = started.elapsed().as_secs_f64();
+                tracing::info!(step, of = steps, loss, entropy, secs, "{what}");
             }
         }
         self.sac.restart_average()?;
@@ -491,12 +556,16 @@ pub(super) fn build_sac(
 ) -> Result<Sac<dyn equi::models::SacActor, dyn equi::models::SacCritic>, LearnerError> {
     let cfg = ctx.cfg;
     let hyper = SacHyper::from(&cfg.sac);
-    Ok(Sac::new(
+    let mut sac = Sac::new(
         ctx.device,
         hyper,
         |p| equi::models::actor(p, &ctx.net),
         |p| equi::models::critic(p, &ctx.net),
-    )?)
+    )?;
+    if ctx.net.actor_arch == equi::models::Architecture::Ferm {
+        sac.tie_actor_convs("enc.convs.");
+    }
+    Ok(sac)
 }
 
 /// Refuses to resume a checkpoint of another configuration; only `run.max_train_steps` may

@@ -483,3 +483,122 @@ fn corrupt_or_foreign_checkpoints_are_refused_naming_the_file() {
         "{err}"
     );
 }
+
+/// `n` expert transitions of 142-pixel maps, each with a 20-pixel block at its own place.
+fn demonstrations_142(n: u64) -> Vec<Incoming> {
+    let side = 142;
+    let block = |seq: u64| -> Vec<f32> {
+        let (r0, c0) = (10 + (seq * 37) % 100, 10 + (seq * 61) % 100);
+        (0..side * side)
+            .map(|i| {
+                let (r, c) = ((i / side) as u64, (i % side) as u64);
+                let inside = (r0..r0 + 20).contains(&r) && (c0..c0 + 20).contains(&c);
+                if inside { 0.2 } else { 0.0 }
+            })
+            .collect()
+    };
+    (0..n)
+        .map(|seq| {
+            let mut t = transition(0, seq, seq == n - 1);
+            t.flags.set(TransitionFlags::EXPERT, true);
+            t.obs = block(seq);
+            t.next_obs = block(seq + 1);
+            t
+        })
+        .collect()
+}
+
+fn crop_config(rad: bool) -> RunConfig {
+    let mut cfg = config();
+    cfg.env.heightmap_size = 142;
+    cfg.buffer.augmentation = schemas::BufferAugmentation::None;
+    if rad {
+        cfg.network.model = schemas::Model::Cnn;
+        cfg.buffer.sample_augmentation = SampleAugmentation::Crop;
+    } else {
+        cfg.network.model = schemas::Model::Ferm;
+        cfg.sac.algorithm = schemas::Algorithm::Ferm;
+    }
+    cfg
+}
+
+#[test]
+fn rad_and_ferm_train_on_128_crops_of_the_142_maps_and_ferm_adds_its_positives() {
+    let _rng = equi::testing::torch_rng_lock();
+    let dir = tempfile::tempdir().unwrap();
+    let controls = Controls::default();
+    for rad in [true, false] {
+        let cfg = crop_config(rad);
+        let mut l = Learning::fresh(&context(&cfg, dir.path(), false, &controls)).unwrap();
+        for t in demonstrations_142(8) {
+            l.take(t);
+        }
+        let mut b = Batch::default();
+        l.sample(&cfg, &mut b);
+        assert_eq!((b.side, b.obs.len()), (128, 4 * 128 * 128));
+        assert_eq!(b.positive.len(), if rad { 0 } else { 4 * 128 * 128 });
+        let stats = update(&mut l, &cfg);
+        assert!(stats.critic_loss.is_finite(), "rad {rad}: {stats:?}");
+    }
+}
+
+/// FERM's pre-training: the contrastive loss falls on the demonstrations, the critic's Q
+/// heads stay as they were, and the actor's convs follow the critic's.
+#[test]
+fn ferms_contrastive_pretraining_lowers_its_loss_and_ties_the_actors_convs() {
+    let _rng = equi::testing::torch_rng_lock();
+    let dir = tempfile::tempdir().unwrap();
+    let controls = Controls::default();
+    let mut cfg = crop_config(false);
+    cfg.sac.batch_size = 8;
+    cfg.sac.pretrain_steps = 1;
+    let mut l = Learning::fresh(&context(&cfg, dir.path(), false, &controls)).unwrap();
+    for t in demonstrations_142(16) {
+        l.take(t);
+    }
+    let var = |vs: &tch::nn::VarStore, name: &str| vs.variables()[name].copy();
+    let conv = "enc.convs.conv1.weight";
+    let (conv0, head0) = (
+        var(&l.sac.critic_vs, conv),
+        var(&l.sac.critic_vs, "q1.fc1.weight"),
+    );
+    assert!(
+        var(&l.sac.actor_vs, conv).equal(&conv0),
+        "tied from the start"
+    );
+    let mut pretrain = |steps: u64| {
+        let cfg = RunConfig {
+            sac: schemas::SacConfig {
+                pretrain_steps: steps,
+                ..cfg.sac.clone()
+            },
+            ..cfg.clone()
+        };
+        l.pretrain(
+            &cfg,
+            tch::Device::Cpu,
+            &mut Batch::default(),
+            &controls.stop,
+        )
+        .unwrap()
+        .unwrap()
+    };
+    // Each one-step pre-training returns that step's loss, before its update.
+    let losses: Vec<f64> = (0..100).map(|_| pretrain(1)).collect();
+    let mean = |x: &[f64]| x.iter().sum::<f64>() / x.len() as f64;
+    let (first, last) = (mean(&losses[..5]), mean(&losses[80..]));
+    assert!(
+        last < 0.6 * first,
+        "contrastive loss {first} -> {last}: {losses:?}"
+    );
+    let conv1 = var(&l.sac.critic_vs, conv);
+    assert!(!conv1.equal(&conv0), "the encoder did not learn");
+    assert!(
+        var(&l.sac.actor_vs, conv).equal(&conv1),
+        "the actor's convs are not the critic's"
+    );
+    assert!(
+        var(&l.sac.critic_vs, "q1.fc1.weight").equal(&head0),
+        "a Q head moved"
+    );
+}

@@ -101,6 +101,11 @@ coded_enum! {
         /// SAC with the auxiliary equivariance loss as the paper defines it (docs/REFERENCE.md
         /// §3.3): both networks are pulled toward equivariance under a random rotation.
         SacAux = 4 => "sac_aux",
+        /// FERM (docs/REFERENCE.md §1.8): SAC on the FERM networks (`network.model = "ferm"`),
+        /// whose critic encoder also learns a contrastive (CURL) loss between two random
+        /// 128 crops of the 142 maps (`env.heightmap_size = 142`); `sac.pretrain_steps` are
+        /// contrastive updates on the demonstrations.
+        Ferm = 5 => "ferm",
     }
 }
 
@@ -132,6 +137,10 @@ coded_enum! {
         None = 0 => "none",
         /// Rot-RAD: one fresh rotation per sample.
         So2 = 1 => "so2",
+        /// RAD's crop (docs/REFERENCE.md §1.9): one random 128 × 128 window of the 142 × 142
+        /// maps per sample, the same for its obs and next obs; acting reads the centre window.
+        /// Needs `env.heightmap_size = 142`.
+        Crop = 2 => "crop",
     }
 }
 
@@ -287,6 +296,9 @@ pub struct SacConfig {
     pub gamma: f64,
     /// Soft target update rate τ, after every update.
     pub tau: f64,
+    /// `ferm` only: the target (momentum) encoder's rate, the positives' encoder of the
+    /// contrastive loss (0.05, FERM's).
+    pub encoder_tau: f64,
     pub batch_size: u32,
     /// Updates start once the buffer holds this many transitions.
     pub training_offset: u64,
@@ -310,9 +322,10 @@ pub struct SacConfig {
     /// (`actor.safetensors`, the snapshots, the greedy evaluation) and keeps the actor itself
     /// as `actor_online.safetensors`; the workers act with the actor itself either way.
     pub actor_average: f64,
-    /// Behaviour-cloning updates of the actor on the demonstrations before the policy first
-    /// acts: the demonstration loss, MSE(a ~ π(s), a_expert), with `pretrain_entropy` SAC's
-    /// entropy term too, with the actor's Adam (0 = none, the reference). They are not SGD
+    /// Updates on the demonstrations before the policy first acts (0 = none, the reference's
+    /// SAC). Behaviour cloning of the actor: the demonstration loss, MSE(a ~ π(s), a_expert),
+    /// with `pretrain_entropy` SAC's entropy term too, with the actor's Adam. For `ferm`
+    /// instead: contrastive updates of the critic's encoder (1600 in FERM). They are not SGD
     /// steps: the update-to-data ratio and `run.max_train_steps` count only the SAC updates
     /// after them.
     pub pretrain_steps: u64,
@@ -355,6 +368,7 @@ impl Default for SacConfig {
             target_entropy: -5.0,
             gamma: 0.99,
             tau: 0.01,
+            encoder_tau: 0.05,
             batch_size: 64,
             training_offset: 100,
             update_to_data: 1.0,
@@ -545,6 +559,21 @@ mod tests {
             ("[run]\nworkers = 0", "run.workers"),
             ("[run]\nname = 'a/b'", "run.name"),
             ("[env]\nheightmap_size = 100", "env.heightmap_size"),
+            ("[env]\nheightmap_size = 142", "env.heightmap_size"),
+            (
+                "[buffer]\nsample_augmentation = \"crop\"",
+                "env.heightmap_size",
+            ),
+            (
+                "[sac]\nalgorithm = \"ferm\"\n[env]\nheightmap_size = 142",
+                "sac.algorithm",
+            ),
+            (
+                "[sac]\nalgorithm = \"ferm\"\n[network]\nmodel = \"ferm\"\n\
+                 [env]\nheightmap_size = 142\n[buffer]\nsample_augmentation = \"crop\"",
+                "buffer.sample_augmentation",
+            ),
+            ("[sac]\nencoder_tau = 0.0", "sac.encoder_tau"),
             ("[buffer]\nper_alpha = 0.0", "buffer.per_alpha"),
             (
                 "[buffer]\nper_expert_bonus = -1.0",

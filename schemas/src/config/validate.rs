@@ -1,7 +1,10 @@
 //! The ranges of a run configuration's values, one section at a time, then the rules that
 //! tie two sections together. Each failure names its key and says what would be valid.
 
-use super::{BufferConfig, EnvConfig, Model, NetworkConfig, RunConfig, RunSection, SacConfig};
+use super::{
+    Algorithm, BufferConfig, EnvConfig, Model, NetworkConfig, RunConfig, RunSection, SacConfig,
+    SampleAugmentation,
+};
 
 impl RunConfig {
     /// Each section's own ranges, then the rules that tie two sections together.
@@ -15,9 +18,51 @@ impl RunConfig {
             return Err((
                 "sac.pretrain_steps",
                 format!(
-                    "clones the demonstrations, but env.expert_episodes = 0: set it (20 in the \
+                    "trains on the demonstrations, but env.expert_episodes = 0: set it (20 in the \
                      paper) or set sac.pretrain_steps = 0 (got {})",
                     self.sac.pretrain_steps
+                ),
+            ));
+        }
+        self.validate_crops()
+    }
+
+    /// The 142-pixel maps are for the crop baselines alone, and they need them: RAD's crop
+    /// (`buffer.sample_augmentation = "crop"`) and FERM (`sac.algorithm = "ferm"`, on the
+    /// FERM networks) cut 128 windows out of them, and every network reads 128.
+    fn validate_crops(&self) -> Result<(), Invalid> {
+        let rad = self.buffer.sample_augmentation == SampleAugmentation::Crop;
+        let ferm = self.sac.algorithm == Algorithm::Ferm;
+        if ferm && self.network.model != Model::Ferm {
+            return Err((
+                "sac.algorithm",
+                format!(
+                    "\"ferm\" trains the FERM networks' contrastive encoder: set \
+                     network.model = \"ferm\" (got \"{}\")",
+                    self.network.model
+                ),
+            ));
+        }
+        if rad && ferm {
+            return Err((
+                "buffer.sample_augmentation",
+                "\"crop\" with sac.algorithm = \"ferm\" would crop twice: FERM crops on its \
+                 own; set it to \"none\""
+                    .to_owned(),
+            ));
+        }
+        let wants = if rad || ferm { 142 } else { 128 };
+        if self.env.heightmap_size != wants {
+            let why = if wants == 142 {
+                "RAD's crop and FERM cut 128 windows out of 142-pixel maps"
+            } else {
+                "the networks read 128 pixels; 142 is for RAD's crop and FERM"
+            };
+            return Err((
+                "env.heightmap_size",
+                format!(
+                    "must be {wants} here: {why} (got {})",
+                    self.env.heightmap_size
                 ),
             ));
         }
@@ -135,6 +180,7 @@ impl SacConfig {
         positive("sac.update_to_data", self.update_to_data)?;
         unit_interval("sac.gamma", self.gamma)?;
         unit_interval("sac.tau", self.tau)?;
+        unit_interval("sac.encoder_tau", self.encoder_tau)?;
         if !(self.actor_average >= 0.0 && self.actor_average < 1.0) {
             return Err((
                 "sac.actor_average",
