@@ -27,8 +27,9 @@
 //! FERM (`ferm`, docs/REFERENCE.md §1.8) adds to step 1's loss [`crate::curl`]'s contrastive
 //! loss of the critic's features of s against the target encoder's of a second crop of s
 //! ([`BatchTensors::positive`]), and moves the target's encoder at its own rate
-//! (`encoder_tau`). The reference takes a second Adam step over the encoder for that loss;
-//! here one step trains on the sum. The actor's convs are the critic's
+//! (`encoder_tau`). The reference takes a second Adam step over the encoder for that loss,
+//! after the actor's, on a third crop as the anchor; here one step trains on the sum, the
+//! critic's crop the anchor. The actor's convs are the critic's
 //! ([`Sac::tie_actor_convs`]): copied in after every critic step, never trained by the actor.
 //! Its pre-training is [`Sac::contrastive_step`].
 //!
