@@ -40,7 +40,9 @@ pub fn figure(path: &Path, title: &str, panels: &[Panel]) -> Result<(), PlotErro
         });
     }
     let err = draw_err(path);
-    let width = 120 + 520 * panels.len().max(1) as u32;
+    // Wide enough for the panels and for the title (about 15 px a character at 28 px).
+    let title_width = 15 * title.chars().count() as u32 + 60;
+    let width = (120 + 520 * panels.len().max(1) as u32).max(title_width);
     let root = BitMapBackend::new(path, (width, 540)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| err(e.to_string()))?;
     let root = root
@@ -89,7 +91,8 @@ fn draw_panel<DB: DrawingBackend>(
                 .draw_series(std::iter::once(Polygon::new(poly, colour.mix(0.2))))
                 .map_err(|e| e.to_string())?;
         }
-        let label = format!("{method} ({} seeds)", c.runs);
+        let seeds = if c.runs == 1 { "seed" } else { "seeds" };
+        let label = format!("{method} ({} {seeds})", c.runs);
         chart
             .draw_series(LineSeries::new(
                 c.x.iter().copied().zip(c.mean.iter().copied()),
