@@ -18,6 +18,17 @@ if ! "$ur_rtde_py" -c 'import rtde_receive, rtde_io, dashboard_client' 2>/dev/nu
     || { echo "test.sh: pip could not install ur-rtde==$UR_RTDE_VERSION: is PyPI reachable?" >&2; exit 1; }
 fi
 export EQUILOOP_UR_RTDE_PYTHON="$ur_rtde_py"
+# A fresh clone gains nothing from incremental compilation, whose caches are a quarter of the
+# test build on disk; set CARGO_INCREMENTAL=1 to keep them between runs.
+export CARGO_INCREMENTAL="${CARGO_INCREMENTAL:-0}"
+# A fresh test build writes about 2.5 GB under target/ (docs/BENCHMARKS.md).
+if [ ! -d target/debug ]; then
+  avail_mb=$(( $(df -Pk "$root" | awk 'NR==2 {print $4}') / 1024 ))
+  [ "$avail_mb" -ge 3000 ] || {
+    echo "test.sh: only $avail_mb MiB free in $root; the test build needs about 3000 MiB: free some disk space" >&2
+    exit 1
+  }
+fi
 step "cargo fmt --check"
 cargo fmt --all -- --check || { echo "test.sh: formatting differs: run 'cargo fmt --all'" >&2; exit 1; }
 step "fake-ur5 needs no libtorch (cargo tree)"
