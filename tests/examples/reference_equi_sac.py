@@ -27,7 +27,7 @@ import pathlib
 import runpy
 import sys
 
-# e2cnn 0.2.3 predates numpy 2 and torch 2's boolean masks: the three edits that make it run.
+# e2cnn 0.2.3 predates numpy 2 and torch 2's boolean masks: the edits that make it run.
 E2CNN_EDITS = [
     ("kernels/irreps_basis.py", ".tostring()", ".tobytes()"),
     ("kernels/utils.py", "np.array(k, copy=False)", "np.asarray(k)"),
