@@ -5,7 +5,9 @@
 //! `cargo run --release -p learner --example sgd_bench -- --n-hidden 16 --prioritized`
 //!
 //! `--critic-only` times the critic warm-up's updates instead of full ones, `--joint` full
-//! ones in `sac.joint_update`'s order.
+//! ones in `sac.joint_update`'s order. `--prefetch` then times the same steps as the learner
+//! runs them with `buffer.prefetch` (the next batch gathered on another thread while the
+//! update runs, `learner::draw`) and prints their ratio to the serial steps.
 //!
 //! Prints one table row: milliseconds per step for each phase (median over the timed steps,
 //! after warm-up steps) and the steps per second. `--default-malloc` leaves glibc's allocator
@@ -15,16 +17,21 @@ use std::time::Instant;
 
 use anyhow::{Context, Result};
 use clap::Parser;
+use equi::device::{Device, DeviceRequest};
 use equi::group::Group;
 use equi::models::{self, Architecture, NetConfig};
 use learner::buffer::{Batch, ReplayBuffer, TransitionIn};
+use learner::draw::Draws;
 use learner::priority::PerParams;
-use learner::sac::{BatchTensors, Sac, SacHyper};
+use learner::sac::{BatchTensors, Sac, SacHyper, Update};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 #[derive(Parser)]
 struct Args {
+    /// cpu, cuda or auto; resolved before anything seeds torch.
+    #[arg(long, default_value = "cpu")]
+    device: DeviceRequest,
     /// Torch intra-op threads.
     #[arg(long, default_value_t = 2)]
     threads: i32,
@@ -55,6 +62,9 @@ struct Args {
     /// Time full updates with `sac.joint_update`.
     #[arg(long, conflicts_with = "critic_only")]
     joint: bool,
+    /// Also time steps with the next batch gathered during the update.
+    #[arg(long)]
+    prefetch: bool,
 }
 
 const SIDE: usize = 128;
@@ -104,11 +114,11 @@ fn median(mut v: Vec<f64>) -> f64 {
 fn main() -> Result<()> {
     let args = Args::parse();
     let kept = !args.default_malloc && equi::device::keep_freed_cpu_memory();
+    let device = Device::resolve(args.device).context("the device")?.tch();
     tch::set_num_threads(args.threads);
     tch::manual_seed(0);
     let mut rng = ChaCha8Rng::seed_from_u64(0);
     let mut buffer = filled_buffer(&args, &mut rng)?;
-    let device = tch::Device::Cpu;
     let net = NetConfig {
         actor_arch: Architecture::Equivariant(Group::Dihedral(4)),
         critic_arch: Architecture::Equivariant(Group::Dihedral(4)),
@@ -122,14 +132,21 @@ fn main() -> Result<()> {
     };
     // The learner's SGD thread is not the process's main thread: neither is this one
     // (glibc gives it its own allocator arena).
-    let phases = std::thread::scope(|s| {
-        s.spawn(|| -> Result<[Vec<f64>; 4]> {
+    let (phases, prefetched) = std::thread::scope(|s| {
+        s.spawn(|| -> Result<([Vec<f64>; 4], Vec<f64>)> {
             let mut sac = Sac::new(
                 device,
                 hyper,
                 |p| models::actor(p, &net),
                 |p| models::critic(p, &net),
             )?;
+            let update = |sac: &mut Sac<_, _>, t: &BatchTensors| -> Result<Update> {
+                Ok(if args.critic_only {
+                    sac.update_critic(t)?
+                } else {
+                    sac.update(t)?
+                })
+            };
             let mut batch = Batch::default();
             let mut phases: [Vec<f64>; 4] = Default::default();
             for step in 0..args.warmup + args.steps {
@@ -138,13 +155,9 @@ fn main() -> Result<()> {
                 let t1 = Instant::now();
                 let tensors = BatchTensors::from_batch(&batch, device);
                 let t2 = Instant::now();
-                let update = if args.critic_only {
-                    sac.update_critic(&tensors)?
-                } else {
-                    sac.update(&tensors)?
-                };
+                let u = update(&mut sac, &tensors)?;
                 let t3 = Instant::now();
-                buffer.update_priorities(&batch, &update.td_error);
+                buffer.update_priorities(&batch, &u.td_error);
                 let t4 = Instant::now();
                 if step >= args.warmup {
                     for (p, (a, b)) in
@@ -156,7 +169,32 @@ fn main() -> Result<()> {
                     }
                 }
             }
-            Ok(phases)
+            let mut prefetched = Vec::new();
+            if args.prefetch {
+                let draws = Draws {
+                    batch_size: args.batch,
+                    augmentation: schemas::SampleAugmentation::None,
+                    algorithm: schemas::Algorithm::Sac,
+                };
+                let plan = draws.plan(&buffer, &mut rng);
+                let mut drawn = draws.gather(&buffer, plan, Batch::default(), device);
+                for step in 0..args.warmup + args.steps {
+                    let t0 = Instant::now();
+                    let plan = draws.plan(&buffer, &mut rng);
+                    let (u, next) = std::thread::scope(|s| {
+                        let spare = std::mem::take(&mut batch);
+                        let gathering = s.spawn(|| draws.gather(&buffer, plan, spare, device));
+                        (update(&mut sac, &drawn.tensors), gathering.join())
+                    });
+                    let next = next.map_err(|_| anyhow::anyhow!("the gather panicked"))?;
+                    buffer.update_priorities(&drawn.batch, &u?.td_error);
+                    batch = std::mem::replace(&mut drawn, next).batch;
+                    if step >= args.warmup {
+                        prefetched.push(t0.elapsed().as_secs_f64() * 1e3);
+                    }
+                }
+            }
+            Ok((phases, prefetched))
         })
         .join()
         .map_err(|_| anyhow::anyhow!("the SGD thread panicked"))?
@@ -165,11 +203,11 @@ fn main() -> Result<()> {
     let [sample, tensors, update, priorities] = phases.map(median);
     let total = sample + tensors + update + priorities;
     println!(
-        "| network | sampling | update | threads | allocator | sample ms | tensors ms | SAC update ms | priorities ms | step ms | steps/s |"
+        "| device | network | sampling | update | threads | allocator | sample ms | tensors ms | SAC update ms | priorities ms | step ms | steps/s |"
     );
-    println!("|---|---|---|---|---|---|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|---|");
     println!(
-        "| D4/{} | {} | {} | {} threads | {} | {:.1} | {:.1} | {:.0} | {:.2} | {:.0} | {:.2} |",
+        "| {device:?} | D4/{} | {} | {} | {} threads | {} | {:.1} | {:.1} | {:.0} | {:.2} | {:.0} | {:.2} |",
         args.n_hidden,
         if args.prioritized {
             "prioritized"
@@ -192,5 +230,13 @@ fn main() -> Result<()> {
         total,
         1e3 / total
     );
+    if args.prefetch {
+        let step = median(prefetched);
+        println!(
+            "\nprefetched: {step:.0} ms per step, {:.2} steps/s: {:.3}x the serial step's time",
+            1e3 / step,
+            step / total
+        );
+    }
     Ok(())
 }

@@ -86,6 +86,14 @@ pub struct Batch {
     pub positive: Vec<f32>,
 }
 
+/// Where a buffer's FIFO stood at one moment: which slots the transitions stored since then
+/// replaced.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Mark {
+    pushes: u64,
+    next: usize,
+}
+
 /// Whether a sample's obs and next obs are cropped at one offset or at one each.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum CropOffsets {
@@ -120,31 +128,43 @@ impl Batch {
     /// random offset: one offset for obs and next obs under [`CropOffsets::Shared`] (RAD),
     /// one each under [`CropOffsets::Independent`] (FERM); the rest is the same.
     pub fn cropped(&self, out_side: usize, offsets: CropOffsets, rng: &mut impl Rng) -> Batch {
-        let (n, m) = (self.side * self.side, out_side * out_side);
-        let mut view = Batch {
-            side: out_side,
-            obs: vec![0.0; self.len * m],
-            next_obs: vec![0.0; self.len * m],
-            ..self.clone_without_images()
+        let obs_at = self.crop_offsets(out_side, rng);
+        let next_at = match offsets {
+            CropOffsets::Shared => obs_at.clone(),
+            CropOffsets::Independent => self.crop_offsets(out_side, rng),
         };
-        let span = self.side - out_side + 1;
-        for i in 0..self.len {
-            let mut at = (rng.random_range(0..span), rng.random_range(0..span));
-            for (k, (from, to)) in [
-                (&self.obs, &mut view.obs),
-                (&self.next_obs, &mut view.next_obs),
-            ]
-            .into_iter()
-            .enumerate()
-            {
-                if k == 1 && offsets == CropOffsets::Independent {
-                    at = (rng.random_range(0..span), rng.random_range(0..span));
-                }
-                let (src, dst) = (&from[i * n..(i + 1) * n], &mut to[i * m..(i + 1) * m]);
-                crop_image(src, self.side, at.0, at.1, out_side, dst);
-            }
+        Batch {
+            side: out_side,
+            obs: self.crop_each(&self.obs, out_side, &obs_at),
+            next_obs: self.crop_each(&self.next_obs, out_side, &next_at),
+            ..self.clone_without_images()
         }
-        view
+    }
+
+    /// Each sample's obs cut to its `out_side` window at a fresh random offset (FERM's
+    /// positives).
+    pub fn cropped_obs(&self, out_side: usize, rng: &mut impl Rng) -> Vec<f32> {
+        let at = self.crop_offsets(out_side, rng);
+        self.crop_each(&self.obs, out_side, &at)
+    }
+
+    /// A random `out_side` window's offset (row, column) per sample.
+    fn crop_offsets(&self, out_side: usize, rng: &mut impl Rng) -> Vec<(usize, usize)> {
+        let span = self.side - out_side + 1;
+        (0..self.len)
+            .map(|_| (rng.random_range(0..span), rng.random_range(0..span)))
+            .collect()
+    }
+
+    /// `images` (one per sample) each cut to the `out_side` window at its offset in `at`.
+    fn crop_each(&self, images: &[f32], out_side: usize, at: &[(usize, usize)]) -> Vec<f32> {
+        let (n, m) = (self.side * self.side, out_side * out_side);
+        let mut out = vec![0.0; self.len * m];
+        for (i, &(row, col)) in at.iter().enumerate() {
+            let (src, dst) = (&images[i * n..(i + 1) * n], &mut out[i * m..(i + 1) * m]);
+            crop_image(src, self.side, row, col, out_side, dst);
+        }
+        out
     }
 
     /// The batch without its obs and next obs (empty), for a view that replaces them.
@@ -205,8 +225,8 @@ pub struct ReplayBuffer {
     angles: Vec<f32>,
     /// Present when sampling is prioritized.
     priorities: Option<Priorities>,
-    #[rkyv(with = rkyv::with::Skip)]
-    scratch: Vec<f32>,
+    /// Transitions stored since the buffer was made.
+    pushes: u64,
     #[rkyv(with = rkyv::with::Skip)]
     encoded: Vec<u16>,
 }
@@ -243,7 +263,7 @@ impl ReplayBuffer {
             reward: Vec::new(),
             angles: Vec::new(),
             priorities: None,
-            scratch: vec![0.0; side * side],
+            pushes: 0,
             encoded: vec![0; side * side],
         }
     }
@@ -289,7 +309,6 @@ impl ReplayBuffer {
         self.frames
             .validated(self.frame.iter().flatten().copied())
             .map_err(|e| format!("replay buffer: {e}"))?;
-        self.scratch = vec![0.0; n];
         self.encoded = vec![0; n];
         Ok(self)
     }
@@ -374,6 +393,7 @@ impl ReplayBuffer {
         }
         self.next = (self.next + 1) % self.slots;
         self.len = (self.len + 1).min(self.slots);
+        self.pushes += 1;
         Ok(())
     }
 
@@ -388,14 +408,33 @@ impl ReplayBuffer {
     }
 
     /// Samples `batch` entries with replacement into `out` (reusing its memory): uniformly, or
-    /// in proportion to their priorities.
+    /// in proportion to their priorities. [`Self::plan`] then [`Self::gather_into`].
     ///
     /// Panics if the buffer is empty.
-    pub fn sample_into(&mut self, batch: usize, rng: &mut impl Rng, out: &mut Batch) {
+    pub fn sample_into(&self, batch: usize, rng: &mut impl Rng, out: &mut Batch) {
+        let entries = self.plan(batch, rng);
+        self.gather_into(&entries, out);
+    }
+
+    /// Draws `batch` entries with replacement: uniformly, or in proportion to their
+    /// priorities. Cheap; the pixels are [`Self::gather_into`]'s work.
+    ///
+    /// Panics if the buffer is empty.
+    pub fn plan(&self, batch: usize, rng: &mut impl Rng) -> Vec<usize> {
         assert!(!self.is_empty(), "sampling from an empty replay buffer");
-        let n = self.side * self.side;
+        let versions = self.copies + 1;
+        (0..batch)
+            .map(|_| match &self.priorities {
+                Some(p) => p.draw(rng.random()),
+                None => rng.random_range(0..self.len) * versions + rng.random_range(0..versions),
+            })
+            .collect()
+    }
+
+    /// `entries` (drawn by [`Self::plan`] since the last push) into `out`, reusing its memory.
+    pub fn gather_into(&self, entries: &[usize], out: &mut Batch) {
         out.side = self.side;
-        out.len = batch;
+        out.len = 0;
         for v in [
             &mut out.obs,
             &mut out.next_obs,
@@ -412,18 +451,39 @@ impl ReplayBuffer {
         out.entry.clear();
         out.positive.clear();
         let versions = self.copies + 1;
-        for _ in 0..batch {
-            let entry = match &self.priorities {
-                Some(p) => p.draw(rng.random()),
-                None => rng.random_range(0..self.len) * versions + rng.random_range(0..versions),
-            };
-            self.materialise(entry / versions, entry % versions, out);
+        let mut scratch = vec![0.0; self.side * self.side];
+        for &entry in entries {
+            self.materialise_with(entry / versions, entry % versions, out, &mut scratch);
         }
-        debug_assert_eq!(out.obs.len(), batch * n);
+    }
+
+    /// Where the FIFO stands now.
+    pub fn mark(&self) -> Mark {
+        Mark {
+            pushes: self.pushes,
+            next: self.next,
+        }
+    }
+
+    /// Whether a transition stored since `mark` went into the slot of one of `entries`.
+    pub fn replaced_any(&self, mark: Mark, entries: &[usize]) -> bool {
+        let pushed = match self.pushes.checked_sub(mark.pushes) {
+            Some(pushed) if pushed < self.slots as u64 => pushed,
+            _ => return true,
+        };
+        let versions = self.copies + 1;
+        entries
+            .iter()
+            .any(|&e| (e / versions + self.slots - mark.next) % self.slots < pushed as usize)
     }
 
     /// Appends stored transition `slot` in version `version` to `out`.
-    pub fn materialise(&mut self, slot: usize, version: usize, out: &mut Batch) {
+    pub fn materialise(&self, slot: usize, version: usize, out: &mut Batch) {
+        let mut scratch = vec![0.0; self.side * self.side];
+        self.materialise_with(slot, version, out, &mut scratch);
+    }
+
+    fn materialise_with(&self, slot: usize, version: usize, out: &mut Batch, scratch: &mut [f32]) {
         let n = self.side * self.side;
         let theta = self.version_angle(slot, version);
         for (next, &index) in self.frame[slot].iter().enumerate() {
@@ -436,15 +496,16 @@ impl ReplayBuffer {
             if theta == 0.0 {
                 dst.extend(src.iter().map(|&d| decode_depth(d)));
             } else {
-                for (s, &d) in self.scratch.iter_mut().zip(src) {
+                for (s, &d) in scratch.iter_mut().zip(src) {
                     *s = decode_depth(d);
                 }
                 let start = dst.len();
                 dst.resize(start + n, 0.0);
-                rotate_image(&self.scratch, self.side, theta, &mut dst[start..]);
+                rotate_image(scratch, self.side, theta, &mut dst[start..]);
             }
         }
         let flags = self.flags[slot];
+        out.len += 1;
         out.holding.push(f32::from(flags & HOLDING != 0));
         out.next_holding.push(f32::from(flags & NEXT_HOLDING != 0));
         out.done.push(f32::from(flags & DONE != 0));
@@ -634,6 +695,31 @@ mod tests {
         let i = (0..draws).find(|&i| out.entry[i] == 17).unwrap();
         assert_eq!(out.angle[i], hot.angle[0]);
         assert_ne!(hot.angle[0], 0.0);
+    }
+
+    /// A mark tells which slots the transitions stored since have replaced: none before
+    /// the FIFO is full, then the oldest, around the ring.
+    #[test]
+    fn a_mark_tells_which_entries_later_transitions_replaced() {
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let mut buf = ReplayBuffer::new(20, 4, 4); // 4 slots of 5 entries
+        for k in 0..3 {
+            push(&mut buf, k, &mut rng);
+        }
+        let mark = buf.mark();
+        assert!(!buf.replaced_any(mark, &(0..15).collect::<Vec<_>>()));
+        push(&mut buf, 3, &mut rng); // into the free slot 3
+        assert!(!buf.replaced_any(mark, &(0..15).collect::<Vec<_>>()));
+        assert!(buf.replaced_any(mark, &[19]));
+        let full = buf.mark();
+        push(&mut buf, 4, &mut rng); // replaces slot 0
+        assert!(buf.replaced_any(full, &[7, 3]), "entry 3 is slot 0's");
+        assert!(!buf.replaced_any(full, &[5, 12, 19]));
+        for k in 5..8 {
+            push(&mut buf, k, &mut rng); // slots 1, 2, 3
+        }
+        assert!(buf.replaced_any(full, &[19]));
+        assert!(buf.replaced_any(mark, &[0]), "a whole ring later");
     }
 
     /// Episodes of `len` steps from `workers` workers, interleaved step by step, each
@@ -827,6 +913,20 @@ mod tests {
             );
             assert_eq!((&view.action, &view.holding), (&b.action, &b.holding));
         }
+        // FERM's positives: obs alone, each a window at an offset of its own.
+        let positives = b.cropped_obs(6, &mut rng);
+        assert_eq!(positives.len(), 16 * 36);
+        let at: Vec<_> = (0..16)
+            .map(|i| {
+                crop_offset(
+                    &b.obs[i * 100..(i + 1) * 100],
+                    10,
+                    &positives[i * 36..(i + 1) * 36],
+                    6,
+                )
+            })
+            .collect();
+        assert!(at.iter().any(|&o| o != at[0]), "fresh offsets: {at:?}");
     }
 
     #[test]

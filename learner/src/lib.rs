@@ -7,7 +7,9 @@
 //! Must not know: environments (it sees only transitions from the bus).
 //!
 //! Parts: a checkpointable Adam ([`adam`]), the replay buffer with its SO(2) augmentation and
-//! optional prioritized sampling ([`buffer`], [`augment`], [`priority`]), the SAC update ([`sac`]) and FERM's contrastive loss ([`curl`]), the process loop over the bus ([`run`]),
+//! optional prioritized sampling ([`buffer`], [`augment`], [`priority`]), drawing mini-batches
+//! one update ahead ([`draw`]), the SAC update ([`sac`]) and FERM's contrastive loss
+//! ([`curl`]), the process loop over the bus ([`run`]),
 //! checksummed run files ([`checkpoint`]), when to write them ([`durability`]) and noticing
 //! a run that stopped moving ([`stall`]).
 
@@ -16,6 +18,7 @@ pub mod augment;
 pub mod buffer;
 pub mod checkpoint;
 pub mod curl;
+pub mod draw;
 pub mod durability;
 pub mod frames;
 pub mod intake;

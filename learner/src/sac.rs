@@ -213,6 +213,18 @@ pub struct BatchTensors {
     pub positive: Option<Tensor>,
 }
 
+/// `t` on `device`: on a GPU copied from pinned memory, without waiting for the copy (the
+/// device orders it before the kernels that read it); on the CPU `t` itself.
+fn onto(t: Tensor, device: Device) -> Tensor {
+    if device == Device::Cpu {
+        return t;
+    }
+    match t.f_pin_memory(device) {
+        Ok(pinned) => pinned.to_device_(device, pinned.kind(), true, false),
+        Err(_) => t.to_device(device),
+    }
+}
+
 impl BatchTensors {
     pub fn from_batch(b: &Batch, device: Device) -> Self {
         let (n, s) = (b.len as i64, b.side as i64);
@@ -221,18 +233,19 @@ impl BatchTensors {
             let plane = Tensor::from_slice(holding)
                 .view([n, 1, 1, 1])
                 .expand([n, 1, s, s], false);
-            Tensor::cat(&[depth, plane], 1).to_device(device)
+            onto(Tensor::cat(&[depth, plane], 1), device)
         };
+        let rows = |v: &[f32], width: i64| onto(Tensor::from_slice(v).view([n, width]), device);
         let flags = |f: &[bool]| {
             let f: Vec<f32> = f.iter().map(|&x| f32::from(u8::from(x))).collect();
-            Tensor::from_slice(&f).view([n, 1]).to_device(device)
+            rows(&f, 1)
         };
         BatchTensors {
             obs: stack(&b.obs, &b.holding),
             next_obs: stack(&b.next_obs, &b.next_holding),
-            action: Tensor::from_slice(&b.action).view([n, 5]).to_device(device),
-            reward: Tensor::from_slice(&b.reward).view([n, 1]).to_device(device),
-            done: Tensor::from_slice(&b.done).view([n, 1]).to_device(device),
+            action: rows(&b.action, 5),
+            reward: rows(&b.reward, 1),
+            done: rows(&b.done, 1),
             expert: flags(&b.is_expert),
             n_expert: b.is_expert.iter().filter(|&&e| e).count(),
             original: flags(&b.angle.iter().map(|&t| t == 0.0).collect::<Vec<_>>()),
@@ -997,7 +1010,7 @@ mod tests {
             is_expert: vec![true, true, false],
             angle: vec![0.0, 1.0, 0.0],
             entry: vec![0, 1, 2],
-            positive: Vec::new(),
+            ..Batch::default()
         };
         let b = BatchTensors::from_batch(&batch, Device::Cpu);
         // Off by 1 in every component but dθ, off by 2 there.

@@ -26,8 +26,8 @@ pub const CHECKPOINT_FILE: &str = "checkpoint.eqlk";
 /// Bumped whenever [`LearnerState`]'s layout changes, or what its network parameters mean (4:
 /// the kernel basis became e2cnn's per-irrep elements, `equi::basis::BASIS_VERSION` 2; 5: the
 /// averaged actor; 6: the demonstrations counted; 7: the buffer's frames stored once; 8: the
-/// frames' pixels in segment files).
-pub const STATE_FORMAT: u32 = 8;
+/// frames' pixels in segment files; 9: the plan of the batch drawn ahead).
+pub const STATE_FORMAT: u32 = 9;
 
 /// Per-worker intake bookkeeping that must survive a restart.
 #[derive(
@@ -126,6 +126,8 @@ pub struct LearnerState {
     pub buffer: ReplayBuffer,
     /// Each frame segment's generation: the file that holds it ([`crate::segments`]).
     pub frame_segments: Vec<u64>,
+    /// The plan of the batch drawn ahead for the next update ([`crate::draw`]).
+    pub ahead: Option<crate::draw::Plan>,
 }
 
 /// Why a checkpoint could not be used. Every variant names the file.

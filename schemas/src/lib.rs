@@ -59,7 +59,8 @@ pub use actor_to_learner::{
 };
 pub use config::{
     Algorithm, BufferAugmentation, BufferConfig, ConfigError, EnvConfig, Group, Model,
-    NetworkConfig, RunConfig, RunSection, SacConfig, SampleAugmentation, Sampling, toml_keys,
+    NetworkConfig, Prefetch, RunConfig, RunSection, SacConfig, SampleAugmentation, Sampling,
+    toml_keys,
 };
 pub use control::{Command, Control, TARGET_ALL, TARGET_LEARNER};
 pub use env::{

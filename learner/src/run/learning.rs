@@ -10,16 +10,16 @@ use crossbeam::channel::Receiver;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use schemas::{
-    Algorithm, BufferAugmentation, MAX_WORKERS, RunConfig, SampleAugmentation, Sampling,
-    TransitionFlags, Waiting,
+    BufferAugmentation, MAX_WORKERS, Prefetch, RunConfig, Sampling, TransitionFlags, Waiting,
 };
 
 use super::{Controls, LearnerError, Progress, Published, SgdContext, sgd_side::snapshot};
-use crate::buffer::{Batch, CropOffsets, ReplayBuffer, TransitionIn};
+use crate::buffer::{Batch, ReplayBuffer, TransitionIn};
+use crate::draw::{Drawn, Draws};
 use crate::durability::CheckpointPolicy;
 use crate::intake::{Incoming, Intake, Offer};
 use crate::priority::PerParams;
-use crate::sac::{BatchTensors, Sac, SacError, SacHyper, UpdateStats};
+use crate::sac::{Sac, SacError, SacHyper, UpdateStats};
 use crate::segments;
 use crate::state::{
     CHECKPOINT_FILE, LearnerState, RngState, STATE_FORMAT, Sequencing, StateError, Tally,
@@ -38,6 +38,10 @@ pub(super) struct Learning {
     pub(super) waiting: Waiting,
     /// Each frame segment's generation in the run's checkpoint (empty before the first).
     pub(super) frame_segments: Vec<u64>,
+    /// The next update's batch, drawn during the last one ([`crate::draw`]).
+    pub(super) ahead: Option<Drawn>,
+    /// A used batch's memory, for the next gather.
+    pub(super) spare: Batch,
 }
 
 /// What pre-training changes, as it was before: undone when it is stopped.
@@ -79,64 +83,66 @@ impl Before {
     }
 }
 
-/// DrQ's views per sample (its K = M = 2) and the shift's padding, pixels
-/// (docs/REFERENCE.md §1.9).
-const DRQ_VIEWS: usize = 2;
-const DRQ_PAD: usize = 4;
-
 impl Learning {
-    /// Samples a batch, updates SAC on it (the critic alone in the first
-    /// `sac.critic_warmup_steps`) and gives its entries their new priorities.
+    /// One SGD step: update t on the batch drawn ahead (or drawn now), batch t + 1 gathered
+    /// meanwhile ([`crate::draw`]); the critic alone in the first `sac.critic_warmup_steps`;
+    /// then the batch's entries get their new priorities.
     pub(super) fn sgd_step(
         &mut self,
         cfg: &RunConfig,
         device: tch::Device,
-        batch: &mut Batch,
     ) -> Result<UpdateStats, LearnerError> {
-        self.sample(cfg, batch);
-        let tensors = if cfg.sac.algorithm == Algorithm::SacDrq {
-            let views: Vec<Batch> = (0..DRQ_VIEWS)
-                .map(|_| batch.shifted(DRQ_PAD, &mut self.rng))
-                .collect();
-            BatchTensors::from_views(&views, device)
-        } else {
-            BatchTensors::from_batch(batch, device)
+        let draws = Draws::of(cfg);
+        let drawn = match self.ahead.take() {
+            Some(d) if d.is_stale(&self.buffer) => {
+                draws.gather(&self.buffer, d.plan, d.batch, device)
+            }
+            Some(d) => d,
+            None => self.draw_now(cfg, device),
         };
+        let plan = draws.plan(&self.buffer, &mut self.rng);
         seed_update_noise(cfg.run.seed, NoiseStream::Sgd, self.tally.sgd_steps);
-        let update = if self.tally.sgd_steps < cfg.sac.critic_warmup_steps {
-            self.sac.update_critic(&tensors)?
-        } else {
-            self.sac.update(&tensors)?
+        let warmup = self.tally.sgd_steps < cfg.sac.critic_warmup_steps;
+        let spare = std::mem::take(&mut self.spare);
+        let (sac, buffer) = (&mut self.sac, &self.buffer);
+        let mut run = || {
+            if warmup {
+                sac.update_critic(&drawn.tensors)
+            } else {
+                sac.update(&drawn.tensors)
+            }
         };
-        self.buffer.update_priorities(batch, &update.td_error);
+        let gather = move || draws.gather(buffer, plan, spare, device);
+        let on_a_thread = match cfg.buffer.prefetch {
+            Prefetch::Auto => device.is_cuda(),
+            Prefetch::On => true,
+            Prefetch::Off => false,
+        };
+        let (update, ahead) = if on_a_thread {
+            std::thread::scope(|s| {
+                let gathering = s.spawn(gather);
+                let update = run();
+                (update, gathering.join())
+            })
+        } else {
+            let ahead = gather();
+            (run(), Ok(ahead))
+        };
+        let update = update?;
+        self.ahead = Some(ahead.map_err(|_| LearnerError::SgdThread)?);
+        self.buffer
+            .update_priorities(&drawn.batch, &update.td_error);
+        self.spare = drawn.batch;
         self.tally.sgd_steps += 1;
         self.sac.average_actor(self.tally.sgd_steps)?;
         Ok(update.stats)
     }
 
-    /// A batch from the buffer, each sample turned by a fresh angle under rot-RAD
-    /// (`buffer.sample_augmentation = "so2"`), or cut to the networks' 128 pixels by RAD's
-    /// crop (`"crop"`) or FERM's, which crops obs and next obs apart and adds a second crop
-    /// of obs as the contrastive loss's positive.
-    pub(super) fn sample(&mut self, cfg: &RunConfig, batch: &mut Batch) {
-        self.buffer
-            .sample_into(cfg.sac.batch_size as usize, &mut self.rng, batch);
-        let side = equi::models::OBS_SIDE as usize;
-        match cfg.buffer.sample_augmentation {
-            SampleAugmentation::So2 => batch.rotate_each(&mut self.rng),
-            SampleAugmentation::Crop => {
-                *batch = batch.cropped(side, CropOffsets::Shared, &mut self.rng);
-            }
-            SampleAugmentation::None => {}
-        }
-        if cfg.sac.algorithm == Algorithm::Ferm {
-            let anchor = batch.cropped(side, CropOffsets::Independent, &mut self.rng);
-            let positive = batch.cropped(side, CropOffsets::Independent, &mut self.rng);
-            *batch = Batch {
-                positive: positive.obs,
-                ..anchor
-            };
-        }
+    /// A batch planned and gathered now, on this thread.
+    pub(super) fn draw_now(&mut self, cfg: &RunConfig, device: tch::Device) -> Drawn {
+        let draws = Draws::of(cfg);
+        let plan = draws.plan(&self.buffer, &mut self.rng);
+        draws.gather(&self.buffer, plan, std::mem::take(&mut self.spare), device)
     }
 
     pub(super) fn fresh(ctx: &SgdContext<'_>) -> Result<Self, LearnerError> {
@@ -166,6 +172,8 @@ impl Learning {
             policy: CheckpointPolicy::of(cfg),
             waiting: Waiting::Nothing,
             frame_segments: Vec::new(),
+            ahead: None,
+            spare: Batch::default(),
         })
     }
 
@@ -200,6 +208,17 @@ impl Learning {
         }
         let mut durable_next = [0; MAX_WORKERS];
         durable_next.copy_from_slice(&state.sequencing.next_seq);
+        if let Some(plan) = &state.ahead
+            && let Some(e) = plan.entries.iter().find(|&&e| e >= state.buffer.entries())
+        {
+            return Err(mismatch(
+                "the batch drawn ahead",
+                format!("entry {e} of {}", state.buffer.entries()),
+            ));
+        }
+        let ahead = state.ahead.map(|plan| {
+            Draws::of(ctx.cfg).gather(&state.buffer, plan, Batch::default(), ctx.device)
+        });
         tracing::info!(
             path = %path.display(),
             sgd_steps = state.tally.sgd_steps,
@@ -217,6 +236,8 @@ impl Learning {
             policy: CheckpointPolicy::of(ctx.cfg),
             waiting: Waiting::Nothing,
             frame_segments: state.frame_segments,
+            ahead,
+            spare: Batch::default(),
         })
     }
 
@@ -260,6 +281,7 @@ impl Learning {
             // Moved in and back out: the buffer is archived without a copy.
             buffer: std::mem::replace(&mut self.buffer, placeholder),
             frame_segments: table,
+            ahead: self.ahead.as_ref().map(|d| d.plan.clone()),
         };
         let saved = state.save(path);
         self.buffer = state.buffer;
@@ -313,7 +335,6 @@ impl Learning {
         &mut self,
         cfg: &RunConfig,
         device: tch::Device,
-        batch: &mut Batch,
         stop: &AtomicBool,
     ) -> Result<Option<f64>, LearnerError> {
         let steps = cfg.sac.pretrain_steps;
@@ -331,14 +352,14 @@ impl Learning {
                 tracing::info!(step, of = steps, "pre-training stopped and undone");
                 return Ok(None);
             }
-            self.sample(cfg, batch);
+            let drawn = self.draw_now(cfg, device);
             seed_update_noise(cfg.run.seed, NoiseStream::Pretrain, step);
-            let b = BatchTensors::from_batch(batch, device);
+            let b = &drawn.tensors;
             let entropy = if self.sac.hyper.contrastive {
-                loss = self.sac.contrastive_step(&b)?;
+                loss = self.sac.contrastive_step(b)?;
                 None
             } else {
-                let clone = self.sac.clone_step(&b)?;
+                let clone = self.sac.clone_step(b)?;
                 loss = clone.demo_loss;
                 Some(clone.entropy)
             };
@@ -374,11 +395,10 @@ impl Learning {
     pub(super) fn update(
         &mut self,
         ctx: &SgdContext<'_>,
-        batch: &mut Batch,
         version: &mut u64,
     ) -> Result<(UpdateStats, Option<Published>), LearnerError> {
         let cfg = ctx.cfg;
-        let stats = self.sgd_step(cfg, ctx.device, batch)?;
+        let stats = self.sgd_step(cfg, ctx.device)?;
         let step = self.tally.sgd_steps;
         let publish =
             step.is_multiple_of(cfg.run.weights_every.max(1)) || step == cfg.run.max_train_steps;
@@ -568,14 +588,18 @@ pub(super) fn build_sac(
     Ok(sac)
 }
 
-/// Refuses to resume a checkpoint of another configuration; only `run.max_train_steps` may
-/// change (to extend a run).
+/// Keys a resumed run may change: `run.max_train_steps` (to extend a run) and
+/// `buffer.prefetch` (the same batches either way).
+const RESUMABLE_CHANGES: [&str; 2] = ["run.max_train_steps", "buffer.prefetch"];
+
+/// Refuses to resume a checkpoint of another configuration; only [`RESUMABLE_CHANGES`] may
+/// differ.
 pub(super) fn check_same_run(path: &Path, saved: &str, now: &str) -> Result<(), LearnerError> {
     let (a, b) = (schemas::toml_keys(saved), schemas::toml_keys(now));
     let differing: Vec<String> = a
         .keys()
         .chain(b.keys())
-        .filter(|k| k.as_str() != "run.max_train_steps" && a.get(*k) != b.get(*k))
+        .filter(|k| !RESUMABLE_CHANGES.contains(&k.as_str()) && a.get(*k) != b.get(*k))
         .map(|k| {
             format!(
                 "{k} = {} in the checkpoint, {} now",

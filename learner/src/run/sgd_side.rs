@@ -11,7 +11,6 @@ use schemas::Waiting;
 
 use super::learning::{Learning, WeightsFrom, publishable};
 use super::{LearnerError, Progress, SgdContext};
-use crate::buffer::Batch;
 use crate::intake::Incoming;
 use crate::state::CHECKPOINT_FILE;
 
@@ -44,11 +43,10 @@ pub(super) fn sgd_thread(
     let limiter = RateLimiter {
         ratio: cfg.sac.update_to_data,
     };
-    let mut batch = Batch::default();
     // A run stopped before its first SGD step (in its expert phase or pre-training) pre-trains
     // when it is resumed.
     let initial = if cfg.sac.pretrain_steps > 0 && l.tally.sgd_steps == 0 {
-        pretrained(&mut l, ctx, &incoming, &send, &mut batch)?
+        pretrained(&mut l, ctx, &incoming, &send)?
     } else if ctx.resume {
         Some(publishable(flat, WeightsFrom::Checkpoint)?)
     } else {
@@ -73,16 +71,15 @@ pub(super) fn sgd_thread(
         let changed = waiting != l.waiting;
         l.waiting = waiting;
         if waiting == Waiting::Nothing {
-            let (stats, weights) = l.update(ctx, &mut batch, &mut version)?;
+            let (stats, weights) = l.update(ctx, &mut version)?;
             last = WeightsFrom::Update {
                 step: l.tally.sgd_steps,
                 critic_loss: stats.critic_loss,
             };
             send(l.progress(Some(stats), weights, false))?;
-        } else if l.checkpoint_if_due(cfg, &ckpt_path, ctx.controls, false, last)?
-            || got > 0
-            || changed
-        {
+            continue;
+        }
+        if l.checkpoint_if_due(cfg, &ckpt_path, ctx.controls, false, last)? || got > 0 || changed {
             send(l.progress(None, None, false))?;
         } else {
             std::thread::sleep(Duration::from_millis(1));
@@ -113,13 +110,12 @@ pub(super) fn pretrained(
     ctx: &SgdContext<'_>,
     incoming: &Receiver<Incoming>,
     send: &impl Fn(Progress) -> Result<(), LearnerError>,
-    batch: &mut Batch,
 ) -> Result<Option<Vec<f32>>, LearnerError> {
     let cfg = ctx.cfg;
     wait_for_demos(l, ctx, incoming, send)?;
     l.waiting = Waiting::Pretraining;
     send(l.progress(None, None, false))?;
-    let Some(loss) = l.pretrain(cfg, ctx.device, batch, &ctx.controls.stop)? else {
+    let Some(loss) = l.pretrain(cfg, ctx.device, &ctx.controls.stop)? else {
         return Ok(None);
     };
     l.waiting = Waiting::Nothing;

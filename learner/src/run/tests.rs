@@ -68,8 +68,7 @@ fn transition(worker: u32, seq: u64, last: bool) -> Incoming {
 }
 
 fn update(l: &mut Learning, cfg: &RunConfig) -> UpdateStats {
-    l.sgd_step(cfg, tch::Device::Cpu, &mut Batch::default())
-        .unwrap()
+    l.sgd_step(cfg, tch::Device::Cpu).unwrap()
 }
 
 #[test]
@@ -87,9 +86,7 @@ fn rot_rad_turns_the_sampled_batches_and_leaves_the_buffer_as_stored() {
         for seq in 0..6 {
             l.take(transition(0, seq, seq == 5));
         }
-        let mut b = Batch::default();
-        l.sample(cfg, &mut b);
-        batches.push(b);
+        batches.push(l.draw_now(cfg, tch::Device::Cpu).batch);
     }
     let (a, b) = (&batches[0], &batches[1]);
     assert!(
@@ -302,12 +299,7 @@ fn pretraining_clones_the_actor_and_the_average_starts_from_it() {
     let before = flat(&l.sac.actor_vs);
     assert_eq!(flat(l.sac.delivered_actor()), before);
     let loss = l
-        .pretrain(
-            &cfg,
-            tch::Device::Cpu,
-            &mut Batch::default(),
-            &controls.stop,
-        )
+        .pretrain(&cfg, tch::Device::Cpu, &controls.stop)
         .unwrap()
         .expect("pre-training stopped without a stop");
     assert!(loss.is_finite() && loss > 0.0, "clone loss {loss}");
@@ -405,12 +397,7 @@ fn a_stopped_clone_is_undone_and_the_resumed_clone_repeats_the_uninterrupted_one
             stop.store(true, Ordering::Relaxed);
         });
         stopped
-            .pretrain(
-                &long,
-                tch::Device::Cpu,
-                &mut Batch::default(),
-                &controls.stop,
-            )
+            .pretrain(&long, tch::Device::Cpu, &controls.stop)
             .unwrap()
     });
     assert_eq!(loss, None, "pre-training ran on after a stop");
@@ -422,14 +409,9 @@ fn a_stopped_clone_is_undone_and_the_resumed_clone_repeats_the_uninterrupted_one
     stop.store(false, Ordering::Relaxed);
     let mut never_stopped = demonstrated();
     for l in [&mut stopped, &mut never_stopped] {
-        l.pretrain(
-            &short,
-            tch::Device::Cpu,
-            &mut Batch::default(),
-            &controls.stop,
-        )
-        .unwrap()
-        .expect("pre-training stopped without a stop");
+        l.pretrain(&short, tch::Device::Cpu, &controls.stop)
+            .unwrap()
+            .expect("pre-training stopped without a stop");
     }
     assert_ne!(
         flat(&never_stopped),
@@ -533,8 +515,7 @@ fn rad_and_ferm_train_on_128_crops_of_the_142_maps_and_ferm_adds_its_positives()
         for t in demonstrations_142(8) {
             l.take(t);
         }
-        let mut b = Batch::default();
-        l.sample(&cfg, &mut b);
+        let b = l.draw_now(&cfg, tch::Device::Cpu).batch;
         assert_eq!((b.side, b.obs.len()), (128, 4 * 128 * 128));
         assert_eq!(b.positive.len(), if rad { 0 } else { 4 * 128 * 128 });
         let stats = update(&mut l, &cfg);
@@ -574,14 +555,9 @@ fn ferms_contrastive_pretraining_lowers_its_loss_and_ties_the_actors_convs() {
             },
             ..cfg.clone()
         };
-        l.pretrain(
-            &cfg,
-            tch::Device::Cpu,
-            &mut Batch::default(),
-            &controls.stop,
-        )
-        .unwrap()
-        .unwrap()
+        l.pretrain(&cfg, tch::Device::Cpu, &controls.stop)
+            .unwrap()
+            .unwrap()
     };
     // Each one-step pre-training returns that step's loss, before its update.
     let losses: Vec<f64> = (0..100).map(|_| pretrain(1)).collect();
@@ -600,5 +576,114 @@ fn ferms_contrastive_pretraining_lowers_its_loss_and_ties_the_actors_convs() {
     assert!(
         var(&l.sac.critic_vs, "q1.fc1.weight").equal(&head0),
         "a Q head moved"
+    );
+}
+
+/// The batches drawn ahead on another thread are the ones the SGD thread gathers itself,
+/// bit for bit, under each augmentation that draws random numbers: the same updates, the
+/// same next batch, with transitions stored between the updates.
+#[test]
+fn prefetched_batches_are_the_serial_ones_bit_for_bit() {
+    let _rng = equi::testing::torch_rng_lock();
+    let dir = tempfile::tempdir().unwrap();
+    let controls = Controls::default();
+    let mut rot_rad = config();
+    rot_rad.buffer.sampling = Sampling::Prioritized;
+    rot_rad.buffer.sample_augmentation = SampleAugmentation::So2;
+    let mut drq = config();
+    drq.sac.algorithm = schemas::Algorithm::SacDrq;
+    for base in [rot_rad, drq] {
+        let mut base = base;
+        base.buffer.prefetch = schemas::Prefetch::On;
+        let mut serial_cfg = base.clone();
+        serial_cfg.buffer.prefetch = schemas::Prefetch::Off;
+        let learners = [&base, &serial_cfg].map(|cfg| {
+            let mut l = Learning::fresh(&context(cfg, dir.path(), false, &controls)).unwrap();
+            for t in demonstration() {
+                l.take(t);
+            }
+            l
+        });
+        let [mut ahead, mut serial] = learners;
+        let mut batches = Vec::new();
+        for seq in 0..4 {
+            let stats =
+                [(&mut ahead, &base), (&mut serial, &serial_cfg)].map(|(l, cfg)| update(l, cfg));
+            assert_eq!(stats[0], stats[1], "{:?}: update {seq}", base.sac.algorithm);
+            let next = [&ahead, &serial].map(|l| l.ahead.as_ref().unwrap());
+            assert_eq!(next[0].batch, next[1].batch);
+            assert!(next[0].tensors.obs.equal(&next[1].tensors.obs));
+            assert!(next[0].tensors.next_obs.equal(&next[1].tensors.next_obs));
+            batches.push(next[0].batch.clone());
+            for l in [&mut ahead, &mut serial] {
+                l.take(transition(1, seq, false));
+            }
+        }
+        assert_ne!(batches[0].entry, batches[1].entry, "every batch alike");
+        let flat = |l: &Learning| equi::params::to_flat(&l.sac.critic_vs).unwrap();
+        assert_eq!(flat(&ahead), flat(&serial), "the critics moved apart");
+    }
+}
+
+/// A checkpoint holds the plan of the batch drawn ahead, and the resumed run gathers it
+/// again: it goes on exactly as the run never stopped, also when a transition stored after
+/// the gather replaced one of the batch's entries (the FIFO is full).
+#[test]
+fn a_resumed_run_trains_on_the_batches_the_uninterrupted_one_does() {
+    let _rng = equi::testing::torch_rng_lock();
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = config();
+    cfg.buffer.capacity = 15; // 3 transitions, 4 copies each
+    cfg.buffer.sampling = Sampling::Prioritized;
+    let controls = Controls::default();
+    let mut ctx = context(&cfg, dir.path(), false, &controls);
+    let mut a = Learning::fresh(&ctx).unwrap();
+    for t in demonstration() {
+        a.take(t);
+    }
+    update(&mut a, &cfg);
+    // Store until one replaces an entry of the batch drawn ahead (3 replace every one).
+    let mut seq = 0;
+    while !a.ahead.as_ref().unwrap().is_stale(&a.buffer) {
+        assert!(
+            seq < 3,
+            "3 transitions replaced none of the batch's entries"
+        );
+        a.take(transition(1, seq, false));
+        seq += 1;
+    }
+    let path = dir.path().join(CHECKPOINT_FILE);
+    a.checkpoint(&cfg, &path).unwrap();
+    ctx.resume = true;
+    let mut b = Learning::resumed(&ctx, &path).unwrap();
+    let plans = [&a, &b].map(|l| l.ahead.as_ref().map(|d| d.plan.clone()));
+    assert!(plans[0].is_some() && plans[0] == plans[1], "{plans:?}");
+    for seq in seq..seq + 3 {
+        assert_eq!(update(&mut a, &cfg), update(&mut b, &cfg), "update {seq}");
+        for l in [&mut a, &mut b] {
+            l.take(transition(1, seq, false));
+        }
+    }
+    let flat = |l: &Learning| equi::params::to_flat(&l.sac.actor_vs).unwrap();
+    assert_eq!(flat(&a), flat(&b), "the actors moved apart");
+}
+
+/// A resumed run may run longer and gather its batches elsewhere, and nothing else.
+#[test]
+fn a_resume_refuses_another_configuration_but_not_more_steps_or_another_prefetch() {
+    let cfg = config();
+    let path = Path::new("run/checkpoint.eqlk");
+    let mut longer = cfg.clone();
+    longer.run.max_train_steps += 100;
+    longer.buffer.prefetch = schemas::Prefetch::Off;
+    check_same_run(path, &cfg.to_toml(), &longer.to_toml()).unwrap();
+    let mut other = longer;
+    other.sac.batch_size = 8;
+    let e = check_same_run(path, &cfg.to_toml(), &other.to_toml())
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("sac.batch_size = 4 in the checkpoint, 8 now") && !e.contains("prefetch"),
+        "{e}"
     );
 }

@@ -144,6 +144,20 @@ coded_enum! {
     }
 }
 
+coded_enum! {
+    /// Where the next mini-batch is gathered while the update before it runs (the learner's
+    /// `draw` module). The batches are the same bit for bit in every mode.
+    Prefetch {
+        /// On a thread of its own when the learner trains on a GPU; on the SGD thread on the
+        /// CPU, whose cores the update's own threads use.
+        Auto = 0 => "auto",
+        /// Always on a thread of its own.
+        On = 1 => "on",
+        /// Always on the SGD thread, before the update.
+        Off = 2 => "off",
+    }
+}
+
 /// The whole configuration of one run. `[run]`, `[env]`, `[network]`, `[sac]`, `[buffer]`,
 /// sections; every key optional. The robot's own settings (addresses, workspace, safety
 /// limits) are robot-worker's `robot.toml`.
@@ -402,6 +416,8 @@ pub struct BufferConfig {
     pub per_eps: f64,
     /// `prioritized` only: added to the priority of expert entries (1).
     pub per_expert_bonus: f64,
+    /// Where the next batch is gathered; a run may resume with another setting.
+    pub prefetch: Prefetch,
 }
 
 impl Default for BufferConfig {
@@ -415,6 +431,7 @@ impl Default for BufferConfig {
             per_alpha: 0.6,
             per_eps: 1e-6,
             per_expert_bonus: 1.0,
+            prefetch: Prefetch::Auto,
         }
     }
 }
