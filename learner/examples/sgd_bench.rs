@@ -175,17 +175,17 @@ fn main() -> Result<()> {
                     batch_size: args.batch,
                     augmentation: schemas::SampleAugmentation::None,
                     algorithm: schemas::Algorithm::Sac,
+                    device,
+                    on_a_thread: true,
                 };
                 let plan = draws.plan(&buffer, &mut rng);
-                let mut drawn = draws.gather(&buffer, plan, Batch::default(), device);
+                let mut drawn = draws.gather(&buffer, plan, Batch::default());
                 for step in 0..args.warmup + args.steps {
                     let t0 = Instant::now();
                     let plan = draws.plan(&buffer, &mut rng);
-                    let (u, next) = std::thread::scope(|s| {
-                        let spare = std::mem::take(&mut batch);
-                        let gathering = s.spawn(|| draws.gather(&buffer, plan, spare, device));
-                        (update(&mut sac, &drawn.tensors), gathering.join())
-                    });
+                    let spare = std::mem::take(&mut batch);
+                    let (u, next) = draws
+                        .gather_beside(&buffer, plan, spare, || update(&mut sac, &drawn.tensors));
                     let next = next.map_err(|_| anyhow::anyhow!("the gather panicked"))?;
                     buffer.update_priorities(&drawn.batch, &u?.td_error);
                     batch = std::mem::replace(&mut drawn, next).batch;

@@ -22,7 +22,7 @@
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use schemas::{Algorithm, RunConfig, SampleAugmentation};
+use schemas::{Algorithm, Prefetch, RunConfig, SampleAugmentation};
 
 use crate::buffer::{Batch, CropOffsets, Mark, ReplayBuffer};
 use crate::sac::BatchTensors;
@@ -32,12 +32,16 @@ use crate::sac::BatchTensors;
 const DRQ_VIEWS: usize = 2;
 const DRQ_PAD: usize = 4;
 
-/// What a run's batches are: their size and augmentations.
+/// What a run's batches are (their size and augmentations) and where they are gathered.
 #[derive(Clone, Copy, Debug)]
 pub struct Draws {
     pub batch_size: usize,
     pub augmentation: SampleAugmentation,
     pub algorithm: Algorithm,
+    /// Where the batch tensors go.
+    pub device: tch::Device,
+    /// Whether [`Draws::gather_beside`] gathers on a thread of its own.
+    pub on_a_thread: bool,
 }
 
 /// One batch's random choices: its entries and the seed of its augmentations.
@@ -65,11 +69,17 @@ impl Drawn {
 }
 
 impl Draws {
-    pub fn of(cfg: &RunConfig) -> Self {
+    pub fn of(cfg: &RunConfig, device: tch::Device) -> Self {
         Draws {
             batch_size: cfg.sac.batch_size as usize,
             augmentation: cfg.buffer.sample_augmentation,
             algorithm: cfg.sac.algorithm,
+            device,
+            on_a_thread: match cfg.buffer.prefetch {
+                Prefetch::Auto => device.is_cuda(),
+                Prefetch::On => true,
+                Prefetch::Off => false,
+            },
         }
     }
 
@@ -81,14 +91,31 @@ impl Draws {
         }
     }
 
-    /// `plan`'s batch, gathered into `batch`'s memory.
-    pub fn gather(
+    /// `plan`'s batch gathered into `batch`'s memory while `update` runs: on a thread of its
+    /// own or, before `update`, on this one. The gather's `Err` says its thread panicked.
+    pub fn gather_beside<T>(
         &self,
         buffer: &ReplayBuffer,
         plan: Plan,
-        mut batch: Batch,
-        device: tch::Device,
-    ) -> Drawn {
+        batch: Batch,
+        update: impl FnOnce() -> T,
+    ) -> (T, std::thread::Result<Drawn>) {
+        let gather = move || self.gather(buffer, plan, batch);
+        if self.on_a_thread {
+            std::thread::scope(|s| {
+                let gathering = s.spawn(gather);
+                let updated = update();
+                (updated, gathering.join())
+            })
+        } else {
+            let drawn = gather();
+            (update(), Ok(drawn))
+        }
+    }
+
+    /// `plan`'s batch, gathered into `batch`'s memory.
+    pub fn gather(&self, buffer: &ReplayBuffer, plan: Plan, mut batch: Batch) -> Drawn {
+        let device = self.device;
         buffer.gather_into(&plan.entries, &mut batch);
         let mut rng = ChaCha8Rng::seed_from_u64(plan.augment_seed);
         self.augment(&mut batch, &mut rng);

@@ -9,9 +9,7 @@ use bus::rate::RateLimiter;
 use crossbeam::channel::Receiver;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use schemas::{
-    BufferAugmentation, MAX_WORKERS, Prefetch, RunConfig, Sampling, TransitionFlags, Waiting,
-};
+use schemas::{BufferAugmentation, MAX_WORKERS, RunConfig, Sampling, TransitionFlags, Waiting};
 
 use super::{Controls, LearnerError, Progress, Published, SgdContext, sgd_side::snapshot};
 use crate::buffer::{Batch, ReplayBuffer, TransitionIn};
@@ -92,42 +90,23 @@ impl Learning {
         cfg: &RunConfig,
         device: tch::Device,
     ) -> Result<UpdateStats, LearnerError> {
-        let draws = Draws::of(cfg);
+        let draws = Draws::of(cfg, device);
         let drawn = match self.ahead.take() {
-            Some(d) if d.is_stale(&self.buffer) => {
-                draws.gather(&self.buffer, d.plan, d.batch, device)
-            }
+            Some(d) if d.is_stale(&self.buffer) => draws.gather(&self.buffer, d.plan, d.batch),
             Some(d) => d,
             None => self.draw_now(cfg, device),
         };
         let plan = draws.plan(&self.buffer, &mut self.rng);
         seed_update_noise(cfg.run.seed, NoiseStream::Sgd, self.tally.sgd_steps);
         let warmup = self.tally.sgd_steps < cfg.sac.critic_warmup_steps;
-        let spare = std::mem::take(&mut self.spare);
-        let (sac, buffer) = (&mut self.sac, &self.buffer);
-        let mut run = || {
+        let (sac, spare) = (&mut self.sac, std::mem::take(&mut self.spare));
+        let (update, ahead) = draws.gather_beside(&self.buffer, plan, spare, || {
             if warmup {
                 sac.update_critic(&drawn.tensors)
             } else {
                 sac.update(&drawn.tensors)
             }
-        };
-        let gather = move || draws.gather(buffer, plan, spare, device);
-        let on_a_thread = match cfg.buffer.prefetch {
-            Prefetch::Auto => device.is_cuda(),
-            Prefetch::On => true,
-            Prefetch::Off => false,
-        };
-        let (update, ahead) = if on_a_thread {
-            std::thread::scope(|s| {
-                let gathering = s.spawn(gather);
-                let update = run();
-                (update, gathering.join())
-            })
-        } else {
-            let ahead = gather();
-            (run(), Ok(ahead))
-        };
+        });
         let update = update?;
         self.ahead = Some(ahead.map_err(|_| LearnerError::SgdThread)?);
         self.buffer
@@ -140,9 +119,9 @@ impl Learning {
 
     /// A batch planned and gathered now, on this thread.
     pub(super) fn draw_now(&mut self, cfg: &RunConfig, device: tch::Device) -> Drawn {
-        let draws = Draws::of(cfg);
+        let draws = Draws::of(cfg, device);
         let plan = draws.plan(&self.buffer, &mut self.rng);
-        draws.gather(&self.buffer, plan, std::mem::take(&mut self.spare), device)
+        draws.gather(&self.buffer, plan, std::mem::take(&mut self.spare))
     }
 
     pub(super) fn fresh(ctx: &SgdContext<'_>) -> Result<Self, LearnerError> {
@@ -217,7 +196,7 @@ impl Learning {
             ));
         }
         let ahead = state.ahead.map(|plan| {
-            Draws::of(ctx.cfg).gather(&state.buffer, plan, Batch::default(), ctx.device)
+            Draws::of(ctx.cfg, ctx.device).gather(&state.buffer, plan, Batch::default())
         });
         tracing::info!(
             path = %path.display(),
