@@ -431,7 +431,8 @@ impl ReplayBuffer {
             .collect()
     }
 
-    /// `entries` (drawn by [`Self::plan`] since the last push) into `out`, reusing its memory.
+    /// `entries` (as [`Self::plan`] draws them, each below [`Self::entries`]) into `out`,
+    /// reusing its memory.
     pub fn gather_into(&self, entries: &[usize], out: &mut Batch) {
         out.side = self.side;
         out.len = 0;

@@ -115,7 +115,6 @@ impl Draws {
 
     /// `plan`'s batch, gathered into `batch`'s memory.
     pub fn gather(&self, buffer: &ReplayBuffer, plan: Plan, mut batch: Batch) -> Drawn {
-        let device = self.device;
         buffer.gather_into(&plan.entries, &mut batch);
         let mut rng = ChaCha8Rng::seed_from_u64(plan.augment_seed);
         self.augment(&mut batch, &mut rng);
@@ -123,9 +122,9 @@ impl Draws {
             let views: Vec<Batch> = (0..DRQ_VIEWS)
                 .map(|_| batch.shifted(DRQ_PAD, &mut rng))
                 .collect();
-            BatchTensors::from_views(&views, device)
+            BatchTensors::from_views(&views, self.device)
         } else {
-            BatchTensors::from_batch(&batch, device)
+            BatchTensors::from_batch(&batch, self.device)
         };
         Drawn {
             plan,

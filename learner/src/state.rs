@@ -197,6 +197,17 @@ impl LearnerState {
             path: path.to_owned(),
             detail,
         })?;
+        if let Some(plan) = &state.ahead
+            && let Some(e) = plan.entries.iter().find(|&&e| e >= buffer.entries())
+        {
+            return Err(StateError::Mismatch {
+                path: path.to_owned(),
+                detail: format!(
+                    "the batch drawn ahead names entry {e} of a buffer of {}",
+                    buffer.entries()
+                ),
+            });
+        }
         Ok(LearnerState { buffer, ..state })
     }
 }

@@ -187,14 +187,6 @@ impl Learning {
         }
         let mut durable_next = [0; MAX_WORKERS];
         durable_next.copy_from_slice(&state.sequencing.next_seq);
-        if let Some(plan) = &state.ahead
-            && let Some(e) = plan.entries.iter().find(|&&e| e >= state.buffer.entries())
-        {
-            return Err(mismatch(
-                "the batch drawn ahead",
-                format!("entry {e} of {}", state.buffer.entries()),
-            ));
-        }
         let ahead = state.ahead.map(|plan| {
             Draws::of(ctx.cfg, ctx.device).gather(&state.buffer, plan, Batch::default())
         });
