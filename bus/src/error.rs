@@ -6,6 +6,9 @@ pub enum BusError {
     /// The run name cannot be part of a service name: pick another.
     #[error(transparent)]
     InvalidRunName(#[from] crate::InvalidRunName),
+    /// The bus domain (`EQUILOOP_BUS_DOMAIN`) cannot name iceoryx2's files: pick another.
+    #[error("bus domain '{domain}' (EQUILOOP_BUS_DOMAIN): use 1 to 32 letters, digits, '-' or '_'")]
+    Domain { domain: String },
     /// The process could not join the bus (permissions on /dev/shm, a corrupted iceoryx2
     /// folder): check /dev/shm and /tmp/iceoryx2; this is fatal.
     #[error("bus(run {run}): cannot create node '{node}': {detail}")]

@@ -32,6 +32,12 @@
 //!
 //! Endpoints are not `Send` (iceoryx2 `ipc` ports): make the [`Bus`] in the thread that uses it.
 //!
+//! **Domains.** A process joins the bus of its domain only: `EQUILOOP_BUS_DOMAIN` (or
+//! [`BusOptions::domain`]) gives its iceoryx2 files a folder and a shared-memory prefix of
+//! their own. Unset, every process of the machine shares one domain. Two domains on one
+//! machine are two hosts to each other: that is how a test stands a learner host and a worker
+//! host side by side.
+//!
 //! ## A learner and a worker
 //!
 //! ```
@@ -96,7 +102,7 @@ pub use cameras::{CameraPublisher, CameraSample, CameraSubscriber};
 pub use counter::{CounterWatch, CounterWriter};
 pub use error::BusError;
 pub use names::{InvalidRunName, Role, ServiceNames};
-pub use node::{Bus, BusOptions, Participant, quiet_iceoryx2_logs, reap_all_dead};
+pub use node::{Bus, BusOptions, DOMAIN_VAR, Participant, quiet_iceoryx2_logs, reap_all_dead};
 pub use service::{Message, Publisher, Subscriber};
 pub use signals::stop_on_signals;
 pub use transitions::{
@@ -163,6 +169,48 @@ mod tests {
         );
         assert!(!seen.iter().any(|p| p.worker_id() == Some(4)), "{seen:?}");
         drop(other);
+    }
+
+    #[test]
+    fn two_domains_on_one_machine_do_not_see_each_other() {
+        let r = run("domains");
+        let on = |domain: &str, role| {
+            let options = BusOptions {
+                domain: Some(format!("{domain}-{}", std::process::id())),
+                ..Default::default()
+            };
+            Bus::open_with(&r, role, options).unwrap()
+        };
+        // One learner per domain for the same run: neither is the other's second learner.
+        let (a, b) = (on("host-a", Role::Learner), on("host-b", Role::Learner));
+        let mut from_a = a.publisher::<schemas::LearnerStats>().unwrap();
+        let mut in_b = b.subscriber::<schemas::LearnerStats>().unwrap();
+        let a_monitor = on("host-a", Role::Monitor);
+        let mut in_a = a_monitor.subscriber::<schemas::LearnerStats>().unwrap();
+        from_a
+            .send(schemas::LearnerStats {
+                sgd_steps: 5,
+                ..Default::default()
+            })
+            .unwrap();
+        assert_eq!(in_a.latest().unwrap().map(|s| s.sgd_steps), Some(5));
+        assert_eq!(in_b.latest().unwrap(), None, "a message crossed domains");
+        let names = |bus: &Bus| -> Vec<String> {
+            bus.participants()
+                .unwrap()
+                .into_iter()
+                .map(|p| p.name)
+                .collect()
+        };
+        assert_eq!(names(&b), ["learner"]);
+        assert_eq!(names(&a).len(), 2);
+        // A domain that cannot name files is refused, naming the variable.
+        let bad = BusOptions {
+            domain: Some("a/b".into()),
+            ..Default::default()
+        };
+        let e = Bus::open_with(&r, Role::Monitor, bad).err().unwrap();
+        assert!(e.to_string().contains(DOMAIN_VAR), "{e}");
     }
 
     #[test]

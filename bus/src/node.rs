@@ -26,15 +26,53 @@ pub struct BusOptions {
     /// Let iceoryx2 catch SIGINT/SIGTERM so that [`Bus::wait`] returns `false` on Ctrl-C
     /// (monitors). Off by default: a learner or worker keeps the default signal behaviour.
     pub handle_signals: bool,
+    /// The bus domain: processes see only those of their own domain, so two domains on one
+    /// machine are two hosts to each other (a bridge joins them). Default: `EQUILOOP_BUS_DOMAIN`,
+    /// unset or empty for the machine's one domain.
+    pub domain: Option<String>,
 }
+
+/// The environment variable that puts a process on a bus domain of its own.
+pub const DOMAIN_VAR: &str = "EQUILOOP_BUS_DOMAIN";
 
 impl Default for BusOptions {
     fn default() -> Self {
         BusOptions {
             schema_version: schemas::SCHEMA_VERSION,
             handle_signals: false,
+            domain: std::env::var(DOMAIN_VAR).ok().filter(|d| !d.is_empty()),
         }
     }
+}
+
+/// iceoryx2's config for `domain`: its files under their own folder of iceoryx2's root and
+/// with their own prefix in /dev/shm. Dead nodes are reaped by us only (`Shared::reap`), so
+/// that every death is reported.
+fn domain_config(domain: Option<&str>) -> Result<Config, BusError> {
+    let mut config = Config::global_config().clone();
+    config.global.node.cleanup_dead_nodes_on_creation = false;
+    config.global.node.cleanup_dead_nodes_on_destruction = false;
+    config.global.service.cleanup_dead_nodes_on_open = false;
+    let Some(domain) = domain else {
+        return Ok(config);
+    };
+    let invalid = || BusError::Domain {
+        domain: domain.to_owned(),
+    };
+    let valid = (1..=32).contains(&domain.len())
+        && domain
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || b == b'-' || b == b'_');
+    if !valid {
+        return Err(invalid());
+    }
+    let mut root = *config.global.root_path();
+    let entry = Path::new(domain.as_bytes()).map_err(|_| invalid())?;
+    root.add_path_entry(&entry).map_err(|_| invalid())?;
+    config.global.set_root_path(&root);
+    config.global.prefix =
+        FileName::new(format!("iox2_{domain}_").as_bytes()).map_err(|_| invalid())?;
+    Ok(config)
 }
 
 /// A process of the run, seen through the node list.
@@ -162,14 +200,15 @@ pub struct Bus {
     reaped_at_start: Vec<Participant>,
 }
 
-/// Removes the nodes of every dead equiloop process of any run (what a crash leaves in
-/// /dev/shm when no process of its run starts again), and returns their names
-/// (`equiloop/<run>/<role>`). Dead workers are not reported: use [`Bus::reap_dead`] for a
+/// Removes the nodes of every dead equiloop process of any run on this process's bus domain
+/// (what a crash leaves in /dev/shm when no process of its run starts again), and returns
+/// their names (`equiloop/<run>/<role>`). Dead workers are not reported: use [`Bus::reap_dead`] for a
 /// run that is still going.
 pub fn reap_all_dead() -> Result<Vec<String>, BusError> {
     quiet_iceoryx2_logs();
+    let config = domain_config(BusOptions::default().domain.as_deref())?;
     let mut dead = Vec::new();
-    let listed = Node::<ipc::Service>::list(Config::global_config(), |state| {
+    let listed = Node::<ipc::Service>::list(&config, |state| {
         if let NodeState::Dead(view) = state
             && let Some(d) = view.details().clone()
             && d.name().as_str().starts_with("equiloop/")
@@ -218,11 +257,7 @@ impl Bus {
         } else {
             SignalHandlingMode::Disabled
         };
-        // Dead nodes are reaped by us only (Shared::reap), so that every death is reported.
-        let mut config = Config::global_config().clone();
-        config.global.node.cleanup_dead_nodes_on_creation = false;
-        config.global.node.cleanup_dead_nodes_on_destruction = false;
-        config.global.service.cleanup_dead_nodes_on_open = false;
+        let config = domain_config(options.domain.as_deref())?;
         let node = NodeBuilder::new()
             .config(&config)
             .name(&name)
