@@ -17,6 +17,9 @@
 #   --runs-dir where run folders go (default runs/)
 #   --threads the learner's libtorch CPU threads (default 0: one per core; 1 lets two runs
 #             share a 2-core machine without oversubscribing it)
+#   --resume  continue the stopped run in this run folder from its checkpoint, with its
+#             config.toml and worker count (--steps, --env-steps and --set may change what
+#             the learner accepts, e.g. a longer budget); its logs and metrics go on
 # Writes runs/<task>__<algo>-<model>-<group>__<seed>__<time>/: config.toml, metrics.jsonl,
 # PNG curves, actor.safetensors, eval.json, snapshots/ and every process's log (with
 # sac.actor_average > 0 also actor_online.safetensors and eval_online.json: the actor the
@@ -27,8 +30,10 @@ root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 cd "$root"
 
 workers=1 preset="" config="" env_steps="" steps_given=0 eval_episodes=50 curve_episodes=20 seed=0 bin="" runs=runs threads=0
-sets=()
+resume="" sets=() fixed=()
 while [ $# -gt 0 ]; do
+  # What a resumed run keeps from its config.toml.
+  case "$1" in [0-9]*|--task|--group|--preset|--config|--seed|--runs-dir) fixed+=("$1") ;; esac
   case "$1" in
     [0-9]*) workers=$1 ;;
     --task) sets+=("env.task=${2:?--task needs a value}"); shift ;;
@@ -44,7 +49,8 @@ while [ $# -gt 0 ]; do
     --bin-dir) bin=$(cd "${2:?--bin-dir needs a folder}" && pwd); shift ;;
     --runs-dir) runs=${2:?--runs-dir needs a folder}; shift ;;
     --threads) threads=${2:?--threads needs a number}; shift ;;
-    -h|--help) sed -n '2,23p' "$0"; exit 0 ;;
+    --resume) resume=$(cd "${2:?--resume needs a run folder}" && pwd); shift ;;
+    -h|--help) sed -n '2,26p' "$0"; exit 0 ;;
     *) echo "run-sim.sh: unknown argument '$1' (see --help)" >&2; exit 2 ;;
   esac
   shift
@@ -62,6 +68,13 @@ for flag in "--eval $eval_episodes" "--curve $curve_episodes"; do
     ''|*[!0-9]*) echo "run-sim.sh: ${flag%% *} needs a number of episodes (0 skips it), got '${flag#* }'" >&2; exit 2 ;;
   esac
 done
+if [ -n "$resume" ]; then
+  [ ${#fixed[@]} = 0 ] || { echo "run-sim.sh: --resume continues the run with its own config.toml: drop ${fixed[*]}" >&2; exit 2; }
+  for f in config.toml checkpoint.eqlk; do
+    [ -f "$resume/$f" ] || { echo "run-sim.sh: --resume $resume: no $f there, so nothing to continue; start the run afresh" >&2; exit 2; }
+  done
+  config="$resume/config.toml"
+fi
 step() { printf '\033[1m==> %s\033[0m\n' "$*"; }
 # An NVIDIA GPU: the CUDA libraries are installed and the learner must use it (--device cuda
 # fails loudly instead of training on the CPU).
@@ -89,8 +102,12 @@ device=auto
 
 # The effective config: the file, the flags, the worker count, the seed and the run's name.
 tmpcfg=$(mktemp)
-"$bin/learner" --config "$config" "${sets[@]/#/--set=}" --set "run.workers=$workers" \
-  --set "run.seed=$seed" --write-config "$tmpcfg"
+if [ -n "$resume" ]; then
+  "$bin/learner" --config "$config" "${sets[@]/#/--set=}" --write-config "$tmpcfg"
+else
+  "$bin/learner" --config "$config" "${sets[@]/#/--set=}" --set "run.workers=$workers" \
+    --set "run.seed=$seed" --write-config "$tmpcfg"
+fi
 task=$(sed -n 's/^task = "\(.*\)"/\1/p' "$tmpcfg")
 # The CPU preset runs each task for its budget of env steps unless told otherwise.
 if [ -z "$env_steps" ] && [ $steps_given = 0 ] && [ "$preset" = quick ]; then
@@ -109,13 +126,23 @@ fi
 group=$(sed -n 's/^group = "\(.*\)"/\1/p' "$tmpcfg")
 model=$(sed -n 's/^model = "\(.*\)"/\1/p' "$tmpcfg")
 algo=$(sed -n 's/^algorithm = "\(.*\)"/\1/p' "$tmpcfg")
-# The pid keeps two runs started in the same second apart (their bus services too).
-name="${task}__${algo}-${model}-${group}__${seed}__$(date +%Y%m%d-%H%M%S)-$$"
-dir="$runs/$name"
-mkdir -p "$dir"
-"$bin/learner" --config "$tmpcfg" --set "run.name=\"$name\"" --write-config "$dir/config.toml"
-rm -f "$tmpcfg"
-step "run $name: $workers sim worker(s); config $dir/config.toml"
+if [ -n "$resume" ]; then
+  # The learner checks the effective config against its checkpoint and, if it takes it,
+  # makes it the run's config.toml; the old logs go on.
+  dir=$resume
+  name=$(sed -n '/^\[run\]/,/^\[/s/^name = "\(.*\)"/\1/p' "$tmpcfg")
+  workers=$(sed -n '/^\[run\]/,/^\[/s/^workers = //p' "$tmpcfg")
+  rm -f "$dir"/worker-*.failed
+  step "resuming run $name from $dir/checkpoint.eqlk: $workers sim worker(s)"
+else
+  # The pid keeps two runs started in the same second apart (their bus services too).
+  name="${task}__${algo}-${model}-${group}__${seed}__$(date +%Y%m%d-%H%M%S)-$$"
+  dir="$runs/$name"
+  mkdir -p "$dir"
+  "$bin/learner" --config "$tmpcfg" --set "run.name=\"$name\"" --write-config "$dir/config.toml"
+  rm -f "$tmpcfg"
+  step "run $name: $workers sim worker(s); config $dir/config.toml"
+fi
 
 pids=()
 stop_all() {
@@ -127,16 +154,33 @@ stop_all() {
 }
 trap stop_all INT TERM
 
-"$bin/learner" --config "$dir/config.toml" --run-dir "$dir" --device "$device" --threads "$threads" >"$dir/learner.log" 2>&1 &
+# This life's part of learner.log (a resumed run's log goes on after the earlier ones).
+log_from=$(($(stat -c %s "$dir/learner.log" 2>/dev/null || echo 0) + 1))
+this_life() { tail -c +"$log_from" "$dir/learner.log" 2>/dev/null; }
+if [ -n "$resume" ]; then
+  "$bin/learner" --resume "$dir" --config "$tmpcfg" --device "$device" --threads "$threads" >>"$dir/learner.log" 2>&1 &
+  ready='resumed from checkpoint'
+else
+  "$bin/learner" --config "$dir/config.toml" --run-dir "$dir" --device "$device" --threads "$threads" >"$dir/learner.log" 2>&1 &
+  ready='^learner for run'
+fi
 learner=$!; pids+=("$learner")
 # The learner's first line names its device, dtype and threads: show it here, not only in
-# the log.
-for _ in $(seq 600); do
-  grep -q '^learner for run' "$dir/learner.log" 2>/dev/null && break
+# the log. The workers start once it is up (resumed: once its checkpoint took the config, which
+# may take a while for a large buffer).
+for _ in $(seq 6000); do
+  this_life | grep -q "$ready" && break
   kill -0 "$learner" 2>/dev/null || break
   sleep 0.1
 done
-grep -m1 '^learner for run' "$dir/learner.log" || true
+this_life | grep -m1 '^learner for run' || true
+[ -z "$resume" ] || rm -f "$tmpcfg"
+if ! kill -0 "$learner" 2>/dev/null; then
+  # E.g. a checkpoint that refuses the config: no worker is started to wait for it.
+  echo "run-sim.sh: the learner stopped as it started; its log:" >&2
+  this_life | tail -20 >&2
+  exit 1
+fi
 "$bin/monitor" --run "$name" --out "$dir" --plot-every 30 &
 monitor=$!; pids+=("$monitor")
 # A worker that crashes is restarted (up to 5 times) while the learner runs: the learner
@@ -164,7 +208,7 @@ supervise() {
   done
 }
 for ((i = 0; i < workers; i++)); do
-  : >"$dir/worker-$i.log"
+  [ -n "$resume" ] || : >"$dir/worker-$i.log"
   supervise "$i" &
   pids+=($!)
 done

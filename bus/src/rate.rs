@@ -68,12 +68,23 @@ impl Pace {
         if !self.rate_limited() {
             return true;
         }
-        let workers = self.workers.max(1);
-        if sgd_steps == 0 && sent < self.training_offset.div_ceil(u64::from(workers)) {
+        if sgd_steps == 0
+            && sent
+                < self
+                    .training_offset
+                    .div_ceil(u64::from(self.workers.max(1)))
+        {
             return true;
         }
-        let share = sgd_steps as f64 / (self.update_to_data * f64::from(workers));
-        (agent_steps as f64) < share + self.lead() as f64
+        (agent_steps as f64) < self.share(sgd_steps) + self.lead() as f64
+    }
+
+    /// The agent steps each worker is owed by `sgd_steps` updates: `sgd / (ratio · W)`.
+    pub fn share(&self, sgd_steps: u64) -> f64 {
+        if !self.rate_limited() {
+            return 0.0;
+        }
+        sgd_steps as f64 / (self.update_to_data * f64::from(self.workers.max(1)))
     }
 }
 

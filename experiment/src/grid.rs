@@ -1,7 +1,8 @@
 //! The experiment's runs and their folders: `OUT/<method>/<task>/seed-<S>/` is one run's
 //! `--runs-dir`, where `run-sim.sh` makes its run folder. A run is complete when that folder
-//! holds a greedy evaluation (`eval.json`); anything else there is what a killed run left,
-//! which [`set_aside`] moves to `OUT/unfinished/` before the run starts again.
+//! holds a greedy evaluation (`eval.json`). A stopped run whose folder holds a checkpoint is
+//! [`resumable`]: it goes on from there. Anything else is what a killed run left, which
+//! [`set_aside`] moves to `OUT/unfinished/` before the run starts again.
 
 use std::path::{Path, PathBuf};
 
@@ -67,11 +68,23 @@ pub fn complete(run: &Run) -> std::io::Result<Option<PathBuf>> {
         .find(|f| f.join("eval.json").is_file()))
 }
 
-/// Moves what an unfinished attempt left in `run.dir` to `out/unfinished/`, keeping its
-/// relative path; returns the folders moved.
-pub fn set_aside(run: &Run, out: &Path) -> std::io::Result<Vec<PathBuf>> {
+/// The newest run folder of an unfinished run that `run-sim.sh --resume` can continue: one
+/// with its config and a checkpoint.
+pub fn resumable(run: &Run) -> std::io::Result<Option<PathBuf>> {
+    Ok(run_folders(&run.dir)?
+        .into_iter()
+        .rev()
+        .find(|f| f.join("checkpoint.eqlk").is_file() && f.join("config.toml").is_file()))
+}
+
+/// Moves what unfinished attempts left in `run.dir` to `out/unfinished/`, keeping its
+/// relative path, all but the folder `keep` (the one to resume); returns the folders moved.
+pub fn set_aside(run: &Run, out: &Path, keep: Option<&Path>) -> std::io::Result<Vec<PathBuf>> {
     let mut moved = Vec::new();
     for f in run_folders(&run.dir)? {
+        if Some(f.as_path()) == keep {
+            continue;
+        }
         let rel = f.strip_prefix(out).unwrap_or(&f);
         let to = out.join("unfinished").join(rel);
         if let Some(parent) = to.parent() {
@@ -116,7 +129,12 @@ mod tests {
         let killed = run.dir.join("block_picking__x__1__a");
         std::fs::create_dir_all(killed.join("snapshots")).unwrap();
         assert_eq!(complete(&run).unwrap(), None);
-        let moved = set_aside(&run, out.path()).unwrap();
+        assert_eq!(
+            resumable(&run).unwrap(),
+            None,
+            "no checkpoint, nothing to resume"
+        );
+        let moved = set_aside(&run, out.path(), None).unwrap();
         assert_eq!(moved.len(), 1);
         assert!(moved[0].starts_with(out.path().join("unfinished")));
         assert!(moved[0].join("snapshots").is_dir() && !killed.exists());
@@ -124,5 +142,33 @@ mod tests {
         std::fs::create_dir_all(&done).unwrap();
         std::fs::write(done.join("eval.json"), "{}").unwrap();
         assert_eq!(complete(&run).unwrap(), Some(done));
+    }
+
+    #[test]
+    fn the_newest_checkpointed_folder_is_resumed_and_the_others_set_aside() {
+        let out = tempfile::tempdir().unwrap();
+        let run = runs(&spec(), out.path()).remove(0);
+        let folder = |name: &str, files: &[&str]| {
+            let f = run.dir.join(name);
+            std::fs::create_dir_all(&f).unwrap();
+            for file in files {
+                std::fs::write(f.join(file), "").unwrap();
+            }
+            f
+        };
+        folder(
+            "block_picking__x__1__20261201-100000-1",
+            &["config.toml", "checkpoint.eqlk"],
+        );
+        let newest = folder(
+            "block_picking__x__1__20261202-100000-1",
+            &["config.toml", "checkpoint.eqlk"],
+        );
+        // Started after it but stopped before its first checkpoint.
+        folder("block_picking__x__1__20261203-100000-1", &["config.toml"]);
+        assert_eq!(resumable(&run).unwrap(), Some(newest.clone()));
+        let moved = set_aside(&run, out.path(), Some(&newest)).unwrap();
+        assert_eq!(moved.len(), 2);
+        assert_eq!(run_folders(&run.dir).unwrap(), [newest]);
     }
 }

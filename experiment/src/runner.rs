@@ -1,7 +1,8 @@
 //! Runs the grid's unfinished runs with `run-sim.sh`, `jobs` at a time, each in its own
 //! process group with its output in `<runs-dir>/run-sim.log`, and shows progress with an ETA.
 //! On SIGINT or SIGTERM it passes SIGINT to the running runs (run-sim.sh stops its processes
-//! cleanly) and waits for them; a later start runs only what is still unfinished.
+//! cleanly, the learner with a checkpoint) and waits for them; a later start runs only what is
+//! still unfinished, continuing each stopped run from its checkpoint (`run-sim.sh --resume`).
 
 use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
@@ -66,6 +67,32 @@ pub fn arguments(spec: &Spec, run: &Run, tools: &Tools) -> Vec<String> {
         "--runs-dir".into(),
         run.dir.display().to_string(),
     ];
+    args.extend(budget_and_overrides(spec, run));
+    args
+}
+
+/// The `run-sim.sh` arguments that continue `run` from its run folder `folder`: the method's
+/// overrides and the budget again, so that a spec changed since is refused by the checkpoint
+/// instead of ignored.
+pub fn resume_arguments(spec: &Spec, run: &Run, folder: &Path, tools: &Tools) -> Vec<String> {
+    let mut args = vec![
+        "--resume".into(),
+        folder.display().to_string(),
+        "--eval".into(),
+        spec.eval.to_string(),
+        "--curve".into(),
+        spec.curve.to_string(),
+        "--threads".into(),
+        tools.threads.to_string(),
+        "--bin-dir".into(),
+        tools.bin_dir.display().to_string(),
+    ];
+    args.extend(budget_and_overrides(spec, run));
+    args
+}
+
+fn budget_and_overrides(spec: &Spec, run: &Run) -> Vec<String> {
+    let mut args = Vec::new();
     if let Some(steps) = spec.env_steps.get(&run.task) {
         args.extend(["--env-steps".into(), steps.to_string()]);
     }
@@ -143,14 +170,31 @@ fn start(spec: &Spec, r: &Run, out: &Path, tools: &Tools) -> Result<Child, Runne
         path: r.dir.clone(),
         source,
     };
-    for moved in grid::set_aside(r, out).map_err(io)? {
+    let resume = grid::resumable(r).map_err(io)?;
+    for moved in grid::set_aside(r, out, resume.as_deref()).map_err(io)? {
         tracing::warn!(to = %moved.display(), "an unfinished attempt set aside");
     }
     std::fs::create_dir_all(&r.dir).map_err(io)?;
-    let log = std::fs::File::create(r.dir.join("run-sim.log")).map_err(io)?;
+    let args = match &resume {
+        Some(folder) => {
+            tracing::info!(folder = %folder.display(), "resuming from its checkpoint");
+            resume_arguments(spec, r, folder, tools)
+        }
+        None => arguments(spec, r, tools),
+    };
+    // A resumed run's log goes on.
+    let mut open = std::fs::OpenOptions::new();
+    match resume {
+        Some(_) => open.append(true),
+        None => open.write(true).truncate(true),
+    };
+    let log = open
+        .create(true)
+        .open(r.dir.join("run-sim.log"))
+        .map_err(io)?;
     let err = log.try_clone().map_err(io)?;
     Command::new(&tools.run_sim)
-        .args(arguments(spec, r, tools))
+        .args(args)
         .stdin(Stdio::null())
         .stdout(log)
         .stderr(err)

@@ -1,6 +1,7 @@
 //! The runner against a stand-in for run-sim.sh that only leaves an evaluation (or hangs on
-//! one seed until it is interrupted): complete runs are skipped, a killed experiment resumes
-//! with only what was unfinished, and the table comes from the runs' eval.json.
+//! one seed until it is interrupted, after its first checkpoint): complete runs are skipped, a
+//! killed experiment goes on with only what was unfinished, continuing the stopped run in its
+//! own folder, and the table comes from the runs' eval.json.
 #![allow(clippy::unwrap_used)]
 
 use std::path::{Path, PathBuf};
@@ -9,13 +10,24 @@ use std::time::{Duration, Instant};
 
 const STUB: &str = r#"#!/usr/bin/env bash
 while [ $# -gt 0 ]; do
-  case "$1" in --task) task=$2; shift ;; --seed) seed=$2; shift ;; --runs-dir) dir=$2; shift ;; esac
+  case "$1" in
+    --task) task=$2; shift ;; --seed) seed=$2; shift ;; --runs-dir) dir=$2; shift ;;
+    --resume) run=$2; shift ;;
+  esac
   shift
 done
-echo "$task $seed" >> "$STUB_LOG"
-run="$dir/${task}__stub__${seed}__$$"
-mkdir -p "$run"
-if [ "$seed" = "${STUB_HANG_SEED:-}" ]; then trap 'exit 130' INT; sleep 60 & wait; exit 1; fi
+if [ -n "${run:-}" ]; then
+  echo "resume $run" >> "$STUB_LOG"
+  read -r task seed < "$run/config.toml"
+else
+  echo "$task $seed" >> "$STUB_LOG"
+  run="$dir/${task}__stub__${seed}__$$"
+  mkdir -p "$run"
+fi
+if [ "$seed" = "${STUB_HANG_SEED:-}" ]; then
+  echo "$task $seed" > "$run/config.toml"; : > "$run/checkpoint.eqlk"
+  trap 'exit 130' INT; sleep 60 & wait; exit 1
+fi
 printf '{"task":"%s","episodes":10,"successes":%d,"success_rate":0.%d,"mean_discounted_return":0.4}' \
   "$task" "$seed" "$seed" > "$run/eval.json"
 "#;
@@ -106,7 +118,7 @@ fn complete_runs_are_skipped_and_the_table_has_every_method_over_its_seeds() {
 }
 
 #[test]
-fn a_killed_experiment_runs_only_what_was_unfinished_when_started_again() {
+fn a_killed_experiment_runs_only_what_was_unfinished_and_continues_the_stopped_run() {
     let s = setup("[1, 2, 3]");
     let child = command(&s, "1")
         .env("STUB_HANG_SEED", "2")
@@ -114,11 +126,23 @@ fn a_killed_experiment_runs_only_what_was_unfinished_when_started_again() {
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
+    let seed_2 = s.out.join("equivariant-sac/block_picking/seed-2");
+    let checkpointed = || {
+        std::fs::read_dir(&seed_2)
+            .into_iter()
+            .flatten()
+            .flatten()
+            .find(|e| e.path().join("checkpoint.eqlk").exists())
+            .map(|e| e.path())
+    };
     let deadline = Instant::now() + Duration::from_secs(30);
-    while !calls(&s.log).contains(&"block_picking 2".to_owned()) {
-        assert!(Instant::now() < deadline, "seed 2 never started");
+    let stopped = loop {
+        if let Some(folder) = checkpointed() {
+            break folder;
+        }
+        assert!(Instant::now() < deadline, "seed 2 never checkpointed");
         std::thread::sleep(Duration::from_millis(50));
-    }
+    };
     let pid = i32::try_from(child.id()).unwrap();
     // SAFETY: a signal to the child we spawned.
     unsafe { libc::kill(pid, libc::SIGTERM) };
@@ -139,17 +163,21 @@ fn a_killed_experiment_runs_only_what_was_unfinished_when_started_again() {
     );
     let log = calls(&s.log);
     assert_eq!(
-        log.len(),
-        2 + 5,
-        "seed 2 again and the four not started: {log:?}"
+        log[2],
+        format!("resume {}", stopped.display()),
+        "seed 2 goes on in its own folder: {log:?}"
     );
+    assert_eq!(log.len(), 3 + 4, "then the four not started: {log:?}");
     assert_eq!(
         log.iter().filter(|l| *l == "block_picking 1").count(),
         2,
         "{log:?}"
     );
-    let unfinished = s
-        .out
-        .join("unfinished/equivariant-sac/block_picking/seed-2");
-    assert_eq!(std::fs::read_dir(unfinished).unwrap().count(), 1);
+    assert!(stopped.join("eval.json").is_file());
+    assert!(
+        !s.out.join("unfinished").exists(),
+        "nothing set aside: the stopped run was continued"
+    );
+    let table = std::fs::read_to_string(s.out.join("results.md")).unwrap();
+    assert!(table.contains("2: 20"), "{table}");
 }

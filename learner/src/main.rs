@@ -61,8 +61,11 @@ fn main() -> anyhow::Result<()> {
     let mut net = equi::models::net_config(&cfg);
     net.compute = equi::models::fast_compute(compute.device.tch());
     std::fs::create_dir_all(&run_dir).with_context(|| format!("creating {}", run_dir.display()))?;
-    learner::checkpoint::replace_file(&run_dir.join("config.toml"), cfg.to_toml().as_bytes())
-        .context("writing the effective config")?;
+    // A resumed run's config.toml changes only once its checkpoint accepts the new one.
+    if args.resume.is_none() {
+        learner::checkpoint::replace_file(&run_dir.join("config.toml"), cfg.to_toml().as_bytes())
+            .context("writing the effective config")?;
+    }
     println!(
         "learner for run '{}': {} {} n_hidden {}, device {:?}, {} threads, {} convolutions, {} SGD steps",
         cfg.run.name,

@@ -18,9 +18,13 @@
 //!   The last transition of each episode is flagged (the learner counts complete
 //!   demonstrations by it). The heartbeat says what the worker waits for and how full its
 //!   outbox is, for the learner's stall report.
-//!   A restarted worker continues at the sequence number the learner expects.
+//!   A restarted worker continues at the sequence number the learner expects. A learner
+//!   whose acknowledgements stop advancing short of what the worker sent lost a transition on
+//!   its way (a bridge between hosts restarted): the worker re-sends from the number it
+//!   expects (`gap`).
 
 mod follower;
+mod gap;
 mod policy;
 mod streamer;
 
@@ -244,10 +248,13 @@ fn wait_for_learner(
         std::thread::sleep(Duration::from_millis(20));
     }
     streamer.waiting = Waiting::Nothing;
-    let next = streamer.ack.map_or(0, |a| {
-        a.next_seq[cfg.worker_id as usize % schemas::MAX_WORKERS]
+    let (next, sgd_step) = streamer.ack.map_or((0, 0), |a| {
+        (
+            a.next_seq[cfg.worker_id as usize % schemas::MAX_WORKERS],
+            a.sgd_step,
+        )
     });
-    streamer.seq = next;
+    streamer.rejoin(next, cfg.pace.share(sgd_step));
     Ok(Some(next))
 }
 
@@ -477,5 +484,23 @@ mod tests {
         // Once the learner updates, only its progress lets a worker on.
         assert!(!cfg.pace.may_step(10, 10, 1));
         assert!(cfg.pace.may_step(60, 10, 20) && !cfg.pace.may_step(61, 11, 20));
+    }
+
+    #[test]
+    fn a_rejoined_worker_is_paced_from_its_share_instead_of_catching_up() {
+        let mut cfg = rate_limited();
+        cfg.run = format!("rejoin-pace-{}", std::process::id());
+        let bus = Bus::open(&cfg.run, Role::Worker(0)).unwrap();
+        let mut s = Streamer::new(&bus, &cfg).unwrap();
+        // Its first life sent 700 transitions; the learner is at update 1000, which owes each
+        // of the two workers 500 agent steps.
+        s.rejoin(700, cfg.pace.share(1000));
+        assert_eq!((s.seq, s.env_steps, s.agent_steps), (700, 700, 500));
+        let lead = cfg.pace.lead();
+        assert!(cfg.pace.may_step(s.seq, s.agent_steps + lead - 1, 1000));
+        assert!(
+            !cfg.pace.may_step(s.seq, s.agent_steps + lead, 1000),
+            "a rejoined worker must wait for updates after its lead"
+        );
     }
 }

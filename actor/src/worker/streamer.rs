@@ -13,6 +13,7 @@ use schemas::{
 
 use bus::Bus;
 
+use super::gap::Gap;
 use super::{EpisodeRecord, WorkerConfig, WorkerError};
 
 /// A transition sent but not yet durable at the learner, kept to be re-sent.
@@ -43,6 +44,8 @@ pub(super) struct Streamer {
     pub(super) outbox_capacity: usize,
     /// The newest acknowledgement.
     pub(super) ack: Option<Ack>,
+    /// Whether those acknowledgements stopped short of what was sent.
+    pub(super) gap: Gap,
     /// What the worker waits for (shown to the learner's stall report and the monitor).
     pub(super) waiting: Waiting,
     pub(super) learner_timeout: Duration,
@@ -78,10 +81,34 @@ impl Streamer {
         Ok(())
     }
 
-    /// Reads the newest acknowledgement and drops what it makes durable from the outbox.
+    /// Goes on where a previous life of this worker stopped: at sequence number `next_seq`,
+    /// with as many env steps (one per transition), and with the agent steps the learner's
+    /// updates so far owed it (`share`), so that the rate limit paces it from here instead of
+    /// letting it act that many steps with one policy to catch up. A first life starts at 0.
+    pub(super) fn rejoin(&mut self, next_seq: u64, share: f64) {
+        self.seq = next_seq;
+        self.env_steps = next_seq;
+        self.agent_steps = share.floor() as u64;
+    }
+
+    /// Reads the newest acknowledgement and drops what it makes durable from the outbox;
+    /// re-sends from the learner's expected number when it has stood still below what was
+    /// sent (a transition lost on its way, [`Gap`]).
     pub(super) fn sync_acks(&mut self) -> Result<(), WorkerError> {
         if let Some(ack) = self.acks.latest()? {
             self.ack = Some(ack);
+            let expected = ack.next_seq[self.worker_id as usize % schemas::MAX_WORKERS];
+            if ack.incarnation != 0
+                && let Some(from) = self.gap.resend_from(expected, self.seq, Instant::now())
+            {
+                let n = self.resend_from(from)?;
+                tracing::warn!(
+                    worker = self.worker_id,
+                    from,
+                    n,
+                    "the learner's acknowledgements stopped short of what was sent: re-sent"
+                );
+            }
         }
         if let Some(durable) = self.ack.and_then(|a| a.for_worker(self.worker_id)) {
             while self.outbox.front().is_some_and(|p| p.header.seq <= durable) {
@@ -212,6 +239,7 @@ impl Streamer {
             outbox: VecDeque::new(),
             outbox_capacity: cfg.outbox_capacity.max(1),
             ack: None,
+            gap: Gap::new(Instant::now()),
             waiting: Waiting::Learner,
             learner_timeout: cfg.learner_timeout,
             run: cfg.run.clone(),

@@ -159,6 +159,15 @@ impl Learning {
     pub(super) fn resumed(ctx: &SgdContext<'_>, path: &Path) -> Result<Self, LearnerError> {
         let state = LearnerState::load(path)?;
         check_same_run(path, &state.config_toml, &ctx.cfg.to_toml())?;
+        // Accepted (e.g. a longer run.max_train_steps): the run's config from now on, which
+        // the workers read.
+        let config = ctx.run_dir.join("config.toml");
+        crate::checkpoint::replace_file(&config, ctx.cfg.to_toml().as_bytes()).map_err(|e| {
+            LearnerError::Output {
+                path: config.clone(),
+                detail: e.to_string(),
+            }
+        })?;
         let mut sac = build_sac(ctx)?;
         let mismatch = |what: &str, e: String| {
             LearnerError::State(StateError::Mismatch {
