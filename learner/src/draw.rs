@@ -12,7 +12,9 @@
 //! until update t has returned. Batch t + 1 therefore sees the buffer and the priorities as
 //! they were when update t started: the transitions stored during update t and the
 //! priorities it sets reach batch t + 2 on. That moment does not depend on timing where the
-//! sampling did not before (in simulation the workers wait for the learner).
+//! sampling did not before (in simulation the workers wait for the learner). Pre-training
+//! draws the same way; nothing is stored while it runs, and it draws no batch past its last
+//! step.
 //!
 //! A checkpoint holds the plan of the batch drawn ahead, and a resumed run gathers it again:
 //! checkpoints change nothing in what a run trains on. Should a transition stored after the

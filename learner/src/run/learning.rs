@@ -17,15 +17,18 @@ use crate::draw::{Drawn, Draws};
 use crate::durability::CheckpointPolicy;
 use crate::intake::{Incoming, Intake, Offer};
 use crate::priority::PerParams;
-use crate::sac::{Sac, SacError, SacHyper, UpdateStats};
+use crate::sac::{BatchTensors, Sac, SacError, SacHyper, UpdateStats};
 use crate::segments;
 use crate::state::{
     CHECKPOINT_FILE, LearnerState, RngState, STATE_FORMAT, Sequencing, StateError, Tally,
 };
 
+/// The run's SAC, over whichever actor and critic the config names.
+pub(super) type RunSac = Sac<dyn equi::models::SacActor, dyn equi::models::SacCritic>;
+
 /// The SGD thread's state between updates.
 pub(super) struct Learning {
-    pub(super) sac: Sac<dyn equi::models::SacActor, dyn equi::models::SacCritic>,
+    pub(super) sac: RunSac,
     pub(super) buffer: ReplayBuffer,
     pub(super) rng: ChaCha8Rng,
     pub(super) tally: Tally,
@@ -96,25 +99,38 @@ impl Learning {
             Some(d) => d,
             None => self.draw_now(cfg, device),
         };
-        let plan = draws.plan(&self.buffer, &mut self.rng);
         seed_update_noise(cfg.run.seed, NoiseStream::Sgd, self.tally.sgd_steps);
         let warmup = self.tally.sgd_steps < cfg.sac.critic_warmup_steps;
-        let (sac, spare) = (&mut self.sac, std::mem::take(&mut self.spare));
-        let (update, ahead) = draws.gather_beside(&self.buffer, plan, spare, || {
+        let (update, ahead) = self.update_beside(&draws, &drawn, |sac, b| {
             if warmup {
-                sac.update_critic(&drawn.tensors)
+                sac.update_critic(b)
             } else {
-                sac.update(&drawn.tensors)
+                sac.update(b)
             }
-        });
+        })?;
         let update = update?;
-        self.ahead = Some(ahead.map_err(|_| LearnerError::SgdThread)?);
+        self.ahead = Some(ahead);
         self.buffer
             .update_priorities(&drawn.batch, &update.td_error);
         self.spare = drawn.batch;
         self.tally.sgd_steps += 1;
         self.sac.average_actor(self.tally.sgd_steps)?;
         Ok(update.stats)
+    }
+
+    /// `update` on `drawn`'s tensors while the next batch, planned now from the buffer as it
+    /// is, is gathered into the spare batch's memory ([`Draws::gather_beside`]).
+    fn update_beside<T>(
+        &mut self,
+        draws: &Draws,
+        drawn: &Drawn,
+        update: impl FnOnce(&mut RunSac, &BatchTensors) -> T,
+    ) -> Result<(T, Drawn), LearnerError> {
+        let plan = draws.plan(&self.buffer, &mut self.rng);
+        let (sac, spare) = (&mut self.sac, std::mem::take(&mut self.spare));
+        let (out, next) =
+            draws.gather_beside(&self.buffer, plan, spare, || update(sac, &drawn.tensors));
+        Ok((out, next.map_err(|_| LearnerError::SgdThread)?))
     }
 
     /// A batch planned and gathered now, on this thread.
@@ -310,7 +326,9 @@ impl Learning {
     /// them. Stopped pre-training is undone — the networks, their optimisers and the
     /// sampling RNG are put back as they were — so half-trained weights are neither
     /// published nor checkpointed, and the resumed run pre-trains exactly as one never
-    /// stopped.
+    /// stopped. Each step's successor batch is gathered while it trains, as in
+    /// [`Learning::sgd_step`] (`buffer.prefetch`); the buffer holds still meanwhile, so the
+    /// batches are those of a serial pre-training, and no batch is drawn past the last step.
     pub(super) fn pretrain(
         &mut self,
         cfg: &RunConfig,
@@ -325,24 +343,38 @@ impl Learning {
         };
         let started = Instant::now();
         let before = Before::of(self)?;
+        let draws = Draws::of(cfg, device);
         let mut loss = f64::NAN;
+        let mut drawn = None;
         for step in 1..=steps {
             if stop.load(Ordering::Relaxed) {
                 before.restore(self)?;
                 tracing::info!(step, of = steps, "pre-training stopped and undone");
                 return Ok(None);
             }
-            let drawn = self.draw_now(cfg, device);
-            seed_update_noise(cfg.run.seed, NoiseStream::Pretrain, step);
-            let b = &drawn.tensors;
-            let entropy = if self.sac.hyper.contrastive {
-                loss = self.sac.contrastive_step(b)?;
-                None
-            } else {
-                let clone = self.sac.clone_step(b)?;
-                loss = clone.demo_loss;
-                Some(clone.entropy)
+            let this = match drawn.take() {
+                Some(d) => d,
+                None => self.draw_now(cfg, device),
             };
+            seed_update_noise(cfg.run.seed, NoiseStream::Pretrain, step);
+            let train = |sac: &mut RunSac, b: &BatchTensors| -> Result<_, LearnerError> {
+                Ok(if sac.hyper.contrastive {
+                    (sac.contrastive_step(b)?, None)
+                } else {
+                    let clone = sac.clone_step(b)?;
+                    (clone.demo_loss, Some(clone.entropy))
+                })
+            };
+            let result = if step < steps {
+                let (result, next) = self.update_beside(&draws, &this, train)?;
+                drawn = Some(next);
+                result
+            } else {
+                train(&mut self.sac, &this.tensors)
+            };
+            let entropy;
+            (loss, entropy) = result?;
+            self.spare = this.batch;
             if step % 50 == 0 || step == steps {
                 let secs = started.elapsed().as_secs_f64();
                 tracing::info!(step, of = steps, loss, entropy, secs, "{what}");
@@ -551,9 +583,7 @@ pub(super) fn store(buffer: &mut ReplayBuffer, t: &Incoming, rng: &mut ChaCha8Rn
     r.is_ok()
 }
 
-pub(super) fn build_sac(
-    ctx: &SgdContext<'_>,
-) -> Result<Sac<dyn equi::models::SacActor, dyn equi::models::SacCritic>, LearnerError> {
+pub(super) fn build_sac(ctx: &SgdContext<'_>) -> Result<RunSac, LearnerError> {
     let cfg = ctx.cfg;
     let hyper = SacHyper::from(&cfg.sac);
     let mut sac = Sac::new(

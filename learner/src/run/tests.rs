@@ -313,6 +313,46 @@ fn pretraining_clones_the_actor_and_the_average_starts_from_it() {
     assert_eq!(l.tally.sgd_steps, 0, "pre-training counted as SGD steps");
 }
 
+/// Pre-training gathers each next batch while a step trains: the clone is the serial one's
+/// bit for bit, and no batch is drawn past the last step (the sampling RNG has drawn exactly
+/// one plan per step, so the first SGD batch is the one it would have been).
+#[test]
+fn prefetched_pretraining_clones_the_serial_actor_and_draws_one_batch_per_step() {
+    let _rng = equi::testing::torch_rng_lock();
+    let dir = tempfile::tempdir().unwrap();
+    let controls = Controls::default();
+    let mut on = config();
+    on.sac.pretrain_steps = 4;
+    on.buffer.prefetch = schemas::Prefetch::On;
+    let mut off = on.clone();
+    off.buffer.prefetch = schemas::Prefetch::Off;
+    let fresh = |cfg: &RunConfig| {
+        let mut l = Learning::fresh(&context(cfg, dir.path(), false, &controls)).unwrap();
+        for t in demonstration() {
+            l.take(t);
+        }
+        l
+    };
+    let mut drawing = fresh(&on);
+    let draws = crate::draw::Draws::of(&on, tch::Device::Cpu);
+    for _ in 0..on.sac.pretrain_steps {
+        draws.plan(&drawing.buffer, &mut drawing.rng);
+    }
+    let [a, b] = [&on, &off].map(|cfg| {
+        let mut l = fresh(cfg);
+        l.pretrain(cfg, tch::Device::Cpu, &controls.stop)
+            .unwrap()
+            .expect("pre-training stopped without a stop");
+        l
+    });
+    let flat = |l: &Learning| equi::params::to_flat(&l.sac.actor_vs).unwrap();
+    assert_eq!(flat(&a), flat(&b), "the clones differ");
+    assert!(
+        a.rng == drawing.rng && b.rng == drawing.rng,
+        "a batch drawn past the last step"
+    );
+}
+
 #[test]
 fn a_run_stopped_before_pretraining_keeps_its_demonstrations_and_pretrains_when_resumed() {
     let _rng = equi::testing::torch_rng_lock();
