@@ -1,6 +1,7 @@
 //! `deploy/run-sim.sh --resume`: a run stopped with Ctrl-C goes on from its checkpoint in its
 //! own folder, with a longer budget, and ends as one run: nothing lost, the update-to-data
-//! ratio held across the restart, one evaluation. A resume with another configuration, or
+//! ratio held across the restart, one evaluation. A run stopped after its last update (in its
+//! evaluation) resumes straight to the evaluation. A resume with another configuration, or
 //! with a flag that only a new run takes, is refused and changes nothing.
 #![allow(clippy::unwrap_used)]
 
@@ -150,5 +151,22 @@ fn a_stopped_run_resumes_in_its_folder_and_ends_as_one_run() {
     assert!(
         (0.475..=0.525).contains(&ratio),
         "update-to-data {ratio} ({agent} agent steps)"
+    );
+
+    // Resumed once more, as after a stop during the evaluation: no update and no transition
+    // more, and the evaluation again.
+    std::fs::remove_file(dir.join("eval.json")).unwrap();
+    let (status, out) = resume(&dir, &["--eval", "2", "--curve", "0"]);
+    assert!(
+        status.success(),
+        "resuming a trained run failed: {status}\n{out}"
+    );
+    assert!(dir.join("eval.json").is_file(), "{out}");
+    let again = tests::summary_line(&dir.join("learner.log"), "learner done");
+    assert_eq!(number_before(&again, "SGD steps"), 80, "{again}");
+    assert_eq!(
+        number_before(&again, "transitions stored"),
+        number_before(&summary, "transitions stored"),
+        "{again}"
     );
 }
