@@ -77,6 +77,12 @@ pub struct Proc {
 impl Proc {
     /// Starts the workspace binary `bin` with `args`.
     pub fn spawn(bin: &str, args: &[&str]) -> Proc {
+        Self::spawn_env(bin, args, &[])
+    }
+
+    /// Starts the workspace binary `bin` with `args` and the environment variables `env`
+    /// (e.g. a bus domain, `EQUILOOP_BUS_DOMAIN`).
+    pub fn spawn_env(bin: &str, args: &[&str], env: &[(&str, &str)]) -> Proc {
         let path = binary(bin);
         assert!(
             path.exists(),
@@ -85,6 +91,7 @@ impl Proc {
         );
         let mut child = Command::new(&path)
             .args(args)
+            .envs(env.iter().copied())
             .stdin(Stdio::null())
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())
