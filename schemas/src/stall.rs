@@ -137,8 +137,9 @@ fn remedy(stall: &Stall) -> &'static str {
                 the same config (run.outbox_capacity), or raise run.outbox_capacity";
     }
     if stall.cannot_go_on() {
-        return "the learner and the workers wait for each other: this is a bug in the rate \
-                limit; report it with the run's config.toml";
+        return "the learner and the workers wait for each other, and not for a lost \
+                transition (a worker re-sends what the learner lacks after 2 s): this is a bug \
+                in the rate limit; report it with the run's config.toml";
     }
     if stall.learner == Waiting::Nothing {
         return "the learner is busy in one update or checkpoint: on a CPU lower \
