@@ -22,7 +22,7 @@ use zenoh::sample::{Locality, SampleKind};
 use zenoh::{Session, Wait};
 
 use crate::wire::{Frame, Msg};
-use crate::{BridgeError, Keys};
+use crate::{BridgeError, Keys, received};
 
 /// Remote transitions queued in the bridge at most; past that zenoh holds them back, and
 /// with it the worker hosts' blocking publishers.
@@ -120,7 +120,7 @@ pub fn run(
                                 next_obs,
                             },
                         ..
-                    }) = frame_of(s.payload().to_bytes().as_ref())
+                    }) = received(s.payload().to_bytes().as_ref())
                     {
                         transitions.send(header, &obs, &next_obs)?;
                     }
@@ -133,7 +133,7 @@ pub fn run(
                     .try_recv()
                     .map_err(BridgeError::zenoh("receiving"))?
                 {
-                    match frame_of(s.payload().to_bytes().as_ref()) {
+                    match received(s.payload().to_bytes().as_ref()) {
                         Some(Frame {
                             host,
                             msg: Msg::Worker(w),
@@ -161,7 +161,7 @@ pub fn run(
                     if let Some(Frame {
                         msg: Msg::Control(c),
                         ..
-                    }) = frame_of(s.payload().to_bytes().as_ref())
+                    }) = received(s.payload().to_bytes().as_ref())
                     {
                         echo.remember(c);
                         control_out.send(c)?;
@@ -230,17 +230,6 @@ pub fn run(
         }));
         looped.and(sent)
     })
-}
-
-/// The frame, or `None` (logged) when it cannot be read.
-fn frame_of(bytes: &[u8]) -> Option<Frame> {
-    match Frame::decode(bytes) {
-        Ok(f) => Some(f),
-        Err(e) => {
-            tracing::warn!(%e, "bridge: dropped a frame from another host");
-            None
-        }
-    }
 }
 
 /// One value handed from one thread to another, newest wins: an older one not yet taken is

@@ -59,6 +59,18 @@ impl BridgeError {
     }
 }
 
+/// The frame in `bytes`, or `None` (logged) when it cannot be read: one bad frame from
+/// another host does not stop the bridge.
+pub(crate) fn received(bytes: &[u8]) -> Option<wire::Frame> {
+    match wire::Frame::decode(bytes) {
+        Ok(f) => Some(f),
+        Err(e) => {
+            tracing::warn!(%e, "bridge: dropped a frame from another host");
+            None
+        }
+    }
+}
+
 /// Which host a bridge runs on.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Side {

@@ -17,7 +17,7 @@ use zenoh::sample::Locality;
 use zenoh::{Session, Wait};
 
 use crate::wire::{Frame, Msg};
-use crate::{BridgeError, Keys};
+use crate::{BridgeError, Keys, received};
 
 /// Transitions forwarded per pass of the loop, at most (the rest wait in the bus).
 const BATCH: usize = 64;
@@ -123,37 +123,22 @@ pub fn run(
             }
             moved += 1;
         }
-        while let Some(sample) = from_control
-            .try_recv()
-            .map_err(BridgeError::zenoh("receiving"))?
-        {
-            if let Some(Msg::Control(c)) = decoded(sample.payload().to_bytes().as_ref()) {
+        while let Some(msg) = message(from_control.try_recv())? {
+            if let Msg::Control(c) = msg {
                 echo.remember(c);
                 control_out.send(c)?;
                 moved += 1;
             }
         }
-        if let Some(s) = from_acks
-            .try_recv()
-            .map_err(BridgeError::zenoh("receiving"))?
-            && let Some(Msg::Ack(a)) = decoded(s.payload().to_bytes().as_ref())
-        {
+        if let Some(Msg::Ack(a)) = message(from_acks.try_recv())? {
             acks.send(a)?;
             moved += 1;
         }
-        if let Some(s) = from_counter
-            .try_recv()
-            .map_err(BridgeError::zenoh("receiving"))?
-            && let Some(Msg::Counter(c)) = decoded(s.payload().to_bytes().as_ref())
-        {
+        if let Some(Msg::Counter(c)) = message(from_counter.try_recv())? {
             counter.set(c)?;
             moved += 1;
         }
-        if let Some(s) = from_weights
-            .try_recv()
-            .map_err(BridgeError::zenoh("receiving"))?
-            && let Some(Msg::Weights { header, params }) = decoded(s.payload().to_bytes().as_ref())
-        {
+        if let Some(Msg::Weights { header, params }) = message(from_weights.try_recv())? {
             let publisher = match &mut weights {
                 Some(w) => w,
                 None => weights.insert(bus.weights_publisher(params.len())?),
@@ -176,13 +161,10 @@ pub fn run(
     Ok(())
 }
 
-/// The frame's message, or `None` (logged) when it cannot be read.
-pub(crate) fn decoded(bytes: &[u8]) -> Option<Msg> {
-    match Frame::decode(bytes) {
-        Ok(f) => Some(f.msg),
-        Err(e) => {
-            tracing::warn!(%e, "bridge: dropped a frame from another host");
-            None
-        }
-    }
+/// The message of a received sample, if one arrived and could be read.
+fn message(
+    sample: zenoh::Result<Option<zenoh::sample::Sample>>,
+) -> Result<Option<Msg>, BridgeError> {
+    let sample = sample.map_err(BridgeError::zenoh("receiving"))?;
+    Ok(sample.and_then(|s| received(s.payload().to_bytes().as_ref()).map(|f| f.msg)))
 }

@@ -56,18 +56,10 @@ pub fn arguments(spec: &Spec, run: &Run, tools: &Tools) -> Vec<String> {
         run.task.name().into(),
         "--seed".into(),
         run.seed.to_string(),
-        "--eval".into(),
-        spec.eval.to_string(),
-        "--curve".into(),
-        spec.curve.to_string(),
-        "--threads".into(),
-        tools.threads.to_string(),
-        "--bin-dir".into(),
-        tools.bin_dir.display().to_string(),
         "--runs-dir".into(),
         run.dir.display().to_string(),
     ];
-    args.extend(budget_and_overrides(spec, run));
+    args.extend(every_start(spec, run, tools));
     args
 }
 
@@ -75,9 +67,15 @@ pub fn arguments(spec: &Spec, run: &Run, tools: &Tools) -> Vec<String> {
 /// overrides and the budget again, so that a spec changed since is refused by the checkpoint
 /// instead of ignored.
 pub fn resume_arguments(spec: &Spec, run: &Run, folder: &Path, tools: &Tools) -> Vec<String> {
+    let mut args = vec!["--resume".into(), folder.display().to_string()];
+    args.extend(every_start(spec, run, tools));
+    args
+}
+
+/// What a run is started and resumed with alike: the evaluations, the threads and binaries,
+/// the budget and the method's overrides.
+fn every_start(spec: &Spec, run: &Run, tools: &Tools) -> Vec<String> {
     let mut args = vec![
-        "--resume".into(),
-        folder.display().to_string(),
         "--eval".into(),
         spec.eval.to_string(),
         "--curve".into(),
@@ -87,12 +85,6 @@ pub fn resume_arguments(spec: &Spec, run: &Run, folder: &Path, tools: &Tools) ->
         "--bin-dir".into(),
         tools.bin_dir.display().to_string(),
     ];
-    args.extend(budget_and_overrides(spec, run));
-    args
-}
-
-fn budget_and_overrides(spec: &Spec, run: &Run) -> Vec<String> {
-    let mut args = Vec::new();
     if let Some(steps) = spec.env_steps.get(&run.task) {
         args.extend(["--env-steps".into(), steps.to_string()]);
     }

@@ -259,6 +259,23 @@ pub fn write_config(dir: &Path, sets: &[String]) -> String {
     path.display().to_string()
 }
 
+/// A small, fast run of two workers and `steps` SGD steps, checkpointed every
+/// `checkpoint_every` updates, written to `dir/config.toml`.
+pub fn two_worker_config(dir: &Path, run: &str, steps: u32, checkpoint_every: u32) -> String {
+    let sets = [
+        format!("run.name=\"{run}\""),
+        "run.workers=2".into(),
+        format!("run.max_train_steps={steps}"),
+        format!("run.checkpoint_every={checkpoint_every}"),
+        "network.n_hidden=8".into(),
+        "sac.batch_size=4".into(),
+        "sac.training_offset=4".into(),
+        "env.expert_episodes=2".into(),
+        "buffer.capacity=1000".into(),
+    ];
+    write_config(dir, &sets)
+}
+
 /// The learner of `config`, writing into `run_dir`, on one CPU thread.
 pub fn learner(config: &str, run_dir: &str) -> Proc {
     Proc::spawn(

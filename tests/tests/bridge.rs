@@ -7,23 +7,11 @@
 use std::path::Path;
 use std::time::Duration;
 
+use bus::DOMAIN_VAR as DOMAIN;
 use tests::{Proc, number_before, sent};
 
-const DOMAIN: &str = "EQUILOOP_BUS_DOMAIN";
-
 fn write_config(dir: &Path, run: &str, steps: u32) -> String {
-    let sets = [
-        format!("run.name=\"{run}\""),
-        "run.workers=2".into(),
-        format!("run.max_train_steps={steps}"),
-        "run.checkpoint_every=10".into(),
-        "network.n_hidden=8".into(),
-        "sac.batch_size=4".into(),
-        "sac.training_offset=4".into(),
-        "env.expert_episodes=2".into(),
-        "buffer.capacity=1000".into(),
-    ];
-    tests::write_config(dir, &sets)
+    tests::two_worker_config(dir, run, steps, 10)
 }
 
 fn on(domain: &str) -> [(&'static str, &str); 1] {
@@ -129,9 +117,10 @@ fn bridge(run: &str, side: &str, endpoint: &str, domain: &str) -> Proc {
 
 #[test]
 fn a_learner_and_two_workers_on_another_host_complete_a_run_through_two_bridges() {
-    let hosts = TwoHosts::start("bridge", 40);
-    let done = hosts.finish(40);
-    assert_eq!(number_before(&done, "duplicates dropped"), 0, "{done}");
+    // `finish` asserts stored == sent: nothing lost, nothing stored twice. Re-sent duplicates
+    // may be dropped on the way: transitions sent before the two bridges have found each
+    // other are lost, and their workers re-send them.
+    TwoHosts::start("bridge", 40).finish(40);
 }
 
 #[test]

@@ -9,20 +9,8 @@ use std::time::Duration;
 
 use tests::{Proc, learner, number_before, sent, sim_worker as worker};
 
-/// A small, fast run configuration written to `dir/config.toml`.
 fn write_config(dir: &Path, run: &str, steps: u32) -> String {
-    let sets = [
-        format!("run.name=\"{run}\""),
-        "run.workers=2".into(),
-        format!("run.max_train_steps={steps}"),
-        "run.checkpoint_every=6".into(),
-        "network.n_hidden=8".into(),
-        "sac.batch_size=4".into(),
-        "sac.training_offset=4".into(),
-        "env.expert_episodes=2".into(),
-        "buffer.capacity=1000".into(),
-    ];
-    tests::write_config(dir, &sets)
+    tests::two_worker_config(dir, run, steps, 6)
 }
 
 #[test]
