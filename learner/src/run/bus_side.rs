@@ -74,6 +74,10 @@ pub(super) struct BusSide<'a> {
     /// Closed (None) once training is over and everything is in.
     to_sgd: Option<Sender<Incoming>>,
     from_sgd: Receiver<Progress>,
+    /// `Ack::next_seq`: per worker, the number after those that arrived in order, here or
+    /// taken by the SGD thread's intake. Counted as they arrive, not only when the SGD thread,
+    /// busy in an update that may take seconds, takes them: a worker re-sends when this
+    /// stands still short of what it sent.
     ack: Ack,
     summary: LearnerSummary,
     report: Report,
@@ -175,9 +179,14 @@ impl<'a> BusSide<'a> {
 
     /// Copies transitions out of shared memory and hands them to the SGD thread.
     fn drain(&mut self) -> Result<usize, LearnerError> {
-        let to_sgd = &self.to_sgd;
+        let (to_sgd, next_seq) = (&self.to_sgd, &mut self.ack.next_seq);
         let n = self.io.transitions.drain(1024, |t| {
             let h = t.header;
+            if let Some(next) = next_seq.get_mut(h.worker_id as usize)
+                && h.seq == *next
+            {
+                *next += 1;
+            }
             if let Some(to_sgd) = to_sgd {
                 // A send fails only when the SGD thread died; joining it reports why.
                 let _ = to_sgd.send(Incoming {
@@ -272,7 +281,7 @@ impl<'a> BusSide<'a> {
         self.report.buffer_len = p.buffer_len;
         self.report.learner_waiting = p.waiting;
         for w in 0..MAX_WORKERS {
-            self.ack.next_seq[w] = p.received_next[w];
+            self.ack.next_seq[w] = self.ack.next_seq[w].max(p.received_next[w]);
             self.ack.highest_stored_seq[w] =
                 p.durable_next[w].checked_sub(1).unwrap_or(schemas::NO_SEQ);
         }

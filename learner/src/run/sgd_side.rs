@@ -71,6 +71,11 @@ pub(super) fn sgd_thread(
         let changed = waiting != l.waiting;
         l.waiting = waiting;
         if waiting == Waiting::Nothing {
+            // Said before an update, which may outlast run.stall_timeout_s on a loaded CPU:
+            // the bus thread must not take a learner busy updating for one waiting for data.
+            if changed {
+                send(l.progress(None, None, false))?;
+            }
             let (stats, weights) = l.update(ctx, &mut version)?;
             last = WeightsFrom::Update {
                 step: l.tally.sgd_steps,

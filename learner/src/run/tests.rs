@@ -3,7 +3,7 @@ use std::path::Path;
 use std::sync::atomic::Ordering;
 use std::time::Instant;
 
-use schemas::{RunConfig, SampleAugmentation, Sampling, TransitionFlags};
+use schemas::{RunConfig, SampleAugmentation, Sampling, TransitionFlags, Waiting};
 
 use super::learning::*;
 use super::sgd_side::*;
@@ -350,6 +350,54 @@ fn prefetched_pretraining_clones_the_serial_actor_and_draws_one_batch_per_step()
     assert!(
         a.rng == drawing.rng && b.rng == drawing.rng,
         "a batch drawn past the last step"
+    );
+}
+
+/// The bus thread learns that the learner is updating before the update runs: an update
+/// longer than the stall timeout (a starved CPU) must not read as a learner still waiting
+/// for agent steps beside workers waiting for it, which would end the run.
+#[test]
+fn the_learner_says_it_is_updating_before_a_long_update() {
+    let _rng = equi::testing::torch_rng_lock();
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = config();
+    cfg.sac.pretrain_steps = 0;
+    cfg.sac.training_offset = 4;
+    cfg.run.max_train_steps = 1;
+    cfg.run.snapshot_every = 0;
+    let controls = Controls::default();
+    let ctx = context(&cfg, dir.path(), false, &controls);
+    let (tx, incoming) = channel::unbounded();
+    let (progress, reports) = channel::unbounded();
+    let (count, _count) = channel::bounded(1);
+    let seen = std::thread::scope(|s| {
+        let sgd = s.spawn(|| sgd_thread(&ctx, incoming, progress, &count));
+        for t in demonstration() {
+            tx.send(t).unwrap();
+        }
+        let mut seen = Vec::new();
+        // The demonstrations alone: it waits for agent steps.
+        loop {
+            let p = reports.recv().unwrap();
+            seen.push((p.waiting, p.stats.is_some()));
+            if p.waiting == Waiting::AgentSteps {
+                break;
+            }
+        }
+        tx.send(transition(1, 0, false)).unwrap();
+        drop(tx);
+        sgd.join().unwrap().unwrap();
+        seen.extend(reports.try_iter().map(|p| (p.waiting, p.stats.is_some())));
+        seen
+    });
+    let update = seen
+        .iter()
+        .position(|(_, stats)| *stats)
+        .expect("no update");
+    assert_eq!(
+        seen[update - 1],
+        (Waiting::Nothing, false),
+        "the update was not announced: {seen:?}"
     );
 }
 
