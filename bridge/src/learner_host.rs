@@ -9,7 +9,7 @@
 //! that (re)joins is sent the newest weights at once: a learner waiting for agent steps
 //! publishes no new ones, and its workers wait for weights before they act.
 
-use std::collections::{BTreeMap, BTreeSet, VecDeque};
+use std::collections::BTreeMap;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Condvar, Mutex};
 use std::time::Duration;
@@ -101,7 +101,7 @@ pub fn run(
                 .wait()
                 .map_err(BridgeError::zenoh("sending"))
         };
-        let mut echo = Echo::default();
+        let mut echo = crate::echo::Echo::default();
         let mut workers_of: BTreeMap<String, BTreeMap<u32, u32>> = BTreeMap::new();
         let mut last_counter = None;
         let mut last_weights: Option<Vec<u8>> = None;
@@ -265,35 +265,5 @@ impl Slot {
         let mut v = self.value.lock().unwrap_or_else(|p| p.into_inner());
         v.1 = true;
         self.ready.notify_one();
-    }
-}
-
-/// The control commands this bridge published locally, so that its own subscriber, which
-/// sees them too, does not send them back to the host they came from.
-#[derive(Default)]
-pub(crate) struct Echo {
-    recent: VecDeque<(u64, u64, u32, u32)>,
-    seen: BTreeSet<(u64, u64, u32, u32)>,
-}
-
-impl Echo {
-    fn key(c: &Control) -> (u64, u64, u32, u32) {
-        (c.stamp.run_id.0, c.nonce, c.command, c.target)
-    }
-
-    pub(crate) fn remember(&mut self, c: Control) {
-        let k = Self::key(&c);
-        if self.seen.insert(k) {
-            self.recent.push_back(k);
-        }
-        while self.recent.len() > 256 {
-            if let Some(old) = self.recent.pop_front() {
-                self.seen.remove(&old);
-            }
-        }
-    }
-
-    pub(crate) fn ours(&self, c: &Control) -> bool {
-        self.seen.contains(&Self::key(c))
     }
 }

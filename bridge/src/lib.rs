@@ -30,6 +30,7 @@
 //! - **Bytes** ([`wire`]): a header naming the format, the schema version and the sending
 //!   host, then the message as it lies in shared memory.
 
+mod echo;
 pub mod learner_host;
 pub mod session;
 pub mod wire;

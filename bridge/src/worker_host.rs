@@ -83,7 +83,7 @@ pub fn run(
         host: host.to_owned(),
         msg,
     };
-    let mut echo = crate::learner_host::Echo::default();
+    let mut echo = crate::echo::Echo::default();
     while !stop.load(Ordering::Relaxed) {
         let mut moved = 0;
         let mut put_err = None;
