@@ -24,6 +24,13 @@
 #   --eval E           after training, E greedy episodes on the robot (default 0; the paper
 #                      reports 50), written to eval.json
 #   --no-build         use binaries already built; --bin-dir DIR: use the binaries in DIR
+#   --learner-host HOST  the learner runs on HOST (a GPU server), started there with
+#                      `deploy/run-sim.sh 1 --learner-only --task T --set env.max_episode_steps=M`
+#                      for this robot's task and episode length; this host fetches the run's
+#                      config from it and joins it through a bus bridge. With --port P (7447),
+#                      --lab-key DIR (the lab's key, as the learner host uses it) and --run NAME
+#                      (if HOST serves several runs). The learner's settings (--preset, --steps,
+#                      --seed, --set, --eval) are given on HOST, not here
 # Refuses to start, naming the failed item, when the robot is not in remote control, not
 # powered on and running, not in normal safety, or a configuration value is outside its safe
 # range. Writes runs/<task>__<algo>-<model>-<group>__<seed>__robot-<time>/ like run-sim.sh (config,
@@ -33,8 +40,9 @@ root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 
 check_only=0 moves=0 config="$root/deploy/robot.toml" build=1 bin_dir="" bridge="" fake=0 preset=paper seed=0 eval_episodes=0
 runs="$root/runs"
-sets=()
+sets=() learner_host="" port=7447 lab_key="" run="" learner_flags=()
 while [ $# -gt 0 ]; do
+  case "$1" in --preset|--steps|--seed|--set|--eval) learner_flags+=("$1") ;; esac
   case "$1" in
     --config) config=${2:?--config needs a file}; shift ;;
     --camera-bridge) bridge=${2:?--camera-bridge needs a command}; shift ;;
@@ -49,7 +57,11 @@ while [ $# -gt 0 ]; do
     --no-build) build=0 ;;
     --bin-dir) bin_dir=${2:?--bin-dir needs a folder}; build=0; shift ;;
     --runs-dir) runs=${2:?--runs-dir needs a folder}; shift ;;
-    -h|--help) sed -n '2,29p' "$0"; exit 0 ;;
+    --learner-host) learner_host=${2:?--learner-host needs a host}; shift ;;
+    --port) port=${2:?--port needs a port}; shift ;;
+    --lab-key) lab_key=$(cd "${2:?--lab-key needs a folder}" && pwd); shift ;;
+    --run) run=${2:?--run needs a run name}; shift ;;
+    -h|--help) sed -n '2,36p' "$0"; exit 0 ;;
     *) echo "run-robot.sh: unknown argument '$1' (see --help)" >&2; exit 2 ;;
   esac
   shift
@@ -57,6 +69,13 @@ done
 
 step() { printf '\033[1m==> %s\033[0m\n' "$*"; }
 die() { printf 'run-robot.sh: %s\n' "$*" >&2; exit 1; }
+# shellcheck source=deploy/lib/bridge.sh
+. "$root/deploy/lib/bridge.sh"
+if [ -n "$learner_host" ]; then
+  [ ${#learner_flags[@]} = 0 ] || die "${learner_flags[*]}: the learner's settings are given on $learner_host (deploy/run-sim.sh 1 --learner-only ...), not here"
+elif [ "$port" != 7447 ] || [ -n "$lab_key$run" ]; then
+  die "--port, --lab-key and --run go with --learner-host"
+fi
 
 # Paths given relative to where the script was called from.
 [ -f "$config" ] || die "configuration '$config' not found (--config FILE)"
@@ -130,24 +149,40 @@ if [ $fake = 0 ]; then
 else
   need fake-ur5
 fi
-need learner monitor
-
-# The run: the preset, the robot's task and episode length, one worker, the seed, the flags.
+# The run: the preset, the robot's task and episode length, one worker, the seed, the flags;
+# or, with --learner-host, the run the learner host serves for them.
 task=$(sed -n '/^\[env\]/,/^\[/s/^task = "\(.*\)".*/\1/p' "$config" | head -1)
 max_steps=$(sed -n '/^\[env\]/,/^\[/s/^max_steps = \([0-9]*\).*/\1/p' "$config" | head -1)
 [ -n "$task" ] && [ -n "$max_steps" ] || die "$config has no [env] task and max_steps"
-tmpcfg=$(mktemp)
-"$bin/learner" --config "deploy/presets/$preset.toml" --set "env.task=\"$task\"" \
-  --set "env.max_episode_steps=$max_steps" "${sets[@]/#/--set=}" --set "run.workers=1" \
-  --set "run.seed=$seed" --write-config "$tmpcfg"
-group=$(sed -n 's/^group = "\(.*\)"/\1/p' "$tmpcfg")
-model=$(sed -n 's/^model = "\(.*\)"/\1/p' "$tmpcfg")
-algo=$(sed -n 's/^algorithm = "\(.*\)"/\1/p' "$tmpcfg")
-name="${task}__${algo}-${model}-${group}__${seed}__robot-$(date +%Y%m%d-%H%M%S)-$$"
-dir="$runs/$name"
-mkdir -p "$dir"
-"$bin/learner" --config "$tmpcfg" --set "run.name=\"$name\"" --write-config "$dir/config.toml"
-rm -f "$tmpcfg"
+if [ -n "$learner_host" ]; then
+  need bus-bridge
+  fetched=$(mktemp)
+  step "fetching the run's config from $learner_host:$port"
+  fetch_run_config "$bin" "$learner_host" "$port" "$lab_key" "$run" "$fetched" || die "no run config from $learner_host (above: why)"
+  name=$(toml_value "$fetched" run name)
+  for want in "env task $task" "env max_episode_steps $max_steps" "run workers 1"; do
+    read -r section key value <<<"$want"
+    got=$(toml_value "$fetched" "$section" "$key")
+    [ "$got" = "$value" ] || die "run $name on $learner_host has $section.$key = $got, this robot needs $value: start it there with deploy/run-sim.sh 1 --learner-only --task $task --set env.max_episode_steps=$max_steps"
+  done
+  dir="$runs/$name"
+  mkdir -p "$dir"
+  mv "$fetched" "$dir/config.toml"
+else
+  need learner monitor
+  tmpcfg=$(mktemp)
+  "$bin/learner" --config "deploy/presets/$preset.toml" --set "env.task=\"$task\"" \
+    --set "env.max_episode_steps=$max_steps" "${sets[@]/#/--set=}" --set "run.workers=1" \
+    --set "run.seed=$seed" --write-config "$tmpcfg"
+  group=$(sed -n 's/^group = "\(.*\)"/\1/p' "$tmpcfg")
+  model=$(sed -n 's/^model = "\(.*\)"/\1/p' "$tmpcfg")
+  algo=$(sed -n 's/^algorithm = "\(.*\)"/\1/p' "$tmpcfg")
+  name="${task}__${algo}-${model}-${group}__${seed}__robot-$(date +%Y%m%d-%H%M%S)-$$"
+  dir="$runs/$name"
+  mkdir -p "$dir"
+  "$bin/learner" --config "$tmpcfg" --set "run.name=\"$name\"" --write-config "$dir/config.toml"
+  rm -f "$tmpcfg"
+fi
 
 stop_all() {
   trap - INT TERM
@@ -179,11 +214,18 @@ if [ -n "$bridge" ]; then
   helpers+=($!)
 fi
 
-step "run $name: learner + robot worker; config $dir/config.toml"
-"$bin/learner" --config "$dir/config.toml" --run-dir "$dir" >"$dir/learner.log" 2>&1 &
-learner=$!; pids+=("$learner")
-"$bin/monitor" --run "$name" --out "$dir" --plot-every 30 &
-monitor=$!; pids+=("$monitor")
+if [ -n "$learner_host" ]; then
+  step "run $name: robot worker here, the learner on $learner_host; config $dir/config.toml"
+  start_bridge "$bin" "$dir/config.toml" workers "$dir/bridge.log" || stop_all
+  helpers+=("$bridge_pid")
+  learner="" monitor=""
+else
+  step "run $name: learner + robot worker; config $dir/config.toml"
+  "$bin/learner" --config "$dir/config.toml" --run-dir "$dir" >"$dir/learner.log" 2>&1 &
+  learner=$!; pids+=("$learner")
+  "$bin/monitor" --run "$name" --out "$dir" --plot-every 30 &
+  monitor=$!; pids+=("$monitor")
+fi
 "$bin/robot-worker" --config "$dir/robot.toml" --run-config "$dir/config.toml" \
   >"$dir/worker-0.log" 2>&1 &
 worker=$!; pids+=("$worker")
@@ -193,14 +235,14 @@ wait "$worker" || worker_rc=$?
 if [ "$worker_rc" != 0 ]; then
   echo "run-robot.sh: the robot worker failed (exit $worker_rc); its log:" >&2
   tail -20 "$dir/worker-0.log" >&2
-  kill -INT "$learner" 2>/dev/null || true
+  [ -z "$learner" ] || kill -INT "$learner" 2>/dev/null || true
 fi
-wait "$learner" || learner_rc=$?
-kill -INT "$monitor" 2>/dev/null || true
+[ -z "$learner" ] || wait "$learner" || learner_rc=$?
+[ -z "$monitor" ] || kill -INT "$monitor" 2>/dev/null || true
 eval_rc=0
 if [ "$learner_rc" = 0 ] && [ "$worker_rc" = 0 ]; then
   tail -1 "$dir/worker-0.log"
-  tail -1 "$dir/learner.log"
+  [ -z "$learner" ] || tail -1 "$dir/learner.log"
   if [ "$eval_episodes" -gt 0 ]; then
     step "greedy evaluation on the robot: $eval_episodes episodes"
     "$bin/robot-worker" --config "$dir/robot.toml" --run-config "$dir/config.toml" eval \

@@ -20,6 +20,12 @@
 #   --resume  continue the stopped run in this run folder from its checkpoint, with its
 #             config.toml and worker count (--steps, --env-steps and --set may change what
 #             the learner accepts, e.g. a longer budget); its logs and metrics go on
+#   --learner-only  the learner here, its N workers on other hosts (each runs
+#             `deploy/run-sim.sh K --learner-host THIS_HOST`, see deploy/worker-host.sh),
+#             joined by a bus bridge on --port P (7447) with --lab-key DIR (the lab's key,
+#             `bus-bridge lab-key`; without it plain TCP, for a closed network only)
+#   --learner-host HOST  on a worker host: run K sim workers for the run on HOST
+#             (deploy/worker-host.sh --help)
 # Writes runs/<task>__<algo>-<model>-<group>__<seed>__<time>/: config.toml, metrics.jsonl,
 # PNG curves, actor.safetensors, eval.json, snapshots/ and every process's log (with
 # sac.actor_average > 0 also actor_online.safetensors and eval_online.json: the actor the
@@ -27,8 +33,16 @@
 # every process cleanly.
 set -euo pipefail
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
+for a in "$@"; do
+  [ "$a" != --learner-host ] || exec "$root/deploy/worker-host.sh" "$@"
+done
 cd "$root"
+# shellcheck source=deploy/lib/bridge.sh
+. deploy/lib/bridge.sh
+# shellcheck source=deploy/lib/supervise.sh
+. deploy/lib/supervise.sh
 
+learner_only=0 bridged=()
 workers=1 preset="" config="" env_steps="" steps_given=0 eval_episodes=50 curve_episodes=20 seed=0 bin="" runs=runs threads=0
 resume="" sets=() fixed=()
 while [ $# -gt 0 ]; do
@@ -50,11 +64,15 @@ while [ $# -gt 0 ]; do
     --runs-dir) runs=${2:?--runs-dir needs a folder}; shift ;;
     --threads) threads=${2:?--threads needs a number}; shift ;;
     --resume) resume=$(cd "${2:?--resume needs a run folder}" && pwd); shift ;;
-    -h|--help) sed -n '2,26p' "$0"; exit 0 ;;
+    --learner-only) learner_only=1 ;;
+    --port) sets+=("bridge.port=${2:?--port needs a port}"); bridged+=("$1"); shift ;;
+    --lab-key) sets+=("bridge.lab_key=\"$(cd "${2:?--lab-key needs a folder}" && pwd)\""); bridged+=("$1"); shift ;;
+    -h|--help) sed -n '2,32p' "$0"; exit 0 ;;
     *) echo "run-sim.sh: unknown argument '$1' (see --help)" >&2; exit 2 ;;
   esac
   shift
 done
+[ $learner_only = 1 ] || [ ${#bridged[@]} = 0 ] || { echo "run-sim.sh: ${bridged[*]} go(es) with --learner-only (the bridge to workers on other hosts)" >&2; exit 2; }
 # Checked now, not after the training: a bad count would otherwise fail at the evaluation.
 [ $steps_given = 0 ] || [ -z "$env_steps" ] || { echo "run-sim.sh: --steps and --env-steps both set the budget: give one" >&2; exit 2; }
 case $env_steps in
@@ -183,39 +201,25 @@ if ! kill -0 "$learner" 2>/dev/null; then
 fi
 "$bin/monitor" --run "$name" --out "$dir" --plot-every 30 &
 monitor=$!; pids+=("$monitor")
-# A worker that crashes is restarted (up to 5 times) while the learner runs: the learner
-# keeps what it stored of the unfinished episode and the new process continues its sequence
-# numbers.
-supervise() {
-  local i=$1 restarts=0 child rc
-  trap 'kill -INT "$child" 2>/dev/null; wait "$child"; exit 0' INT TERM
-  while :; do
-    "$bin/sim-worker" --config "$dir/config.toml" --worker "$i" >>"$dir/worker-$i.log" 2>&1 &
-    child=$!
-    rc=0; wait "$child" || rc=$?
-    [ "$rc" = 0 ] && return 0
-    kill -0 "$learner" 2>/dev/null || return "$rc"
-    restarts=$((restarts + 1))
-    if [ "$restarts" -gt 5 ]; then
-      echo "run-sim.sh: worker $i died $restarts times; not restarting it again" | tee -a "$dir/worker-$i.log" >&2
-      # Without its worker the learner would wait forever: stop the run, marked failed.
-      : >"$dir/worker-$i.failed"
-      kill -INT "$learner" 2>/dev/null || true
-      return "$rc"
-    fi
-    echo "run-sim.sh: worker $i exited with status $rc; restarting it ($restarts/5)" | tee -a "$dir/worker-$i.log" >&2
-    sleep 1
-  done
-}
+if [ $learner_only = 1 ]; then
+  start_bridge "$bin" "$dir/config.toml" learner "$dir/bridge.log" || { kill -INT "$learner" "$monitor"; wait || true; exit 1; }
+  pids+=("$bridge_pid")
+  lab_key=$(toml_value "$dir/config.toml" bridge lab_key)
+  step "waiting for $workers remote worker(s); on each worker host run: deploy/run-sim.sh K --learner-host $(uname -n) --first-worker I --port $(toml_value "$dir/config.toml" bridge port)${lab_key:+ --lab-key DIR}"
+  workers=0
+fi
 for ((i = 0; i < workers; i++)); do
   [ -n "$resume" ] || : >"$dir/worker-$i.log"
-  supervise "$i" &
+  supervise "$i" "$bin" "$dir" "$learner" "$learner" &
   pids+=($!)
 done
 
 learner_rc=0
 wait "$learner" || learner_rc=$?
-for ((i = 2; i < ${#pids[@]}; i++)); do wait "${pids[$i]}" || true; done
+for ((i = 2; i < ${#pids[@]}; i++)); do
+  [ "${pids[$i]}" = "${bridge_pid:-}" ] || wait "${pids[$i]}" || true
+done
+stop_bridge
 kill -INT "$monitor" 2>/dev/null || true
 wait "$monitor" || true
 trap - INT TERM

@@ -14,11 +14,12 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Condvar, Mutex};
 use std::time::Duration;
 
-use bus::{Bus, Role};
-use schemas::{Ack, Control, EpisodeStats, WorkerStatus};
-use zenoh::handlers::FifoChannel;
+use bus::{Bus, CounterWatch, Publisher, Role, Subscriber, TransitionPublisher, WeightsSubscriber};
+use schemas::{Ack, Control, EpisodeStats, RunConfig, WorkerStatus};
+use zenoh::handlers::{FifoChannel, FifoChannelHandler};
+use zenoh::pubsub::Publisher as ZPublisher;
 use zenoh::qos::{CongestionControl, Priority};
-use zenoh::sample::{Locality, SampleKind};
+use zenoh::sample::{Locality, Sample, SampleKind};
 use zenoh::{Session, Wait};
 
 use crate::wire::{Frame, Msg};
@@ -28,40 +29,66 @@ use crate::{BridgeError, Keys, received};
 /// with it the worker hosts' blocking publishers.
 const QUEUE: usize = 256;
 
+type Inbox = zenoh::pubsub::Subscriber<FifoChannelHandler<Sample>>;
+
+/// What the remote workers send, and the worker hosts' liveliness.
+struct FromWorkers {
+    transitions: Inbox,
+    stats: Inbox,
+    control: Inbox,
+    hosts: zenoh::pubsub::Subscriber<FifoChannelHandler<Sample>>,
+}
+
+/// What goes to the worker hosts (weights apart: they have a thread of their own).
+struct ToWorkers<'s> {
+    acks: ZPublisher<'s>,
+    counter: ZPublisher<'s>,
+    control: ZPublisher<'s>,
+}
+
+/// The learner's side of the local bus, as the remote workers would see it.
+struct Local {
+    bus: Bus,
+    transitions: TransitionPublisher,
+    statuses: Publisher<WorkerStatus>,
+    episodes: Publisher<EpisodeStats>,
+    control_out: Publisher<Control>,
+    control_in: Subscriber<Control>,
+    acks: Subscriber<Ack>,
+    counter: CounterWatch,
+    weights: WeightsSubscriber,
+}
+
+/// What the bridge remembers between passes; all of it can be lost with the bridge.
+#[derive(Default)]
+struct Seen {
+    echo: crate::echo::Echo,
+    /// Worker id → pid of each worker that each host reported.
+    workers_of: BTreeMap<String, BTreeMap<u32, u32>>,
+    last_counter: Option<u64>,
+    last_weights: Option<Vec<u8>>,
+}
+
 pub fn run(
-    run: &str,
+    config: &RunConfig,
     session: &Session,
     keys: &Keys,
     stop: &AtomicBool,
 ) -> Result<(), BridgeError> {
+    let run = config.run.name.as_str();
     let bus = Bus::open(run, Role::Tool("bridge"))?;
-    let mut transitions = bus.transition_publisher()?;
-    let mut statuses = bus.publisher::<WorkerStatus>()?;
-    let mut episodes = bus.publisher::<EpisodeStats>()?;
-    let mut control_out = bus.publisher::<Control>()?;
-    let mut local_control = bus.subscriber::<Control>()?;
-    let mut acks = bus.subscriber::<Ack>()?;
-    let mut counter = bus.counter_watch()?;
-    let mut weights = bus.weights_subscriber()?;
-
-    let subscriber = |key: &str, capacity: usize| {
-        session
-            .declare_subscriber(key.to_owned())
-            .with(FifoChannel::new(capacity))
-            .allowed_origin(Locality::Remote)
-            .wait()
-            .map_err(BridgeError::zenoh("declaring a subscriber"))
+    let mut local = Local {
+        transitions: bus.transition_publisher()?,
+        statuses: bus.publisher()?,
+        episodes: bus.publisher()?,
+        control_out: bus.publisher()?,
+        control_in: bus.subscriber()?,
+        acks: bus.subscriber()?,
+        counter: bus.counter_watch()?,
+        weights: bus.weights_subscriber()?,
+        bus,
     };
-    let from_transitions = subscriber(&keys.transitions, QUEUE)?;
-    let from_stats = subscriber(&keys.stats, 1024)?;
-    let from_control = subscriber(&keys.control, 256)?;
-    let hosts = session
-        .liveliness()
-        .declare_subscriber(format!("{}/*", keys.hosts))
-        .history(true)
-        .with(FifoChannel::new(64))
-        .wait()
-        .map_err(BridgeError::zenoh("watching the worker hosts"))?;
+    let from = FromWorkers::declare(session, keys)?;
     let publisher = |key: &str, priority| {
         session
             .declare_publisher(key.to_owned())
@@ -71,10 +98,13 @@ pub fn run(
             .wait()
             .map_err(BridgeError::zenoh("declaring a publisher"))
     };
-    let z_acks = publisher(&keys.acks, Priority::InteractiveHigh)?;
-    let z_counter = publisher(&keys.counter, Priority::InteractiveHigh)?;
-    let z_control = publisher(&keys.control, Priority::InteractiveHigh)?;
+    let to = ToWorkers {
+        acks: publisher(&keys.acks, Priority::InteractiveHigh)?,
+        counter: publisher(&keys.counter, Priority::InteractiveHigh)?,
+        control: publisher(&keys.control, Priority::InteractiveHigh)?,
+    };
     let z_weights = publisher(&keys.weights, Priority::DataLow)?;
+    let _config = serve_config(session, keys, config.to_toml())?;
     tracing::info!(
         run,
         "bridge on the learner host: standing in for the remote workers"
@@ -92,131 +122,12 @@ pub fn run(
             }
             Ok(())
         });
-        let frame = |msg| Frame {
-            host: String::new(),
-            msg,
-        };
-        let put = |p: &zenoh::pubsub::Publisher<'_>, msg| {
-            p.put(frame(msg).encode())
-                .wait()
-                .map_err(BridgeError::zenoh("sending"))
-        };
-        let mut echo = crate::echo::Echo::default();
-        let mut workers_of: BTreeMap<String, BTreeMap<u32, u32>> = BTreeMap::new();
-        let mut last_counter = None;
-        let mut last_weights: Option<Vec<u8>> = None;
+        let mut seen = Seen::default();
         let looped = (|| -> Result<(), BridgeError> {
             while !stop.load(Ordering::Relaxed) && !sender.is_finished() {
-                let mut moved = 0;
-                while let Some(s) = from_transitions
-                    .try_recv()
-                    .map_err(BridgeError::zenoh("receiving"))?
-                {
-                    if let Some(Frame {
-                        msg:
-                            Msg::Transition {
-                                header,
-                                obs,
-                                next_obs,
-                            },
-                        ..
-                    }) = received(s.payload().to_bytes().as_ref())
-                    {
-                        transitions.send(header, &obs, &next_obs)?;
-                    }
-                    moved += 1;
-                    if moved >= QUEUE {
-                        break;
-                    }
-                }
-                while let Some(s) = from_stats
-                    .try_recv()
-                    .map_err(BridgeError::zenoh("receiving"))?
-                {
-                    match received(s.payload().to_bytes().as_ref()) {
-                        Some(Frame {
-                            host,
-                            msg: Msg::Worker(w),
-                        }) => {
-                            workers_of
-                                .entry(host)
-                                .or_default()
-                                .insert(w.worker_id, w.pid);
-                            statuses.send(w)?;
-                        }
-                        Some(Frame {
-                            msg: Msg::Episode(e),
-                            ..
-                        }) => {
-                            episodes.send(e)?;
-                        }
-                        _ => {}
-                    }
-                    moved += 1;
-                }
-                while let Some(s) = from_control
-                    .try_recv()
-                    .map_err(BridgeError::zenoh("receiving"))?
-                {
-                    if let Some(Frame {
-                        msg: Msg::Control(c),
-                        ..
-                    }) = received(s.payload().to_bytes().as_ref())
-                    {
-                        echo.remember(c);
-                        control_out.send(c)?;
-                    }
-                    moved += 1;
-                }
-                for c in local_control.drain()? {
-                    if !echo.ours(&c) {
-                        put(&z_control, Msg::Control(c))?;
-                    }
-                    moved += 1;
-                }
-                while let Some(s) = hosts
-                    .try_recv()
-                    .map_err(BridgeError::zenoh("watching hosts"))?
-                {
-                    let key = s.key_expr().as_str();
-                    let host = key.rsplit('/').next().unwrap_or(key).to_owned();
-                    if s.kind() == SampleKind::Delete {
-                        for (&id, &pid) in workers_of.get(&host).into_iter().flatten() {
-                            statuses.send(WorkerStatus::dead(bus.run_id(), id, pid))?;
-                        }
-                        tracing::warn!(
-                            host,
-                            "a worker host vanished: its workers are reported dead"
-                        );
-                    } else {
-                        tracing::info!(host, "a worker host joined");
-                        if let Some(bytes) = &last_weights {
-                            newest_weights.offer(bytes.clone());
-                        }
-                    }
-                }
-                if let Some(a) = acks.latest()? {
-                    put(&z_acks, Msg::Ack(a))?;
-                    moved += 1;
-                }
-                if let Some(c) = counter.get()
-                    && last_counter != Some(c.stamp.sent_unix_ns)
-                {
-                    last_counter = Some(c.stamp.sent_unix_ns);
-                    put(&z_counter, Msg::Counter(c))?;
-                    moved += 1;
-                }
-                if let Some(w) = weights.newest()? {
-                    let bytes = frame(Msg::Weights {
-                        header: *w.header(),
-                        params: w.params().to_vec(),
-                    })
-                    .encode();
-                    newest_weights.offer(bytes.clone());
-                    last_weights = Some(bytes);
-                    moved += 1;
-                }
-                statuses.tick()?;
+                let moved = from.pass(&mut local, &mut seen, &newest_weights)?
+                    + to.pass(&mut local, &mut seen, &newest_weights)?;
+                local.statuses.tick()?;
                 if moved == 0 {
                     std::thread::sleep(Duration::from_micros(500));
                 }
@@ -230,6 +141,202 @@ pub fn run(
         }));
         looped.and(sent)
     })
+}
+
+/// Answers the worker hosts' requests for the run's config ([`crate::run_config`]) for as
+/// long as the returned queryable lives.
+fn serve_config(
+    session: &Session,
+    keys: &Keys,
+    toml: String,
+) -> Result<zenoh::query::Queryable<()>, BridgeError> {
+    let key = keys.config.clone();
+    session
+        .declare_queryable(keys.config.clone())
+        .allowed_origin(Locality::Remote)
+        .callback(move |query| {
+            if let Err(e) = query.reply(key.clone(), toml.clone()).wait() {
+                tracing::warn!(%e, "bridge: could not send the run's config to a worker host");
+            }
+        })
+        .wait()
+        .map_err(BridgeError::zenoh("serving the run's config"))
+}
+
+impl FromWorkers {
+    fn declare(session: &Session, keys: &Keys) -> Result<FromWorkers, BridgeError> {
+        let subscriber = |key: &str, capacity: usize| {
+            session
+                .declare_subscriber(key.to_owned())
+                .with(FifoChannel::new(capacity))
+                .allowed_origin(Locality::Remote)
+                .wait()
+                .map_err(BridgeError::zenoh("declaring a subscriber"))
+        };
+        Ok(FromWorkers {
+            transitions: subscriber(&keys.transitions, QUEUE)?,
+            stats: subscriber(&keys.stats, 1024)?,
+            control: subscriber(&keys.control, 256)?,
+            hosts: session
+                .liveliness()
+                .declare_subscriber(format!("{}/*", keys.hosts))
+                .history(true)
+                .with(FifoChannel::new(64))
+                .wait()
+                .map_err(BridgeError::zenoh("watching the worker hosts"))?,
+        })
+    }
+
+    /// Publishes what arrived from the worker hosts on the local bus; how many messages.
+    fn pass(
+        &self,
+        local: &mut Local,
+        seen: &mut Seen,
+        weights: &Slot,
+    ) -> Result<usize, BridgeError> {
+        let mut moved = 0;
+        while let Some(frame) = next(&self.transitions)? {
+            if let Msg::Transition {
+                header,
+                obs,
+                next_obs,
+            } = frame.msg
+            {
+                local.transitions.send(header, &obs, &next_obs)?;
+            }
+            moved += 1;
+            if moved >= QUEUE {
+                break;
+            }
+        }
+        while let Some(Frame { host, msg }) = next(&self.stats)? {
+            match msg {
+                Msg::Worker(w) => {
+                    seen.workers_of
+                        .entry(host)
+                        .or_default()
+                        .insert(w.worker_id, w.pid);
+                    local.statuses.send(w)?;
+                }
+                Msg::Episode(e) => {
+                    local.episodes.send(e)?;
+                }
+                _ => {}
+            }
+            moved += 1;
+        }
+        while let Some(frame) = next(&self.control)? {
+            if let Msg::Control(c) = frame.msg {
+                seen.echo.remember(c);
+                local.control_out.send(c)?;
+            }
+            moved += 1;
+        }
+        while let Some(s) = self
+            .hosts
+            .try_recv()
+            .map_err(BridgeError::zenoh("watching hosts"))?
+        {
+            host_changed(&s, local, seen, weights)?;
+        }
+        Ok(moved)
+    }
+}
+
+/// A worker host that vanished has its workers reported dead; one that joined is sent the
+/// newest weights.
+fn host_changed(
+    s: &Sample,
+    local: &mut Local,
+    seen: &Seen,
+    weights: &Slot,
+) -> Result<(), BridgeError> {
+    let key = s.key_expr().as_str();
+    let host = key.rsplit('/').next().unwrap_or(key).to_owned();
+    if s.kind() == SampleKind::Delete {
+        for (&id, &pid) in seen.workers_of.get(&host).into_iter().flatten() {
+            local
+                .statuses
+                .send(WorkerStatus::dead(local.bus.run_id(), id, pid))?;
+        }
+        tracing::warn!(
+            host,
+            "a worker host vanished: its workers are reported dead"
+        );
+    } else {
+        tracing::info!(host, "a worker host joined");
+        if let Some(bytes) = &seen.last_weights {
+            weights.offer(bytes.clone());
+        }
+    }
+    Ok(())
+}
+
+/// The next readable frame that arrived in `inbox`, if any.
+fn next(inbox: &Inbox) -> Result<Option<Frame>, BridgeError> {
+    loop {
+        match inbox.try_recv().map_err(BridgeError::zenoh("receiving"))? {
+            None => return Ok(None),
+            Some(s) => {
+                if let Some(f) = received(s.payload().to_bytes().as_ref()) {
+                    return Ok(Some(f));
+                }
+            }
+        }
+    }
+}
+
+fn frame(msg: Msg) -> Vec<u8> {
+    Frame {
+        host: String::new(),
+        msg,
+    }
+    .encode()
+}
+
+impl ToWorkers<'_> {
+    /// Sends the learner's newest acknowledgement, counter, weights and control to the worker
+    /// hosts; how many messages.
+    fn pass(
+        &self,
+        local: &mut Local,
+        seen: &mut Seen,
+        weights: &Slot,
+    ) -> Result<usize, BridgeError> {
+        let put = |p: &ZPublisher<'_>, msg| {
+            p.put(frame(msg))
+                .wait()
+                .map_err(BridgeError::zenoh("sending"))
+        };
+        let mut moved = 0;
+        for c in local.control_in.drain()? {
+            if !seen.echo.ours(&c) {
+                put(&self.control, Msg::Control(c))?;
+            }
+            moved += 1;
+        }
+        if let Some(a) = local.acks.latest()? {
+            put(&self.acks, Msg::Ack(a))?;
+            moved += 1;
+        }
+        if let Some(c) = local.counter.get()
+            && seen.last_counter != Some(c.stamp.sent_unix_ns)
+        {
+            seen.last_counter = Some(c.stamp.sent_unix_ns);
+            put(&self.counter, Msg::Counter(c))?;
+            moved += 1;
+        }
+        if let Some(w) = local.weights.newest()? {
+            let bytes = frame(Msg::Weights {
+                header: *w.header(),
+                params: w.params().to_vec(),
+            });
+            weights.offer(bytes.clone());
+            seen.last_weights = Some(bytes);
+            moved += 1;
+        }
+        Ok(moved)
+    }
 }
 
 /// One value handed from one thread to another, newest wins: an older one not yet taken is

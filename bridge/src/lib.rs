@@ -29,14 +29,24 @@
 //!   dropped by the learner's intake.
 //! - **Bytes** ([`wire`]): a header naming the format, the schema version and the sending
 //!   host, then the message as it lies in shared memory.
+//! - **Who may join** ([`session`], [`lab_key`]): hosts meet where the run's `[bridge]`
+//!   section says. With the lab's key they speak TLS, and a host without the key can neither
+//!   inject transitions nor read weights.
+//! - **The run's config** ([`run_config`]): the learner host serves it, and a worker host
+//!   fetches it instead of copying it by hand.
 
 mod echo;
+pub mod lab_key;
 pub mod learner_host;
+pub mod run_config;
 pub mod session;
 pub mod wire;
 pub mod worker_host;
 
+use std::path::PathBuf;
 use std::sync::atomic::AtomicBool;
+
+use schemas::RunConfig;
 
 /// Why a bridge stopped.
 #[derive(Debug, thiserror::Error)]
@@ -49,6 +59,23 @@ pub enum BridgeError {
         "this host is big-endian; the bridge's frames are little-endian: run the bridge on a little-endian host"
     )]
     BigEndian,
+    #[error(
+        "bridge.learner_host is empty: a worker host's bridge must know where the learner runs \
+         (deploy/run-sim.sh N --learner-host HOST sets it)"
+    )]
+    NoLearnerHost,
+    #[error("the lab key in {dir}: {detail}")]
+    LabKey { dir: PathBuf, detail: String },
+    #[error(
+        "could not reach the learner host's bridge at {endpoint}: {detail}. Is its run started \
+         (deploy/run-sim.sh N --learner-only), is the port open, and does this host hold the \
+         same lab key (bridge.lab_key) as the learner host?"
+    )]
+    Unreachable { endpoint: String, detail: String },
+    #[error("the run's config from the learner host: {0}")]
+    Config(#[from] schemas::ConfigError),
+    #[error("the learner host serves several runs ({0}): name one with --run")]
+    SeveralRuns(String),
 }
 
 impl BridgeError {
@@ -92,6 +119,8 @@ pub struct Keys {
     pub weights: String,
     /// Liveliness tokens of the worker hosts: `…/hosts/<host>`.
     pub hosts: String,
+    /// The run's config, served by the learner host ([`run_config`]).
+    pub config: String,
 }
 
 impl Keys {
@@ -105,25 +134,27 @@ impl Keys {
             counter: k("counter"),
             weights: k("weights"),
             hosts: k("hosts"),
+            config: run_config::key(run),
         }
     }
 }
 
-/// Runs the bridge of `run` on `side` until `stop`.
+/// Runs the bridge of the run `config` on `side` until `stop`; this host is `host` to the
+/// others.
 pub fn run(
-    run: &str,
+    config: &RunConfig,
     side: Side,
     host: &str,
-    zenoh: &session::Endpoints,
     stop: &AtomicBool,
 ) -> Result<(), BridgeError> {
     if cfg!(target_endian = "big") {
         return Err(BridgeError::BigEndian);
     }
-    let session = session::open(zenoh)?;
+    let session = session::open(&config.bridge, side)?;
+    let run = config.run.name.as_str();
     let keys = Keys::of(run);
     match side {
-        Side::Learner => learner_host::run(run, &session, &keys, stop),
+        Side::Learner => learner_host::run(config, &session, &keys, stop),
         Side::Workers => worker_host::run(run, &session, &keys, host, stop),
     }
 }

@@ -1,29 +1,66 @@
 //! `bus-bridge`: joins this host's bus of a run to the run's other hosts over zenoh.
 
+use std::path::PathBuf;
+use std::time::Duration;
+
 use anyhow::Context;
-use bridge::{Side, session::Endpoints};
-use clap::{Parser, ValueEnum};
+use bridge::Side;
+use clap::{Parser, Subcommand, ValueEnum};
+use schemas::{BridgeConfig, RunConfig};
 
 /// One bridge per host: on the learner's host `--side learner`, on each worker host
-/// `--side workers`. The processes of the run on this host use its bus domain as usual.
+/// `--side workers`. Where the hosts meet is the run config's `[bridge]` section.
 #[derive(Parser, Debug)]
 #[command(version, about)]
 struct Args {
-    /// The run (its `run.name`).
-    #[arg(long)]
-    run: String,
-    /// Which host this is.
-    #[arg(long, value_enum)]
-    side: SideArg,
-    /// This host's name for the others (default: its hostname).
-    #[arg(long)]
-    host: Option<String>,
-    /// zenoh endpoint to listen on, e.g. `tcp/0.0.0.0:7447` (repeatable).
-    #[arg(long)]
-    listen: Vec<String>,
-    /// zenoh endpoint of another host's bridge, e.g. `tcp/10.0.0.2:7447` (repeatable).
-    #[arg(long)]
-    connect: Vec<String>,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Bridges this host's bus of the run until Ctrl-C.
+    Run {
+        /// The run's config.toml.
+        #[arg(long)]
+        config: PathBuf,
+        /// Which host this is.
+        #[arg(long, value_enum)]
+        side: SideArg,
+        /// This host's name for the others (default: its hostname).
+        #[arg(long)]
+        host: Option<String>,
+    },
+    /// Fetches a run's config from its learner host, with this host's `[bridge]` section.
+    FetchConfig {
+        /// The learner's host, a name or an address (bridge.learner_host).
+        #[arg(long)]
+        learner_host: String,
+        /// The port its bridge listens on (bridge.port).
+        #[arg(long, default_value_t = BridgeConfig::default().port)]
+        port: u16,
+        /// This host's copy of the lab's key (bridge.lab_key); none: plain TCP.
+        #[arg(long)]
+        lab_key: Option<PathBuf>,
+        /// The run, if the learner host serves several.
+        #[arg(long)]
+        run: Option<String>,
+        /// Seconds to wait for the learner host.
+        #[arg(long, default_value_t = 20.0)]
+        wait_s: f64,
+        /// Where to write the config.
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Makes the lab's key once; copy the folder to every host of the lab's runs.
+    LabKey {
+        /// The folder to make (it must not hold a key yet).
+        #[arg(long)]
+        out: PathBuf,
+        /// A name or address of the learner's host, as worker hosts dial it (repeatable).
+        #[arg(long = "name")]
+        names: Vec<String>,
+    },
 }
 
 #[derive(Clone, Copy, Debug, ValueEnum)]
@@ -40,28 +77,70 @@ fn main() -> anyhow::Result<()> {
         )
         .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stdout()))
         .init();
-    let args = Args::parse();
-    anyhow::ensure!(
-        !args.listen.is_empty() || !args.connect.is_empty(),
-        "give --listen, --connect or both: a bridge that neither listens nor connects reaches no host"
-    );
-    let host = match args.host {
+    match Args::parse().command {
+        Command::Run { config, side, host } => run(&config, side, host),
+        Command::FetchConfig {
+            learner_host,
+            port,
+            lab_key,
+            run,
+            wait_s,
+            out,
+        } => {
+            let cfg = BridgeConfig {
+                learner_host,
+                port,
+                lab_key: lab_key.map(absolute).transpose()?.unwrap_or_default(),
+            };
+            anyhow::ensure!(
+                wait_s.is_finite() && wait_s > 0.0,
+                "--wait-s must be a positive number of seconds, got {wait_s}"
+            );
+            let config =
+                bridge::run_config::fetch(&cfg, run.as_deref(), Duration::from_secs_f64(wait_s))?;
+            schemas::files::replace_file(&out, config.to_toml().as_bytes())
+                .with_context(|| format!("writing {}", out.display()))?;
+            println!(
+                "config of run '{}' written to {}",
+                config.run.name,
+                out.display()
+            );
+            Ok(())
+        }
+        Command::LabKey { out, names } => {
+            let files = bridge::lab_key::make(&out, &names)?;
+            println!(
+                "lab key made in {}: copy the folder to every host (keep {} private) and give it \
+                 as bridge.lab_key (deploy/run-sim.sh --lab-key {})",
+                out.display(),
+                files.key.display(),
+                out.display()
+            );
+            Ok(())
+        }
+    }
+}
+
+fn run(config: &std::path::Path, side: SideArg, host: Option<String>) -> anyhow::Result<()> {
+    let cfg = RunConfig::from_file(config)?;
+    let host = match host {
         Some(h) => h,
         None => hostname()?,
     };
-    let side = match args.side {
+    let side = match side {
         SideArg::Learner => Side::Learner,
         SideArg::Workers => Side::Workers,
     };
-    let endpoints = Endpoints {
-        listen: args.listen,
-        connect: args.connect,
-    };
     let stop = bus::stop_on_signals();
-    bridge::run(&args.run, side, &host, &endpoints, stop)
-        .with_context(|| format!("bridge of run '{}'", args.run))?;
-    println!("bridge of run '{}' stopped", args.run);
+    let name = &cfg.run.name;
+    bridge::run(&cfg, side, &host, stop).with_context(|| format!("bridge of run '{name}'"))?;
+    println!("bridge of run '{name}' stopped");
     Ok(())
+}
+
+fn absolute(p: PathBuf) -> anyhow::Result<String> {
+    let p = std::path::absolute(&p).with_context(|| format!("the path {}", p.display()))?;
+    Ok(p.display().to_string())
 }
 
 fn hostname() -> anyhow::Result<String> {

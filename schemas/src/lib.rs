@@ -58,8 +58,8 @@ pub use actor_to_learner::{
     WorkerKind, WorkerState, WorkerStatus,
 };
 pub use config::{
-    Algorithm, BufferAugmentation, BufferConfig, ConfigError, EnvConfig, Group, Model,
-    NetworkConfig, Prefetch, RunConfig, RunSection, SacConfig, SampleAugmentation, Sampling,
+    Algorithm, BridgeConfig, BufferAugmentation, BufferConfig, ConfigError, EnvConfig, Group,
+    Model, NetworkConfig, Prefetch, RunConfig, RunSection, SacConfig, SampleAugmentation, Sampling,
     toml_keys,
 };
 pub use control::{Command, Control, TARGET_ALL, TARGET_LEARNER};

@@ -24,6 +24,12 @@ pub fn binary(name: &str) -> PathBuf {
     profile_dir.join(name)
 }
 
+/// The folder of the workspace's binaries, for the scripts' `--bin-dir`.
+pub fn bin_dir() -> String {
+    let learner = binary("learner");
+    learner.parent().unwrap_or(&learner).display().to_string()
+}
+
 /// The number just before `marker` in a summary line ("…, 12 transitions stored (3 agent
 /// steps), …": `number_before(line, "agent steps)")` is 3). Panics naming what is missing.
 pub fn number_before(text: &str, marker: &str) -> u64 {
@@ -262,7 +268,12 @@ pub fn write_config(dir: &Path, sets: &[String]) -> String {
 /// A small, fast run of two workers and `steps` SGD steps, checkpointed every
 /// `checkpoint_every` updates, written to `dir/config.toml`.
 pub fn two_worker_config(dir: &Path, run: &str, steps: u32, checkpoint_every: u32) -> String {
-    let sets = [
+    write_config(dir, &two_worker_sets(run, steps, checkpoint_every))
+}
+
+/// The settings of [`two_worker_config`].
+pub fn two_worker_sets(run: &str, steps: u32, checkpoint_every: u32) -> Vec<String> {
+    vec![
         format!("run.name=\"{run}\""),
         "run.workers=2".into(),
         format!("run.max_train_steps={steps}"),
@@ -272,8 +283,7 @@ pub fn two_worker_config(dir: &Path, run: &str, steps: u32, checkpoint_every: u3
         "sac.training_offset=4".into(),
         "env.expert_episodes=2".into(),
         "buffer.capacity=1000".into(),
-    ];
-    write_config(dir, &sets)
+    ]
 }
 
 /// The learner of `config`, writing into `run_dir`, on one CPU thread.

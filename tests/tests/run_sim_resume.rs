@@ -12,14 +12,6 @@ use std::time::{Duration, Instant};
 
 use tests::number_before;
 
-fn bin_dir() -> String {
-    tests::binary("learner")
-        .parent()
-        .unwrap()
-        .display()
-        .to_string()
-}
-
 /// Starts a 60-step run and stops it like Ctrl-C once two interval checkpoints are in;
 /// returns its run folder.
 fn a_stopped_run(runs: &Path) -> PathBuf {
@@ -30,7 +22,7 @@ fn a_stopped_run(runs: &Path) -> PathBuf {
             .map(String::from)
             .collect();
     args.extend(tests::short_run_sets(2));
-    args.extend(["--bin-dir".into(), bin_dir()]);
+    args.extend(["--bin-dir".into(), tests::bin_dir()]);
     args.extend(["--runs-dir".into(), runs.display().to_string()]);
     let mut script = Command::new(root.join("deploy/run-sim.sh"))
         .current_dir(root)
@@ -71,7 +63,7 @@ fn a_stopped_run(runs: &Path) -> PathBuf {
 fn resume(dir: &Path, extra: &[&str]) -> (std::process::ExitStatus, String) {
     let mut args: Vec<String> = vec!["--resume".into(), dir.display().to_string()];
     args.extend(extra.iter().map(|s| (*s).to_owned()));
-    args.extend(["--bin-dir".into(), bin_dir()]);
+    args.extend(["--bin-dir".into(), tests::bin_dir()]);
     tests::run_script("deploy/run-sim.sh", &args, 300)
 }
 

@@ -598,18 +598,20 @@ pub(super) fn build_sac(ctx: &SgdContext<'_>) -> Result<RunSac, LearnerError> {
     Ok(sac)
 }
 
-/// Keys a resumed run may change: `run.max_train_steps` (to extend a run) and
-/// `buffer.prefetch` (the same batches either way).
-const RESUMABLE_CHANGES: [&str; 2] = ["run.max_train_steps", "buffer.prefetch"];
+/// Keys a resumed run may change: `run.max_train_steps` (to extend a run),
+/// `buffer.prefetch` (the same batches either way) and where its hosts meet (`bridge.*`).
+fn resumable_change(key: &str) -> bool {
+    ["run.max_train_steps", "buffer.prefetch"].contains(&key) || key.starts_with("bridge.")
+}
 
-/// Refuses to resume a checkpoint of another configuration; only [`RESUMABLE_CHANGES`] may
+/// Refuses to resume a checkpoint of another configuration; only a [`resumable_change`] may
 /// differ.
 pub(super) fn check_same_run(path: &Path, saved: &str, now: &str) -> Result<(), LearnerError> {
     let (a, b) = (schemas::toml_keys(saved), schemas::toml_keys(now));
     let differing: Vec<String> = a
         .keys()
         .chain(b.keys())
-        .filter(|k| !RESUMABLE_CHANGES.contains(&k.as_str()) && a.get(*k) != b.get(*k))
+        .filter(|k| !resumable_change(k) && a.get(*k) != b.get(*k))
         .map(|k| {
             format!(
                 "{k} = {} in the checkpoint, {} now",

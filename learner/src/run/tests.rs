@@ -756,15 +756,20 @@ fn a_resumed_run_trains_on_the_batches_the_uninterrupted_one_does() {
     assert_eq!(flat(&a), flat(&b), "the actors moved apart");
 }
 
-/// A resumed run may run longer and gather its batches elsewhere, and nothing else.
+/// A resumed run may run longer, gather its batches elsewhere and meet its hosts elsewhere,
+/// and nothing else; a checkpoint written before `[bridge]` existed resumes.
 #[test]
-fn a_resume_refuses_another_configuration_but_not_more_steps_or_another_prefetch() {
+fn a_resume_refuses_another_configuration_but_not_more_steps_another_prefetch_or_bridge() {
     let cfg = config();
     let path = Path::new("run/checkpoint.eqlk");
     let mut longer = cfg.clone();
     longer.run.max_train_steps += 100;
     longer.buffer.prefetch = schemas::Prefetch::Off;
+    longer.bridge.learner_host = "gpu-server".into();
+    longer.bridge.port = 7448;
     check_same_run(path, &cfg.to_toml(), &longer.to_toml()).unwrap();
+    let before_bridge: String = cfg.to_toml().split("[bridge]").next().unwrap().into();
+    check_same_run(path, &before_bridge, &longer.to_toml()).unwrap();
     let mut other = longer;
     other.sac.batch_size = 8;
     let e = check_same_run(path, &cfg.to_toml(), &other.to_toml())

@@ -159,7 +159,7 @@ coded_enum! {
 }
 
 /// The whole configuration of one run. `[run]`, `[env]`, `[network]`, `[sac]`, `[buffer]`,
-/// sections; every key optional. The robot's own settings (addresses, workspace, safety
+/// `[bridge]` sections; every key optional. The robot's own settings (addresses, workspace, safety
 /// limits) are robot-worker's `robot.toml`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize, Default)]
 #[serde(deny_unknown_fields, default)]
@@ -169,6 +169,33 @@ pub struct RunConfig {
     pub network: NetworkConfig,
     pub sac: SacConfig,
     pub buffer: BufferConfig,
+    pub bridge: BridgeConfig,
+}
+
+/// Where the hosts of a run meet when its learner and its workers run on different hosts
+/// (`bus-bridge`); a run on one host ignores this section. A resumed run may change it.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct BridgeConfig {
+    /// The learner's host, as the worker hosts reach it: a name or an address. Empty on the
+    /// learner's own host.
+    pub learner_host: String,
+    /// The port the learner host's bridge listens on.
+    pub port: u16,
+    /// Folder holding the lab's key (`bus-bridge lab-key`). With it the hosts speak TLS and
+    /// each proves that it holds the key; without it (empty) they speak plain TCP, for a
+    /// closed network only.
+    pub lab_key: String,
+}
+
+impl Default for BridgeConfig {
+    fn default() -> Self {
+        BridgeConfig {
+            learner_host: String::new(),
+            port: 7447,
+            lab_key: String::new(),
+        }
+    }
 }
 
 /// Naming, seeding and length of the run.
@@ -575,6 +602,11 @@ mod tests {
             ),
             ("[run]\nworkers = 0", "run.workers"),
             ("[run]\nname = 'a/b'", "run.name"),
+            ("[bridge]\nport = 0", "bridge.port"),
+            (
+                "[bridge]\nlearner_host = 'tcp/gpu:7447'",
+                "bridge.learner_host",
+            ),
             ("[env]\nheightmap_size = 100", "env.heightmap_size"),
             ("[env]\nheightmap_size = 142", "env.heightmap_size"),
             (

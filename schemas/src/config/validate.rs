@@ -2,8 +2,8 @@
 //! tie two sections together. Each failure names its key and says what would be valid.
 
 use super::{
-    Algorithm, BufferConfig, EnvConfig, Model, NetworkConfig, RunConfig, RunSection, SacConfig,
-    SampleAugmentation,
+    Algorithm, BridgeConfig, BufferConfig, EnvConfig, Model, NetworkConfig, RunConfig, RunSection,
+    SacConfig, SampleAugmentation,
 };
 
 impl RunConfig {
@@ -14,6 +14,7 @@ impl RunConfig {
         self.network.validate()?;
         self.sac.validate()?;
         self.buffer.validate()?;
+        self.bridge.validate()?;
         if self.sac.pretrain_steps > 0 && self.env.expert_episodes == 0 {
             return Err((
                 "sac.pretrain_steps",
@@ -129,6 +130,22 @@ impl RunSection {
         at_least_1("run.checkpoint_every", self.checkpoint_every)?;
         at_least_1("run.outbox_capacity", self.outbox_capacity)?;
         positive("run.stall_timeout_s", self.stall_timeout_s)
+    }
+}
+
+impl BridgeConfig {
+    fn validate(&self) -> Result<(), Invalid> {
+        if self.port == 0 {
+            return Err(("bridge.port", "must be a port in 1..=65535, got 0".into()));
+        }
+        let h = &self.learner_host;
+        if h.chars().any(|c| c.is_whitespace() || "/[]".contains(c)) {
+            return Err((
+                "bridge.learner_host",
+                format!("'{h}' is not a host name or address (e.g. gpu-server or 10.0.0.2)"),
+            ));
+        }
+        Ok(())
     }
 }
 
