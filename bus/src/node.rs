@@ -200,13 +200,14 @@ pub struct Bus {
     reaped_at_start: Vec<Participant>,
 }
 
-/// Removes the nodes of every dead equiloop process of any run on this process's bus domain
-/// (what a crash leaves in /dev/shm when no process of its run starts again), and returns
-/// their names (`equiloop/<run>/<role>`). Dead workers are not reported: use [`Bus::reap_dead`] for a
-/// run that is still going.
-pub fn reap_all_dead() -> Result<Vec<String>, BusError> {
+/// Removes the nodes of every dead equiloop process of any run on bus domain `domain` (`None`:
+/// the machine's one domain; [`BusOptions::default`]`.domain` is this process's) — what a
+/// crash leaves in /dev/shm when no process of its run starts again — and returns their names
+/// (`equiloop/<run>/<role>`). Dead workers are not reported: use [`Bus::reap_dead`] for a run
+/// that is still going.
+pub fn reap_all_dead(domain: Option<&str>) -> Result<Vec<String>, BusError> {
     quiet_iceoryx2_logs();
-    let config = domain_config(BusOptions::default().domain.as_deref())?;
+    let config = domain_config(domain)?;
     let mut dead = Vec::new();
     let listed = Node::<ipc::Service>::list(&config, |state| {
         if let NodeState::Dead(view) = state

@@ -67,10 +67,12 @@ pub fn expected_value(worker: u32, seq: u64, img: usize, i: usize) -> f32 {
 
 /// A child process whose stdout lines arrive on a channel and whose stderr is kept for
 /// failure messages. Killed (SIGKILL) when dropped, after which the shared memory it left
-/// on its run (`--run <name>` among its arguments) is removed.
+/// on its run (`--run <name>` among its arguments) or on its bus domain is removed.
 pub struct Proc {
     pub name: String,
     run: Option<String>,
+    /// Its bus domain (`EQUILOOP_BUS_DOMAIN` in its environment), if it has one.
+    domain: Option<String>,
     child: Child,
     lines: Receiver<String>,
     stderr: Arc<Mutex<String>>,
@@ -129,9 +131,14 @@ impl Proc {
             .position(|a| *a == "--run")
             .and_then(|i| args.get(i + 1))
             .map(|r| (*r).to_owned());
+        let domain = env
+            .iter()
+            .find(|(k, _)| *k == bus::DOMAIN_VAR)
+            .map(|(_, v)| (*v).to_owned());
         Proc {
             name: format!("{bin} {}", args.join(" ")),
             run,
+            domain,
             child,
             lines,
             stderr,
@@ -245,6 +252,9 @@ impl Drop for Proc {
         let _ = self.child.wait();
         if let Some(run) = &self.run {
             reap(run);
+        }
+        if let Some(domain) = &self.domain {
+            let _ = bus::reap_all_dead(Some(domain));
         }
     }
 }

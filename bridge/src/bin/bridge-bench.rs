@@ -56,15 +56,26 @@ fn main() -> Result<()> {
 /// Both bridges of one run and what this process holds on each host's bus.
 struct Hosts {
     bridges: [Child; 2],
+    domains: [String; 2],
     worker: Bus,
     learner: Bus,
 }
 
 impl Drop for Hosts {
+    /// Stops each bridge as Ctrl-C would, so that it leaves nothing in shared memory.
     fn drop(&mut self) {
         for b in &mut self.bridges {
+            // SAFETY: kill(2) on the pid of our own child, which we have not waited for yet.
+            unsafe { libc::kill(b.id() as i32, libc::SIGINT) };
+            let deadline = Instant::now() + Duration::from_secs(5);
+            while matches!(b.try_wait(), Ok(None)) && Instant::now() < deadline {
+                std::thread::sleep(Duration::from_millis(20));
+            }
             let _ = b.kill();
             let _ = b.wait();
+        }
+        for d in &self.domains {
+            let _ = bus::reap_all_dead(Some(d));
         }
     }
 }
@@ -128,6 +139,7 @@ fn start(dir: &Path, run: &str, lab_key: Option<&Path>) -> Result<Hosts> {
     let worker = Bus::open_with(run, Role::Worker(0), on(&domains[0]))?;
     Ok(Hosts {
         bridges,
+        domains,
         worker,
         learner,
     })

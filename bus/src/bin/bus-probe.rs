@@ -81,7 +81,7 @@ fn main() -> Result<()> {
         Cmd::Learner => receive(&open(Role::Learner)?),
         Cmd::WeightsLatest { timeout_s } => newest_weights(&open(Role::Worker(0))?, timeout_s),
         Cmd::ReapAll => {
-            for name in bus::reap_all_dead()? {
+            for name in bus::reap_all_dead(bus::BusOptions::default().domain.as_deref())? {
                 say("reaped", name);
             }
             Ok(())
