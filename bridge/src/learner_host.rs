@@ -9,7 +9,7 @@
 //! that (re)joins is sent the newest weights at once: a learner waiting for agent steps
 //! publishes no new ones, and its workers wait for weights before they act.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Condvar, Mutex};
 use std::time::Duration;
@@ -65,8 +65,40 @@ struct Seen {
     echo: crate::echo::Echo,
     /// Worker id → pid of each worker that each host reported.
     workers_of: BTreeMap<String, BTreeMap<u32, u32>>,
+    /// The host each worker id is on ([`Seen::admit`]).
+    owner: BTreeMap<u32, String>,
+    /// (worker id, host) pairs refused so far, each reported once.
+    refused: BTreeSet<(u32, String)>,
     last_counter: Option<u64>,
     last_weights: Option<Vec<u8>>,
+}
+
+impl Seen {
+    /// Whether worker `id` of `host` may speak here. The first host to report a worker id
+    /// owns it until that host vanishes: the same id on a second host (two hosts started with
+    /// the same `--first-worker`) would have its transitions taken for the first one's, so
+    /// the second is ignored, and said so once.
+    fn admit(&mut self, host: &str, id: u32) -> bool {
+        let owner = self.owner.entry(id).or_insert_with(|| host.to_owned());
+        if owner == host {
+            return true;
+        }
+        if self.refused.insert((id, host.to_owned())) {
+            tracing::error!(
+                "worker {id} runs on two hosts, {owner} and {host}: {host}'s worker {id} is \
+                 ignored. Give each worker host its own ids (deploy/run-sim.sh K --learner-host \
+                 HOST --first-worker I)"
+            );
+        }
+        false
+    }
+
+    /// Forgets what `host` owned (it vanished).
+    fn forget(&mut self, host: &str) {
+        self.owner.retain(|_, h| h != host);
+        self.refused.retain(|(_, h)| h != host);
+        self.workers_of.remove(host);
+    }
 }
 
 pub fn run(
@@ -201,6 +233,7 @@ impl FromWorkers {
                 obs,
                 next_obs,
             } = frame.msg
+                && seen.admit(&frame.host, header.worker_id)
             {
                 local.transitions.send(header, &obs, &next_obs)?;
             }
@@ -211,14 +244,14 @@ impl FromWorkers {
         }
         while let Some(Frame { host, msg }) = next(&self.stats)? {
             match msg {
-                Msg::Worker(w) => {
+                Msg::Worker(w) if seen.admit(&host, w.worker_id) => {
                     seen.workers_of
                         .entry(host)
                         .or_default()
                         .insert(w.worker_id, w.pid);
                     local.statuses.send(w)?;
                 }
-                Msg::Episode(e) => {
+                Msg::Episode(e) if seen.admit(&host, e.worker_id) => {
                     local.episodes.send(e)?;
                 }
                 _ => {}
@@ -248,7 +281,7 @@ impl FromWorkers {
 fn host_changed(
     s: &Sample,
     local: &mut Local,
-    seen: &Seen,
+    seen: &mut Seen,
     weights: &Slot,
 ) -> Result<(), BridgeError> {
     let key = s.key_expr().as_str();
@@ -259,6 +292,7 @@ fn host_changed(
                 .statuses
                 .send(WorkerStatus::dead(local.bus.run_id(), id, pid))?;
         }
+        seen.forget(&host);
         tracing::warn!(
             host,
             "a worker host vanished: its workers are reported dead"

@@ -144,6 +144,45 @@ fn a_bridge_killed_mid_run_and_restarted_loses_nothing() {
     hosts.finish(80);
 }
 
+#[test]
+fn a_second_host_with_the_same_worker_id_is_ignored_and_named() {
+    let mut hosts = TwoHosts::start("bridge-twice", 60, None);
+    // Both workers of the first host are in: it owns ids 0 and 1.
+    hosts.learner.line("checkpoint written", 240);
+    let domain = format!("bridge-twice-x{}", std::process::id());
+    let args = [
+        "run",
+        "--config",
+        &hosts.config,
+        "--side",
+        "workers",
+        "--host",
+        "host-two",
+    ];
+    let _bridge = Proc::spawn_env("bus-bridge", &args, &on(&domain));
+    let worker_args = [
+        "--config",
+        &hosts.config,
+        "--worker",
+        "0",
+        "--learner-timeout-s",
+        "120",
+    ];
+    let mut twin = Proc::spawn_env("sim-worker", &worker_args, &on(&domain));
+    let refused = hosts
+        .learner_bridge
+        .wait_for_containing("runs on two hosts", Duration::from_secs(60))
+        .unwrap_or_else(|| {
+            let _ = twin.wait_for("never", Duration::from_secs(1));
+            panic!("no refusal; the twin: {:?}\n{}", twin.seen, twin.stderr())
+        });
+    assert!(refused.contains("worker-host and host-two"), "{refused}");
+    // `finish` asserts stored == sent of the first host's two workers: nothing of the twin's
+    // was taken for worker 0's, though it hears worker 0's acknowledgements and would go on
+    // from its sequence numbers.
+    hosts.finish(60);
+}
+
 /// A lab key in `dir/name` whose certificate names loopback.
 fn lab_key(dir: &Path, name: &str) -> std::path::PathBuf {
     let out = dir.join(name);
