@@ -9,18 +9,54 @@
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
-use bus::{Bus, Role, WeightsPublisher};
+use bus::{
+    Bus, CounterWriter, Publisher, Role, Subscriber, TransitionSubscriber, WeightsPublisher,
+};
 use schemas::{Ack, Control, EpisodeStats, WorkerStatus};
-use zenoh::handlers::{FifoChannel, RingChannel};
+use zenoh::handlers::RingChannel;
+use zenoh::handlers::{FifoChannel, FifoChannelHandler, RingChannelHandler};
+use zenoh::pubsub::{Publisher as ZPublisher, Subscriber as ZSubscriber};
 use zenoh::qos::{CongestionControl, Priority};
-use zenoh::sample::Locality;
+use zenoh::sample::{Locality, Sample};
 use zenoh::{Session, Wait};
 
+use crate::echo::Echo;
 use crate::wire::{Frame, Msg};
 use crate::{BridgeError, Keys, received};
 
 /// Transitions forwarded per pass of the loop, at most (the rest wait in the bus).
 const BATCH: usize = 64;
+
+/// The learner's side of the local bus, as the workers here see it.
+struct Local {
+    bus: Bus,
+    counter: CounterWriter,
+    transitions: TransitionSubscriber,
+    statuses: Subscriber<WorkerStatus>,
+    episodes: Subscriber<EpisodeStats>,
+    control_in: Subscriber<Control>,
+    acks: Publisher<Ack>,
+    control_out: Publisher<Control>,
+    /// Made with the first weights, whose size it needs.
+    weights: Option<WeightsPublisher>,
+}
+
+/// What goes to the learner host.
+struct ToLearner<'s> {
+    host: String,
+    transitions: ZPublisher<'s>,
+    stats: ZPublisher<'s>,
+    control: ZPublisher<'s>,
+}
+
+/// What comes from the learner host: the newest acknowledgement, counter and weights, and
+/// every control command.
+struct FromLearner {
+    acks: ZSubscriber<RingChannelHandler<Sample>>,
+    counter: ZSubscriber<RingChannelHandler<Sample>>,
+    weights: ZSubscriber<RingChannelHandler<Sample>>,
+    control: ZSubscriber<FifoChannelHandler<Sample>>,
+}
 
 pub fn run(
     run: &str,
@@ -31,43 +67,19 @@ pub fn run(
 ) -> Result<(), BridgeError> {
     let bus = Bus::open(run, Role::Learner)?;
     let mut counter = bus.counter_writer()?;
-    let mut transitions = bus.learner_transition_subscriber(&mut counter)?;
-    let mut statuses = bus.subscriber::<WorkerStatus>()?;
-    let mut episodes = bus.subscriber::<EpisodeStats>()?;
-    let mut local_control = bus.subscriber::<Control>()?;
-    let mut acks = bus.publisher::<Ack>()?;
-    let mut control_out = bus.publisher::<Control>()?;
-    let mut weights: Option<WeightsPublisher> = None;
-
-    let reliable = |key: &str| {
-        session
-            .declare_publisher(key.to_owned())
-            .congestion_control(CongestionControl::Block)
-            .priority(Priority::Data)
-            .allowed_destination(Locality::Remote)
-            .wait()
-            .map_err(BridgeError::zenoh("declaring a publisher"))
+    let mut local = Local {
+        transitions: bus.learner_transition_subscriber(&mut counter)?,
+        counter,
+        statuses: bus.subscriber()?,
+        episodes: bus.subscriber()?,
+        control_in: bus.subscriber()?,
+        acks: bus.publisher()?,
+        control_out: bus.publisher()?,
+        weights: None,
+        bus,
     };
-    let z_transitions = reliable(&keys.transitions)?;
-    let z_stats = reliable(&keys.stats)?;
-    let z_control = reliable(&keys.control)?;
-    let newest = |key: &str| {
-        session
-            .declare_subscriber(key.to_owned())
-            .with(RingChannel::new(1))
-            .allowed_origin(Locality::Remote)
-            .wait()
-            .map_err(BridgeError::zenoh("declaring a subscriber"))
-    };
-    let from_acks = newest(&keys.acks)?;
-    let from_counter = newest(&keys.counter)?;
-    let from_weights = newest(&keys.weights)?;
-    let from_control = session
-        .declare_subscriber(keys.control.clone())
-        .with(FifoChannel::new(256))
-        .allowed_origin(Locality::Remote)
-        .wait()
-        .map_err(BridgeError::zenoh("declaring a subscriber"))?;
+    let to = ToLearner::declare(session, keys, host)?;
+    let from = FromLearner::declare(session, keys)?;
     let _alive = session
         .liveliness()
         .declare_token(format!("{}/{host}", keys.hosts))
@@ -78,87 +90,142 @@ pub fn run(
         host,
         "bridge on a worker host: standing in for the learner"
     );
-
-    let frame = |msg| Frame {
-        host: host.to_owned(),
-        msg,
-    };
-    let mut echo = crate::echo::Echo::default();
+    let mut echo = Echo::default();
     while !stop.load(Ordering::Relaxed) {
-        let mut moved = 0;
-        let mut put_err = None;
-        moved += transitions.drain(BATCH, |t| {
-            let bytes = frame(Msg::Transition {
-                header: *t.header,
-                obs: t.obs.to_vec(),
-                next_obs: t.next_obs.to_vec(),
-            })
-            .encode();
-            if let Err(e) = z_transitions.put(bytes).wait() {
-                put_err.get_or_insert(e.to_string());
-            }
-        })?;
-        if let Some(detail) = put_err {
-            return Err(BridgeError::Zenoh {
-                what: "sending transitions",
-                detail,
-            });
-        }
-        let put = |p: &zenoh::pubsub::Publisher<'_>, msg| {
-            p.put(frame(msg).encode())
-                .wait()
-                .map_err(BridgeError::zenoh("sending"))
-        };
-        for s in statuses.drain()? {
-            put(&z_stats, Msg::Worker(s))?;
-            moved += 1;
-        }
-        for e in episodes.drain()? {
-            put(&z_stats, Msg::Episode(e))?;
-            moved += 1;
-        }
-        for c in local_control.drain()? {
-            if !echo.ours(&c) {
-                put(&z_control, Msg::Control(c))?;
-            }
-            moved += 1;
-        }
-        while let Some(msg) = message(from_control.try_recv())? {
-            if let Msg::Control(c) = msg {
-                echo.remember(c);
-                control_out.send(c)?;
-                moved += 1;
-            }
-        }
-        if let Some(Msg::Ack(a)) = message(from_acks.try_recv())? {
-            acks.send(a)?;
-            moved += 1;
-        }
-        if let Some(Msg::Counter(c)) = message(from_counter.try_recv())? {
-            counter.set(c)?;
-            moved += 1;
-        }
-        if let Some(Msg::Weights { header, params }) = message(from_weights.try_recv())? {
-            let publisher = match &mut weights {
-                Some(w) => w,
-                None => weights.insert(bus.weights_publisher(params.len())?),
-            };
-            publisher.publish(header, &params)?;
-            moved += 1;
-        }
+        let moved = to.pass(&mut local, &echo)? + from.pass(&mut local, &mut echo)?;
         // Late joiners get the newest of each as it was stamped (history is not re-stamped:
         // a silent learner host still reads as silent); the ticks also reap dead workers,
         // whose `Dead` status goes to the learner host like any other.
-        acks.tick()?;
-        if let Some(w) = &mut weights {
+        local.acks.tick()?;
+        if let Some(w) = &mut local.weights {
             w.tick()?;
         }
-        counter.tick()?;
+        local.counter.tick()?;
         if moved == 0 {
             std::thread::sleep(Duration::from_micros(500));
         }
     }
     Ok(())
+}
+
+impl<'s> ToLearner<'s> {
+    fn declare(session: &'s Session, keys: &Keys, host: &str) -> Result<Self, BridgeError> {
+        let reliable = |key: &str| {
+            session
+                .declare_publisher(key.to_owned())
+                .congestion_control(CongestionControl::Block)
+                .priority(Priority::Data)
+                .allowed_destination(Locality::Remote)
+                .wait()
+                .map_err(BridgeError::zenoh("declaring a publisher"))
+        };
+        Ok(ToLearner {
+            host: host.to_owned(),
+            transitions: reliable(&keys.transitions)?,
+            stats: reliable(&keys.stats)?,
+            control: reliable(&keys.control)?,
+        })
+    }
+
+    fn put(&self, p: &ZPublisher<'_>, msg: Msg) -> Result<(), BridgeError> {
+        let frame = Frame {
+            host: self.host.clone(),
+            msg,
+        };
+        p.put(frame.encode())
+            .wait()
+            .map_err(BridgeError::zenoh("sending"))
+    }
+
+    /// Forwards the workers' transitions, statuses and episodes and this host's own control
+    /// commands to the learner host; how many messages.
+    fn pass(&self, local: &mut Local, echo: &Echo) -> Result<usize, BridgeError> {
+        let mut put_err = None;
+        let mut moved = local.transitions.drain(BATCH, |t| {
+            let msg = Msg::Transition {
+                header: *t.header,
+                obs: t.obs.to_vec(),
+                next_obs: t.next_obs.to_vec(),
+            };
+            if let Err(e) = self.put(&self.transitions, msg) {
+                put_err.get_or_insert(e);
+            }
+        })?;
+        if let Some(e) = put_err {
+            return Err(e);
+        }
+        for s in local.statuses.drain()? {
+            self.put(&self.stats, Msg::Worker(s))?;
+            moved += 1;
+        }
+        for e in local.episodes.drain()? {
+            self.put(&self.stats, Msg::Episode(e))?;
+            moved += 1;
+        }
+        for c in local.control_in.drain()? {
+            if !echo.ours(&c) {
+                self.put(&self.control, Msg::Control(c))?;
+            }
+            moved += 1;
+        }
+        Ok(moved)
+    }
+}
+
+impl FromLearner {
+    fn declare(session: &Session, keys: &Keys) -> Result<Self, BridgeError> {
+        let newest = |key: &str| {
+            session
+                .declare_subscriber(key.to_owned())
+                .with(RingChannel::new(1))
+                .allowed_origin(Locality::Remote)
+                .wait()
+                .map_err(BridgeError::zenoh("declaring a subscriber"))
+        };
+        Ok(FromLearner {
+            acks: newest(&keys.acks)?,
+            counter: newest(&keys.counter)?,
+            weights: newest(&keys.weights)?,
+            control: session
+                .declare_subscriber(keys.control.clone())
+                .with(FifoChannel::new(256))
+                .allowed_origin(Locality::Remote)
+                .wait()
+                .map_err(BridgeError::zenoh("declaring a subscriber"))?,
+        })
+    }
+
+    /// Publishes what came from the learner host on the local bus, stamped on arrival; how
+    /// many messages.
+    fn pass(&self, local: &mut Local, echo: &mut Echo) -> Result<usize, BridgeError> {
+        let mut moved = 0;
+        while let Some(msg) = message(self.control.try_recv())? {
+            if let Msg::Control(c) = msg {
+                echo.remember(c);
+                local.control_out.send(c)?;
+                moved += 1;
+            }
+        }
+        if let Some(Msg::Ack(a)) = message(self.acks.try_recv())? {
+            local.acks.send(a)?;
+            moved += 1;
+        }
+        if let Some(Msg::Counter(c)) = message(self.counter.try_recv())? {
+            local.counter.set(c)?;
+            moved += 1;
+        }
+        if let Some(Msg::Weights { header, params }) = message(self.weights.try_recv())? {
+            let publisher = match &mut local.weights {
+                Some(w) => w,
+                None => local
+                    .weights
+                    .insert(local.bus.weights_publisher(params.len())?),
+            };
+            publisher.publish(header, &params)?;
+            moved += 1;
+        }
+        Ok(moved)
+    }
 }
 
 /// The message of a received sample, if one arrived and could be read.
