@@ -174,9 +174,9 @@ else
   "$bin/learner" --config "deploy/presets/$preset.toml" --set "env.task=\"$task\"" \
     --set "env.max_episode_steps=$max_steps" "${sets[@]/#/--set=}" --set "run.workers=1" \
     --set "run.seed=$seed" --write-config "$tmpcfg"
-  group=$(sed -n 's/^group = "\(.*\)"/\1/p' "$tmpcfg")
-  model=$(sed -n 's/^model = "\(.*\)"/\1/p' "$tmpcfg")
-  algo=$(sed -n 's/^algorithm = "\(.*\)"/\1/p' "$tmpcfg")
+  group=$(toml_value "$tmpcfg" network group)
+  model=$(toml_value "$tmpcfg" network model)
+  algo=$(toml_value "$tmpcfg" sac algorithm)
   name="${task}__${algo}-${model}-${group}__${seed}__robot-$(date +%Y%m%d-%H%M%S)-$$"
   dir="$runs/$name"
   mkdir -p "$dir"

@@ -126,7 +126,7 @@ else
   "$bin/learner" --config "$config" "${sets[@]/#/--set=}" --set "run.workers=$workers" \
     --set "run.seed=$seed" --write-config "$tmpcfg"
 fi
-task=$(sed -n 's/^task = "\(.*\)"/\1/p' "$tmpcfg")
+task=$(toml_value "$tmpcfg" env task)
 # The CPU preset runs each task for its budget of env steps unless told otherwise.
 if [ -z "$env_steps" ] && [ $steps_given = 0 ] && [ "$preset" = quick ]; then
   case $task in
@@ -136,20 +136,20 @@ if [ -z "$env_steps" ] && [ $steps_given = 0 ] && [ "$preset" = quick ]; then
   esac
 fi
 if [ -n "$env_steps" ]; then
-  utd=$(sed -n 's/^update_to_data = //p' "$tmpcfg")
+  utd=$(toml_value "$tmpcfg" sac update_to_data)
   sgd=$(awk -v e="$env_steps" -v u="$utd" 'BEGIN { printf "%d", e * u + 0.5 }')
   step "budget: $env_steps env steps = $sgd SGD steps at update_to_data $utd"
   "$bin/learner" --config "$tmpcfg" --set "run.max_train_steps=$sgd" --write-config "$tmpcfg"
 fi
-group=$(sed -n 's/^group = "\(.*\)"/\1/p' "$tmpcfg")
-model=$(sed -n 's/^model = "\(.*\)"/\1/p' "$tmpcfg")
-algo=$(sed -n 's/^algorithm = "\(.*\)"/\1/p' "$tmpcfg")
+group=$(toml_value "$tmpcfg" network group)
+model=$(toml_value "$tmpcfg" network model)
+algo=$(toml_value "$tmpcfg" sac algorithm)
 if [ -n "$resume" ]; then
   # The learner checks the effective config against its checkpoint and, if it takes it,
   # makes it the run's config.toml; the old logs go on.
   dir=$resume
-  name=$(sed -n '/^\[run\]/,/^\[/s/^name = "\(.*\)"/\1/p' "$tmpcfg")
-  workers=$(sed -n '/^\[run\]/,/^\[/s/^workers = //p' "$tmpcfg")
+  name=$(toml_value "$tmpcfg" run name)
+  workers=$(toml_value "$tmpcfg" run workers)
   rm -f "$dir"/worker-*.failed
   step "resuming run $name from $dir/checkpoint.eqlk: $workers sim worker(s)"
 else

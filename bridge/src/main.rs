@@ -1,6 +1,6 @@
 //! `bus-bridge`: joins this host's bus of a run to the run's other hosts over zenoh.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use anyhow::Context;
@@ -92,36 +92,48 @@ fn main() -> anyhow::Result<()> {
                 port,
                 lab_key: lab_key.map(absolute).transpose()?.unwrap_or_default(),
             };
-            anyhow::ensure!(
-                wait_s.is_finite() && wait_s > 0.0,
-                "--wait-s must be a positive number of seconds, got {wait_s}"
-            );
-            let config =
-                bridge::run_config::fetch(&cfg, run.as_deref(), Duration::from_secs_f64(wait_s))?;
-            schemas::files::replace_file(&out, config.to_toml().as_bytes())
-                .with_context(|| format!("writing {}", out.display()))?;
-            println!(
-                "config of run '{}' written to {}",
-                config.run.name,
-                out.display()
-            );
-            Ok(())
+            fetch_config(&cfg, run.as_deref(), wait_s, &out)
         }
-        Command::LabKey { out, names } => {
-            let files = bridge::lab_key::make(&out, &names)?;
-            println!(
-                "lab key made in {}: copy the folder to every host (keep {} private) and give it \
-                 as bridge.lab_key (deploy/run-sim.sh --lab-key {})",
-                out.display(),
-                files.key.display(),
-                out.display()
-            );
-            Ok(())
-        }
+        Command::LabKey { out, names } => lab_key(&out, &names),
     }
 }
 
-fn run(config: &std::path::Path, side: SideArg, host: Option<String>) -> anyhow::Result<()> {
+/// `fetch-config`: the run's config from the learner host `cfg` names, written to `out`.
+fn fetch_config(
+    cfg: &BridgeConfig,
+    run: Option<&str>,
+    wait_s: f64,
+    out: &Path,
+) -> anyhow::Result<()> {
+    anyhow::ensure!(
+        wait_s.is_finite() && wait_s > 0.0,
+        "--wait-s must be a positive number of seconds, got {wait_s}"
+    );
+    let config = bridge::run_config::fetch(cfg, run, Duration::from_secs_f64(wait_s))?;
+    schemas::files::replace_file(out, config.to_toml().as_bytes())
+        .with_context(|| format!("writing {}", out.display()))?;
+    println!(
+        "config of run '{}' written to {}",
+        config.run.name,
+        out.display()
+    );
+    Ok(())
+}
+
+/// `lab-key`: the lab's key in `out`, its certificate naming `names`.
+fn lab_key(out: &Path, names: &[String]) -> anyhow::Result<()> {
+    let files = bridge::lab_key::make(out, names)?;
+    println!(
+        "lab key made in {}: copy the folder to every host (keep {} private) and give it as \
+         bridge.lab_key (deploy/run-sim.sh --lab-key {})",
+        out.display(),
+        files.key.display(),
+        out.display()
+    );
+    Ok(())
+}
+
+fn run(config: &Path, side: SideArg, host: Option<String>) -> anyhow::Result<()> {
     let cfg = RunConfig::from_file(config)?;
     let host = match host {
         Some(h) => h,

@@ -29,15 +29,8 @@ pub fn fetch(
     };
     let mut zc = session::config(cfg, Side::Workers)?;
     let ms = wait.as_millis().to_string();
-    for (k, v) in [
-        ("connect/timeout_ms", ms.as_str()),
-        ("connect/exit_on_failure", "true"),
-    ] {
-        zc.insert_json5(k, v).map_err(|e| BridgeError::Zenoh {
-            what: "config",
-            detail: format!("{k} = {v}: {e}"),
-        })?;
-    }
+    session::set(&mut zc, "connect/timeout_ms", &ms)?;
+    session::set(&mut zc, "connect/exit_on_failure", "true")?;
     let session = zenoh::open(zc)
         .wait()
         .map_err(|e| unreachable(e.to_string()))?;

@@ -68,7 +68,8 @@ pub fn config(cfg: &BridgeConfig, side: Side) -> Result<Config, BridgeError> {
     Ok(c)
 }
 
-fn set(c: &mut Config, key: &str, value: &str) -> Result<(), BridgeError> {
+/// Sets `key` of `c` to the JSON5 `value`.
+pub(crate) fn set(c: &mut Config, key: &str, value: &str) -> Result<(), BridgeError> {
     c.insert_json5(key, value).map_err(|e| BridgeError::Zenoh {
         what: "config",
         detail: format!("{key} = {value}: {e}"),
